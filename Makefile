@@ -1,0 +1,26 @@
+# The README's two commands: `make demo` and `make test`.
+# Each creates its own virtual environment in .venv and installs what it needs.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+
+.PHONY: demo test clean
+
+$(VENV)/.stamp-base: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.stamp-test: $(VENV)/.stamp-base
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $@
+
+demo: $(VENV)/.stamp-base
+	$(PY) scripts/planar3_demo.py
+
+test: $(VENV)/.stamp-test
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) results
