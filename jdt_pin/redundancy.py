@@ -1,0 +1,369 @@
+r"""Redundancy parameterization: independent joints -> full joint motion.
+
+A task of dimension m on an arm with n joints leaves r = n - m joints free.
+The user names r *independent* joints; the m *dependent* joints follow from
+the task (paper section III):
+
+* position: for given independent coordinates and time t, inverse kinematics
+  (damped Newton with Pinocchio frame Jacobians, warm-started from a
+  neighbouring solution so the IK branch stays continuous) gives ``q``;
+* velocity: :math:`\dot q = v_0 + V_1 \dot q_{ind}` from
+  :math:`J_{dep}\dot q_{dep} + J_{ind}\dot q_{ind} = \dot x_d`;
+* acceleration: :math:`\ddot q = a_0(\dot q) + A_1 \ddot q_{ind}` from
+  :math:`J\ddot q + \dot J\dot q = \ddot x_d`.
+
+For a fixed node (q_ind, t), everything is a polynomial in the independent
+velocity w and acceleration u: ``q_dot`` is affine in w; ``q_ddot``, the
+torque and the disturbance torque are quadratic in w and affine in u.
+:meth:`RedundancyMap.dynamics_polynomial` returns those coefficients exactly
+from a handful of Pinocchio calls, so a solver can evaluate the dynamics for
+any (w, u) without calling Pinocchio again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import RedundancyError, format_choices
+from .robot import Robot
+from .task import EndEffectorTask
+
+#: Statuses of an inverse-kinematics node.
+IK_STATUSES = ("ok", "unreachable", "singular", "branch_jump")
+
+
+@dataclass
+class IKSolution:
+    """Result of solving the dependent joints at one node (q_ind, t).
+
+    Attributes:
+        q: Configuration (nq,) — the last iterate when not ``ok``.
+        status: ``"ok"``, ``"unreachable"`` (Newton did not converge),
+            ``"singular"`` (dependent Jacobian near singular at the solution) or
+            ``"branch_jump"`` (the solution moved further than ``max_jump``
+            from the warm start).
+        reason: Human-readable explanation ("" when ok).
+        residual: Final task error norm [m; rad].
+        iterations: Newton iterations used.
+        sigma_min: Smallest singular value of the dependent Jacobian at ``q``.
+    """
+
+    q: np.ndarray
+    status: str
+    reason: str = ""
+    residual: float = np.nan
+    iterations: int = 0
+    sigma_min: float = np.nan
+
+    @property
+    def ok(self) -> bool:
+        """True when the node is feasible."""
+        return self.status == "ok"
+
+
+class MotionPolynomial(NamedTuple):
+    r"""Exact polynomial dynamics of one node in the independent velocity w (r,) and acceleration u (r,).
+
+    With :math:`Q[w] = \sum_{jk} Q_{:,j,k} w_j w_k`:
+
+    * :math:`\dot q = v_0 + V_1 w`
+    * :math:`\ddot q = a_0 + a_1 w + a_2[w] + a_u u`
+    * :math:`\tau = \tau_0 + \tau_1 w + \tau_2[w] + \tau_u u`
+    * :math:`\tau_d = \tau_{d0} + \tau_{d1} w + \tau_{d2}[w] + \tau_{du} u`
+
+    Shapes: constants (nv,), linear and u terms (nv, r), quadratic terms
+    (nv, r, r), symmetric in their last two axes.
+    """
+
+    v0: np.ndarray
+    v1: np.ndarray
+    a0: np.ndarray
+    a1: np.ndarray
+    a2: np.ndarray
+    a_u: np.ndarray
+    tau0: np.ndarray
+    tau1: np.ndarray
+    tau2: np.ndarray
+    tau_u: np.ndarray
+    taud0: np.ndarray
+    taud1: np.ndarray
+    taud2: np.ndarray
+    taud_u: np.ndarray
+
+    @staticmethod
+    def _eval(c0, c1, c2, cu, w, u):
+        w = np.asarray(w, dtype=float)
+        u = np.asarray(u, dtype=float)
+        return c0 + w @ c1.T + np.einsum("...j,ijk,...k->...i", w, c2, w) + u @ cu.T
+
+    def velocity(self, w) -> np.ndarray:
+        """Joint velocities (nv,) or (N, nv) for independent velocities w (r,) or (N, r)."""
+        return self.v0 + np.asarray(w, dtype=float) @ self.v1.T
+
+    def acceleration(self, w, u) -> np.ndarray:
+        """Joint accelerations for independent velocities w and accelerations u."""
+        return self._eval(self.a0, self.a1, self.a2, self.a_u, w, u)
+
+    def torque(self, w, u) -> np.ndarray:
+        """Joint torques tau for independent velocities w and accelerations u."""
+        return self._eval(self.tau0, self.tau1, self.tau2, self.tau_u, w, u)
+
+    def disturbance(self, w, u) -> np.ndarray:
+        """Joint disturbance torques tau_d for independent velocities w and accelerations u."""
+        return self._eval(self.taud0, self.taud1, self.taud2, self.taud_u, w, u)
+
+
+@dataclass
+class RedundancyMap:
+    """Maps the independent joints' motion to the whole arm's, along a task.
+
+    Args:
+        task: The end-effector task (m = task.dim).
+        independent_joints: Names of the r = nv - m independent joints.
+        tolerance: Inverse-kinematics convergence threshold on the task error
+            norm [m; rad].
+        max_iterations: Newton iterations before a node is ``unreachable``.
+        singular_threshold: Smallest singular value of the dependent Jacobian
+            [m/rad, m/m or rad/rad] below which a node is ``singular``.
+        max_newton_step: Largest joint step of one Newton iteration [rad or m].
+    """
+
+    task: EndEffectorTask
+    independent_joints: Sequence[str]
+    tolerance: float = 1e-12
+    max_iterations: int = 50
+    singular_threshold: float = 1e-6
+    max_newton_step: float = 0.5
+    independent_index: np.ndarray = field(init=False)
+    dependent_index: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        robot = self.task.robot
+        given = self.independent_joints
+        names = [given] if isinstance(given, str) else list(given)
+        for name in names:
+            robot.joint_index(name)  # unknown joint -> JointNotFoundError listing the joints
+        if len(set(names)) != len(names):
+            raise RedundancyError(f"independent joints are repeated: {names}")
+        r = robot.nv - self.task.dim
+        if r < 1:
+            raise RedundancyError(
+                f"the robot has {robot.nv} joints and the {self.task.kind!r} task needs "
+                f"{self.task.dim}: it is not redundant (n - m = {r}); use a smaller task"
+            )
+        if len(names) != r:
+            raise RedundancyError(
+                f"{len(names)} independent joint(s) given ({', '.join(names) or 'none'}), but "
+                f"n - m = {robot.nv} - {self.task.dim} = {r}: name exactly {r} of "
+                f"{format_choices(robot.joint_names)}"
+            )
+        self.independent_joints = tuple(names)
+        self.independent_index = np.array([robot.joint_index(n) for n in names], dtype=int)
+        self.dependent_index = np.array(
+            [i for i in range(robot.nv) if i not in set(self.independent_index)], dtype=int
+        )
+
+    # --------------------------------------------------------------- facts
+    @property
+    def robot(self) -> Robot:
+        """The task's robot."""
+        return self.task.robot
+
+    @property
+    def r(self) -> int:
+        """Number of independent joints (degree of redundancy)."""
+        return len(self.independent_index)
+
+    @property
+    def dependent_joints(self) -> tuple[str, ...]:
+        """Names of the dependent joints, in velocity order."""
+        return tuple(self.robot.joint_names[i] for i in self.dependent_index)
+
+    # ------------------------------------------------------- coordinates
+    def independent_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """Coordinates (r,) [rad or m] of the independent joints at ``q``."""
+        return self.robot.coordinates(q)[self.independent_index]
+
+    def with_independent(self, q: np.ndarray, q_ind) -> np.ndarray:
+        """``q`` with the independent joints set to coordinates ``q_ind`` (r,)."""
+        dq = np.zeros(self.robot.nv)
+        dq[self.independent_index] = np.atleast_1d(np.asarray(q_ind, dtype=float)) - self.independent_coordinates(q)
+        return pin.integrate(self.robot.model, np.asarray(q, dtype=float), dq)
+
+    # -------------------------------------------------------------- IK
+    def solve(self, q_ind, t: float, q_guess: np.ndarray, max_jump: float | None = None) -> IKSolution:
+        """Dependent joints for independent coordinates ``q_ind`` at time ``t`` [s].
+
+        Damped Newton on the task error, started from ``q_guess`` (nq,) with
+        its independent joints replaced by ``q_ind``. Never raises for an
+        infeasible node: the status says why.
+
+        Args:
+            q_ind: Independent coordinates (r,) [rad or m].
+            t: Time [s].
+            q_guess: Warm start, typically the solution at a neighbouring node.
+            max_jump: If given, a solution whose dependent joints moved more
+                than this [rad or m] from the warm start is a ``branch_jump``.
+        """
+        model = self.robot.model
+        dep = self.dependent_index
+        q = self.with_independent(q_guess, q_ind)
+        q_start = q.copy()
+        err_norm = np.inf
+        for it in range(1, self.max_iterations + 1):
+            err, J = self.task.residual(q, t)
+            err_norm = float(np.linalg.norm(err))
+            if not np.isfinite(err_norm):
+                return IKSolution(q, "unreachable", "task error is not finite", err_norm, it)
+            if err_norm < self.tolerance:
+                break
+            J_dep = J[:, dep]
+            damping = (1e-3 * err_norm) ** 2
+            step = np.linalg.solve(J_dep.T @ J_dep + damping * np.eye(len(dep)), -J_dep.T @ err)
+            largest = np.max(np.abs(step))
+            if largest > self.max_newton_step:
+                step *= self.max_newton_step / largest
+            dq = np.zeros(model.nv)
+            dq[dep] = step
+            q = pin.integrate(model, q, dq)
+        else:
+            err, J = self.task.residual(q, t)
+            err_norm = float(np.linalg.norm(err))
+            if not err_norm < self.tolerance:
+                return IKSolution(
+                    q,
+                    "unreachable",
+                    f"inverse kinematics did not converge in {self.max_iterations} iterations "
+                    f"(task error {err_norm:.3g}) at t = {t:.6g} s, q_ind = {np.atleast_1d(q_ind).tolist()}",
+                    err_norm,
+                    self.max_iterations,
+                )
+            it = self.max_iterations
+        sigma_min = float(np.linalg.svd(J[:, dep], compute_uv=False)[-1])
+        if sigma_min < self.singular_threshold:
+            return IKSolution(
+                q, "singular", f"dependent Jacobian is singular (sigma_min = {sigma_min:.3g}) at t = {t:.6g} s",
+                err_norm, it, sigma_min,
+            )
+        if max_jump is not None:
+            jump = float(np.max(np.abs(pin.difference(model, q_start, q)[dep])))
+            if jump > max_jump:
+                return IKSolution(
+                    q, "branch_jump",
+                    f"dependent joints moved {jump:.3g} from the warm start (max_jump = {max_jump:g})",
+                    err_norm, it, sigma_min,
+                )
+        return IKSolution(q, "ok", "", err_norm, it, sigma_min)
+
+    def trace(self, times, q_ind, q_start: np.ndarray, max_jump: float | None = None) -> list[IKSolution]:
+        """Solve along a sequence of nodes, each warm-started from the previous solution.
+
+        Args:
+            times: Times (N,) [s].
+            q_ind: Independent coordinates (N, r) or (N,) for r = 1.
+            q_start: Configuration on the desired branch (e.g. the initial one).
+            max_jump: Passed to :meth:`solve` (flag branch jumps between nodes).
+
+        Returns:
+            One :class:`IKSolution` per node; after an infeasible node the next
+            one is still warm-started from the last feasible solution.
+        """
+        times = np.asarray(times, dtype=float)
+        q_ind = np.asarray(q_ind, dtype=float).reshape(len(times), -1)
+        guess = np.asarray(q_start, dtype=float)
+        out = []
+        for t, qi in zip(times, q_ind):
+            sol = self.solve(qi, t, guess, max_jump=max_jump)
+            out.append(sol)
+            if sol.ok:
+                guess = sol.q
+        return out
+
+    # ------------------------------------------------------- rate maps
+    def _split_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        J = self.task.jacobian(q)
+        return J[:, self.dependent_index], J[:, self.independent_index]
+
+    def velocity_map(self, q: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(v0, V1)`` with :math:`\dot q = v_0 + V_1 \dot q_{ind}`: shapes (nv,), (nv, r)."""
+        J_dep, J_ind = self._split_jacobian(q)
+        rhs = np.column_stack([self.task.reference(t).velocity, -J_ind])
+        sol = np.linalg.solve(J_dep, rhs)
+        v0 = np.zeros(self.robot.nv)
+        V1 = np.zeros((self.robot.nv, self.r))
+        v0[self.dependent_index] = sol[:, 0]
+        V1[self.dependent_index] = sol[:, 1:]
+        V1[self.independent_index] = np.eye(self.r)
+        return v0, V1
+
+    def acceleration_map(self, q: np.ndarray, v: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(a0, A1)`` with :math:`\ddot q = a_0 + A_1 \ddot q_{ind}` at velocity ``v`` (nv,)."""
+        J_dep, J_ind = self._split_jacobian(q)
+        drift = self.task.drift(q, v)
+        rhs = np.column_stack([self.task.reference(t).acceleration - drift, -J_ind])
+        sol = np.linalg.solve(J_dep, rhs)
+        a0 = np.zeros(self.robot.nv)
+        A1 = np.zeros((self.robot.nv, self.r))
+        a0[self.dependent_index] = sol[:, 0]
+        A1[self.dependent_index] = sol[:, 1:]
+        A1[self.independent_index] = np.eye(self.r)
+        return a0, A1
+
+    def joint_motion(self, q: np.ndarray, t: float, qd_ind, qdd_ind) -> tuple[np.ndarray, np.ndarray]:
+        """Joint velocity and acceleration (nv,) for independent velocity/acceleration (r,)."""
+        v0, V1 = self.velocity_map(q, t)
+        v = v0 + V1 @ np.atleast_1d(qd_ind)
+        a0, A1 = self.acceleration_map(q, v, t)
+        return v, a0 + A1 @ np.atleast_1d(qdd_ind)
+
+    # ------------------------------------------------ polynomial structure
+    def dynamics_polynomial(self, q: np.ndarray, t: float, scale: float = 1.0) -> MotionPolynomial:
+        """Exact coefficients of the node's motion and torques in (w, u): see :class:`MotionPolynomial`.
+
+        The velocity-dependent part is quadratic in w, so it is recovered
+        exactly (to rounding) from its values at the stencil 0, ±h e_i,
+        h (e_i + e_j) with h = ``scale`` [rad/s or m/s]; the u terms are
+        linear: D(q) A_1 from CRBA. About 1 + 2r + r(r-1)/2 RNEA calls.
+        """
+        robot, r, h = self.robot, self.r, float(scale)
+        v0, V1 = self.velocity_map(q, t)
+        a_u = self.acceleration_map(q, v0, t)[1]
+        J_dep, _ = self._split_jacobian(q)
+        acc_ref = self.task.reference(t).acceleration
+        dep = self.dependent_index
+        split = robot.disturbance_model
+
+        def free(w: np.ndarray):
+            v = v0 + V1 @ w
+            a = np.zeros(robot.nv)
+            a[dep] = np.linalg.solve(J_dep, acc_ref - self.task.drift(q, v))
+            terms = split.terms(q, v, a)
+            return np.concatenate([a, terms.torque, terms.disturbance])
+
+        eye = np.eye(r)
+        f0 = free(np.zeros(r))
+        fp = [free(h * eye[i]) for i in range(r)]
+        fm = [free(-h * eye[i]) for i in range(r)]
+        lin = np.zeros((f0.size, r))
+        quad = np.zeros((f0.size, r, r))
+        for i in range(r):
+            lin[:, i] = (fp[i] - fm[i]) / (2.0 * h)
+            quad[:, i, i] = (fp[i] + fm[i] - 2.0 * f0) / (2.0 * h * h)
+        for i in range(r):
+            for j in range(i + 1, r):
+                fij = free(h * (eye[i] + eye[j]))
+                cross = (fij - f0 - h * (lin[:, i] + lin[:, j])) / (h * h) - quad[:, i, i] - quad[:, j, j]
+                quad[:, i, j] = quad[:, j, i] = 0.5 * cross
+        nv = robot.nv
+        tau_u = robot.inertia(q) @ a_u
+        taud_u = tau_u - split.constant_inertia[:, None] * a_u
+        blocks = [slice(0, nv), slice(nv, 2 * nv), slice(2 * nv, 3 * nv)]
+        (a0, tau0, taud0) = (f0[b] for b in blocks)
+        (a1, tau1, taud1) = (lin[b] for b in blocks)
+        (a2, tau2, taud2) = (quad[b] for b in blocks)
+        return MotionPolynomial(v0, V1, a0, a1, a2, a_u, tau0, tau1, tau2, tau_u, taud0, taud1, taud2, taud_u)
