@@ -1,0 +1,177 @@
+"""Loading robots, and the clear errors for every bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import PLANAR3_URDF
+
+import jdt_pin
+from jdt_pin import (
+    FrameNotFoundError,
+    InertiaError,
+    JointNotFoundError,
+    RobotFileError,
+    UnsupportedJointError,
+)
+
+FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
+INERTIAL = (
+    '<inertial><origin xyz="0.1 0 0"/><mass value="{mass}"/>'
+    '<inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>'
+)
+
+
+def write_urdf(path: Path, joints, mass=1.0, inertia=0.01, root_joint=None, inertials=None) -> Path:
+    """A serial chain: ``joints`` is a list of (type, axis, origin xyz) tuples; a 'tip' link ends it."""
+    links = ['<link name="base"/>']
+    body = []
+    parent = "base"
+    if root_joint:
+        links.append(f'<link name="world"/>')
+        body.append(f'<joint name="root" type="{root_joint}"><parent link="world"/><child link="base"/></joint>')
+    for k, (jtype, axis, xyz) in enumerate(joints):
+        inertial = INERTIAL.format(mass=mass, i=inertia)
+        if inertials is not None:
+            inertial = inertials[k]
+        links.append(f'<link name="link{k}">{inertial}</link>')
+        limit = '<limit lower="-0.4" upper="0.6" velocity="1" effort="10"/>' if jtype == "prismatic" else (
+            '<limit lower="-3" upper="3" velocity="5" effort="50"/>' if jtype == "revolute" else ""
+        )
+        body.append(
+            f'<joint name="j{k}" type="{jtype}"><parent link="{parent}"/><child link="link{k}"/>'
+            f'<origin xyz="{xyz}"/><axis xyz="{axis}"/>{limit}</joint>'
+        )
+        parent = f"link{k}"
+    links.append('<link name="tip"/>')
+    body.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="0.2 0 0"/></joint>')
+    path.write_text('<?xml version="1.0"?>\n<robot name="chain">' + "".join(links + body) + "</robot>\n")
+    return path
+
+
+def test_planar3_loads_with_expected_structure(planar3):
+    assert planar3.joint_names == ("joint1", "joint2", "joint3")
+    assert planar3.joint_kinds == ("revolute",) * 3
+    assert planar3.nq == planar3.nv == 3
+    np.testing.assert_allclose(planar3.gravity, 0.0)
+    q = planar3.configuration(np.deg2rad([0.0, 30.0, 30.0]))
+    np.testing.assert_allclose(planar3.frame_placement(q).translation, [1.9428203230, 0.8330127019, 0.0], atol=1e-9)
+    lo, hi = planar3.position_limits()
+    assert np.all(lo < -np.pi / 2) and np.all(hi > np.pi / 2)
+
+
+def test_gravity_options():
+    np.testing.assert_allclose(jdt_pin.load_robot(PLANAR3_URDF, "tool").gravity, [0, 0, -9.81])
+    np.testing.assert_allclose(jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=False).gravity, 0.0)
+    np.testing.assert_allclose(jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=[0, -9.8, 0]).gravity, [0, -9.8, 0])
+    with pytest.raises(ValueError, match="3-vector"):
+        jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=[1.0, 2.0])
+
+
+def test_example_robot_data_panda_with_locked_fingers():
+    robot = jdt_pin.load_robot("panda", "panda_hand", locked_joints=FINGERS)
+    assert robot.nv == 7 and robot.nq == 7
+    assert "panda_finger_joint1" not in robot.joint_names
+    assert robot.locked_joints == {name: 0.0 for name in FINGERS}
+    with pytest.raises(JointNotFoundError, match="it is locked"):
+        robot.joint_index("panda_finger_joint1")
+    full = jdt_pin.load_robot("panda", "panda_hand")
+    assert full.nv == 9
+
+
+def test_lock_values_are_applied():
+    robot = jdt_pin.load_robot(PLANAR3_URDF, "tool", locked_joints={"joint2": np.pi / 2})
+    assert robot.joint_names == ("joint1", "joint3")
+    # joint2 locked at 90 deg: the tool of a folded arm at joint1 = joint3 = 0
+    np.testing.assert_allclose(robot.frame_placement(np.zeros(2)).translation, [1.0, 1.3, 0.0], atol=1e-12)
+
+
+def test_continuous_and_prismatic_joints(tmp_path):
+    urdf = write_urdf(tmp_path / "c.urdf", [("continuous", "0 0 1", "0 0 0"), ("prismatic", "1 0 0", "0.5 0 0")])
+    robot = jdt_pin.load_robot(urdf, "tip", gravity=False)
+    assert robot.joint_kinds == ("continuous", "prismatic")
+    assert (robot.nq, robot.nv) == (3, 2)
+    coords = np.array([2.5, 0.3])
+    q = robot.configuration(coords)
+    np.testing.assert_allclose(q, [np.cos(2.5), np.sin(2.5), 0.3])
+    np.testing.assert_allclose(robot.coordinates(q), coords)
+    lo, hi = robot.position_limits()
+    assert lo[0] == -np.inf and hi[0] == np.inf and (lo[1], hi[1]) == (-0.4, 0.6)
+    np.testing.assert_allclose(robot.frame_placement(q).translation, [(0.5 + 0.3 + 0.2) * np.cos(2.5), (1.0) * np.sin(2.5), 0], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "source, match",
+    [
+        ("/no/such/robot.urdf", "does not exist"),
+        ("not_a_robot_name", "neither an existing URDF file nor an example-robot-data robot.*'panda'"),
+    ],
+)
+def test_missing_source(source, match):
+    with pytest.raises(RobotFileError, match=match):
+        jdt_pin.load_robot(source, "tool")
+
+
+def test_file_that_is_not_urdf(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("this is { not xml")
+    with pytest.raises(RobotFileError, match="not valid XML"):
+        jdt_pin.load_robot(bad, "tool")
+    sdf = tmp_path / "model.urdf"
+    sdf.write_text('<?xml version="1.0"?><sdf version="1.6"><model name="m"/></sdf>')
+    with pytest.raises(RobotFileError, match="root element is <sdf>"):
+        jdt_pin.load_robot(sdf, "tool")
+
+
+def test_unknown_frame_lists_frames():
+    with pytest.raises(FrameNotFoundError, match="unknown frame 'hand'.*'tool'"):
+        jdt_pin.load_robot(PLANAR3_URDF, "hand")
+
+
+def test_unknown_locked_joint_lists_joints():
+    with pytest.raises(JointNotFoundError, match="cannot lock unknown joint 'joint9'.*'joint1', 'joint2', 'joint3'"):
+        jdt_pin.load_robot(PLANAR3_URDF, "tool", locked_joints=["joint9"])
+
+
+def test_unknown_joint_lists_joints(planar3):
+    with pytest.raises(JointNotFoundError, match="unknown joint 'elbow'.*'joint1'"):
+        planar3.joint_index("elbow")
+
+
+@pytest.mark.parametrize("root, kind", [("floating", "floating"), ("planar", "planar")])
+def test_floating_and_planar_roots_are_refused(tmp_path, root, kind):
+    urdf = write_urdf(tmp_path / "f.urdf", [("revolute", "0 0 1", "0 0 0")], root_joint=root)
+    with pytest.raises(UnsupportedJointError, match=f"joint 'root' is a {kind} root joint.*fixed-base arms only"):
+        jdt_pin.load_robot(urdf, "tip")
+
+
+def test_zero_mass_link_is_refused(tmp_path):
+    urdf = write_urdf(tmp_path / "z.urdf", [("revolute", "0 0 1", "0 0 0"), ("revolute", "0 0 1", "1 0 0")],
+                      inertials=[INERTIAL.format(mass=1.0, i=0.01), INERTIAL.format(mass=0.0, i=0.01)])
+    with pytest.raises(InertiaError, match="joint 'j1'.*link1.*mass 0 kg"):
+        jdt_pin.load_robot(urdf, "tip")
+
+
+def test_missing_inertial_is_refused(tmp_path):
+    urdf = write_urdf(tmp_path / "m.urdf", [("revolute", "0 0 1", "0 0 0"), ("revolute", "0 0 1", "1 0 0")],
+                      inertials=[INERTIAL.format(mass=1.0, i=0.01), ""])
+    with pytest.raises(InertiaError, match="joint 'j1'.*without an <inertial> element: link1"):
+        jdt_pin.load_robot(urdf, "tip")
+
+
+def test_zero_inertia_tensor_is_refused(tmp_path):
+    urdf = write_urdf(tmp_path / "i.urdf", [("revolute", "0 0 1", "0 0 0")], inertia=0.0)
+    with pytest.raises(InertiaError, match="zero rotational inertia tensor"):
+        jdt_pin.load_robot(urdf, "tip")
+
+
+def test_massless_fixed_tool_link_is_fine(planar3):
+    # 'tool' has no <inertial>, but it is welded to link3, which has mass.
+    assert planar3.ee_frame == "tool"
+
+
+def test_base_exception_catches_everything():
+    for exc in (RobotFileError, FrameNotFoundError, JointNotFoundError, UnsupportedJointError, InertiaError):
+        assert issubclass(exc, jdt_pin.JdtPinError)
