@@ -45,7 +45,7 @@ def _as_pose(p) -> tuple[np.ndarray, np.ndarray | None]:
     """(position, rotation or None) from a point, an SE3, a 4x4 matrix or a (position, rotation) pair."""
     if isinstance(p, pin.SE3):
         return np.array(p.translation, dtype=float), np.array(p.rotation, dtype=float)
-    if isinstance(p, tuple) and len(p) == 2:
+    if isinstance(p, (tuple, list)) and len(p) == 2 and np.shape(p[1]) in ((3, 3), (4,)):
         pos = np.asarray(p[0], dtype=float)
         rot = np.asarray(p[1], dtype=float)
         if rot.shape == (4,):  # quaternion x, y, z, w
