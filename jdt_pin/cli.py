@@ -1,0 +1,96 @@
+"""The ``jdt`` command line.
+
+Subcommands:
+
+* ``jdt robot SOURCE --ee FRAME``: load a URDF or example-robot-data robot,
+  list its joints and frames, and print its constant inertia D-hat.
+
+``main(argv=None)`` returns the exit status, so tests call it in-process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from .exceptions import JdtPinError
+
+
+def get_argument_parser() -> argparse.ArgumentParser:
+    """The ``jdt`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="jdt",
+        description="Redundancy resolution by global minimisation of joint disturbance torque.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    robot = sub.add_parser("robot", help="load a robot and print its joints, frames and constant inertia")
+    robot.add_argument("source", help="URDF path or example-robot-data name (e.g. panda)")
+    robot.add_argument("--ee", required=True, help="end-effector frame")
+    robot.add_argument("--lock", nargs="*", default=[], metavar="JOINT[=VALUE]", help="joints to lock [rad or m]")
+    robot.add_argument("--no-gravity", action="store_true", help="disable gravity")
+    robot.add_argument("--package-dir", action="append", default=None, help="directory resolving package:// URIs")
+    robot.set_defaults(handler=_cmd_robot)
+    return parser
+
+
+def _parse_locks(items: Sequence[str]) -> dict[str, float]:
+    locks = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            locks[name] = float(value) if value else 0.0
+        except ValueError:
+            raise JdtPinError(f"--lock {item!r}: the value after '=' must be a number [rad or m]") from None
+    return locks
+
+
+def _cmd_robot(args) -> int:
+    from .robot import load_robot
+
+    robot = load_robot(
+        args.source,
+        args.ee,
+        locked_joints=_parse_locks(args.lock),
+        gravity=not args.no_gravity,
+        package_dirs=args.package_dir,
+    )
+    print(f"robot {robot.model.name!r} from {robot.urdf_path}")
+    print(f"  nq = {robot.nq}, nv = {robot.nv}, gravity = {robot.gravity.tolist()} m/s^2")
+    if robot.locked_joints:
+        print(f"  locked: {robot.locked_joints}")
+    lower, upper = robot.position_limits()
+    d_hat = robot.constant_inertia()
+    print(f"  {'joint':<24} {'kind':<11} {'lower':>9} {'upper':>9} {'vel.lim':>8} {'effort':>8} {'D-hat':>12}")
+    for i, (name, kind) in enumerate(zip(robot.joint_names, robot.joint_kinds)):
+        print(
+            f"  {name:<24} {kind:<11} {lower[i]:>9.4g} {upper[i]:>9.4g} {robot.velocity_limits()[i]:>8.4g} "
+            f"{robot.effort_limits()[i]:>8.4g} {d_hat[i]:>12.6g}"
+        )
+    print("  units: rad, rad/s, N·m, kg·m^2 (prismatic joints: m, m/s, N, kg)")
+    frames = [f.name for f in robot.model.frames]
+    print(f"  frames ({len(frames)}): {', '.join(frames)}")
+    print(f"  end-effector frame: {robot.ee_frame!r}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``jdt`` command line; returns the exit status."""
+    parser = get_argument_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
+    np.set_printoptions(precision=6, suppress=True)
+    try:
+        return int(args.handler(args) or 0)
+    except JdtPinError as exc:
+        print(f"jdt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
