@@ -177,6 +177,13 @@ class DisturbanceModel:
             fields = tuple(f[0] for f in fields)
         return DisturbanceTerms(*fields)
 
+    def torque(self, q, v, a) -> np.ndarray:
+        """Joint torque from RNEA (with the model's gravity) for one state or a batch (N, ...)."""
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 1:
+            return pin.rnea(self.model, self._data, q, np.asarray(v, dtype=float), np.asarray(a, dtype=float)).copy()
+        return self._parallel_rnea(self._get_pools()[0], q, np.asarray(v, dtype=float), np.asarray(a, dtype=float))
+
     def _get_pools(self) -> tuple[pin.ModelPool, pin.ModelPool]:
         if self._pools is None:
             self._pools = (

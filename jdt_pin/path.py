@@ -15,6 +15,7 @@ angular parts expressed in the world frame [rad/s, rad/s^2].
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -109,6 +110,8 @@ class CartesianPath:
         )
         self.segment_durations = self._segment_durations(segment_durations)
         self._starts = np.concatenate([[0.0], np.cumsum(self.segment_durations)[:-1]])
+        self._start_list = [float(x) for x in self._starts]
+        self._duration_list = [float(x) for x in self.segment_durations]
 
     @classmethod
     def line(cls, start, end, duration: float, scaling: str | TimeScaling = "quintic") -> "CartesianPath":
@@ -149,8 +152,8 @@ class CartesianPath:
         Before 0 the path rests at its start, after T at its end.
         """
         t = float(t)
-        k = int(np.clip(np.searchsorted(self._starts, t, side="right") - 1, 0, len(self._starts) - 1))
-        s, sd, sdd = (float(x) for x in self.scaling(t - self._starts[k], self.segment_durations[k]))
+        k = min(max(bisect.bisect_right(self._start_list, t) - 1, 0), len(self._start_list) - 1)
+        s, sd, sdd = self.scaling(t - self._start_list[k], self._duration_list[k])
         delta = self._deltas[k]
         position = self.positions[k] + s * delta
         if self.rotations is None:

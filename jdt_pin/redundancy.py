@@ -22,6 +22,7 @@ any (w, u) without calling Pinocchio again.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -29,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from ._small_linalg import damped_newton_step
 from .exceptions import RedundancyError, format_choices
 from .robot import Robot
 from .task import EndEffectorTask
@@ -214,36 +216,30 @@ class RedundancyMap:
         dep = self.dependent_index
         q = self.with_independent(q_guess, q_ind)
         q_start = q.copy()
+        dq = np.zeros(model.nv)
         err_norm = np.inf
-        for it in range(1, self.max_iterations + 1):
+        converged = False
+        it = 0
+        for it in range(1, self.max_iterations + 2):
             err, J = self.task.residual(q, t)
-            err_norm = float(np.linalg.norm(err))
-            if not np.isfinite(err_norm):
-                return IKSolution(q, "unreachable", "task error is not finite", err_norm, it)
+            step, err_norm = damped_newton_step(J[:, dep], err, self.max_newton_step, self.tolerance)
             if err_norm < self.tolerance:
+                converged = True
                 break
-            J_dep = J[:, dep]
-            damping = (1e-3 * err_norm) ** 2
-            step = np.linalg.solve(J_dep.T @ J_dep + damping * np.eye(len(dep)), -J_dep.T @ err)
-            largest = np.max(np.abs(step))
-            if largest > self.max_newton_step:
-                step *= self.max_newton_step / largest
-            dq = np.zeros(model.nv)
+            if not (math.isfinite(err_norm) and math.isfinite(step[0])) or it > self.max_iterations:
+                break
             dq[dep] = step
             q = pin.integrate(model, q, dq)
-        else:
-            err, J = self.task.residual(q, t)
-            err_norm = float(np.linalg.norm(err))
-            if not err_norm < self.tolerance:
-                return IKSolution(
-                    q,
-                    "unreachable",
-                    f"inverse kinematics did not converge in {self.max_iterations} iterations "
-                    f"(task error {err_norm:.3g}) at t = {t:.6g} s, q_ind = {np.atleast_1d(q_ind).tolist()}",
-                    err_norm,
-                    self.max_iterations,
-                )
-            it = self.max_iterations
+        it = min(it, self.max_iterations)
+        if not converged:
+            return IKSolution(
+                q,
+                "unreachable",
+                f"inverse kinematics did not converge in {self.max_iterations} iterations "
+                f"(task error {err_norm:.3g}) at t = {t:.6g} s, q_ind = {np.atleast_1d(q_ind).tolist()}",
+                err_norm,
+                it,
+            )
         sigma_min = float(np.linalg.svd(J[:, dep], compute_uv=False)[-1])
         if sigma_min < self.singular_threshold:
             return IKSolution(
@@ -330,40 +326,62 @@ class RedundancyMap:
         h (e_i + e_j) with h = ``scale`` [rad/s or m/s]; the u terms are
         linear: D(q) A_1 from CRBA. About 1 + 2r + r(r-1)/2 RNEA calls.
         """
-        robot, r, h = self.robot, self.r, float(scale)
-        v0, V1 = self.velocity_map(q, t)
-        a_u = self.acceleration_map(q, v0, t)[1]
-        J_dep, _ = self._split_jacobian(q)
-        acc_ref = self.task.reference(t).acceleration
-        dep = self.dependent_index
-        split = robot.disturbance_model
+        batch = self.dynamics_polynomials(np.asarray(q, dtype=float)[None], t, scale)
+        return MotionPolynomial(*(field[0] for field in batch))
 
-        def free(w: np.ndarray):
-            v = v0 + V1 @ w
-            a = np.zeros(robot.nv)
-            a[dep] = np.linalg.solve(J_dep, acc_ref - self.task.drift(q, v))
-            terms = split.terms(q, v, a)
-            return np.concatenate([a, terms.torque, terms.disturbance])
+    def dynamics_polynomials(self, qs: np.ndarray, t: float, scale: float = 1.0) -> MotionPolynomial:
+        """:meth:`dynamics_polynomial` for n configurations ``qs`` (n, nq) at one time ``t``.
 
+        Every field gets a leading axis of length n. Pinocchio is called per
+        configuration for Jacobians, drifts and CRBA, and once (in parallel)
+        for all RNEA evaluations; the linear algebra is batched.
+        """
+        robot, task, r, h = self.robot, self.task, self.r, float(scale)
+        qs = np.atleast_2d(np.asarray(qs, dtype=float))
+        n, nv = qs.shape[0], robot.nv
+        dep, ind = self.dependent_index, self.independent_index
+        ref = task.reference(t)
+        J = np.array([task.jacobian(q) for q in qs])  # (n, m, nv)
+        J_inv = np.linalg.inv(J[:, :, dep])  # (n, m, m)
+        v0 = np.zeros((n, nv))
+        V1 = np.zeros((n, nv, r))
+        v0[:, dep] = J_inv @ ref.velocity
+        V1[:, dep] = -J_inv @ J[:, :, ind]
+        V1[:, ind] = np.eye(r)
+        # Stencil of independent velocities: 0, +h e_i, -h e_i, h (e_i + e_j).
         eye = np.eye(r)
-        f0 = free(np.zeros(r))
-        fp = [free(h * eye[i]) for i in range(r)]
-        fm = [free(-h * eye[i]) for i in range(r)]
-        lin = np.zeros((f0.size, r))
-        quad = np.zeros((f0.size, r, r))
+        stencil = [np.zeros(r)] + [h * eye[i] for i in range(r)] + [-h * eye[i] for i in range(r)]
+        pairs = [(i, j) for i in range(r) for j in range(i + 1, r)]
+        stencil += [h * (eye[i] + eye[j]) for i, j in pairs]
+        W = np.array(stencil)  # (S, r)
+        S = len(W)
+        V = v0[:, None, :] + np.einsum("nvr,sr->nsv", V1, W)  # (n, S, nv)
+        drift = np.array([[task.drift(q, V[k, s]) for s in range(S)] for k, q in enumerate(qs)])  # (n, S, m)
+        A = np.zeros((n, S, nv))
+        A[:, :, dep] = np.einsum("nij,nsj->nsi", J_inv, ref.acceleration - drift)
+        Q = np.repeat(qs, S, axis=0)
+        split = robot.disturbance_model
+        tau = split.torque(Q, V.reshape(n * S, nv), A.reshape(n * S, nv)).reshape(n, S, nv)
+        taud = tau - split.constant_inertia * A
+        F = np.concatenate([A, tau, taud], axis=2)  # (n, S, 3 nv)
+        f0 = F[:, 0]
+        fp, fm = F[:, 1 : 1 + r], F[:, 1 + r : 1 + 2 * r]
+        lin = np.moveaxis((fp - fm) / (2.0 * h), 1, 2)  # (n, 3nv, r)
+        quad = np.zeros((n, 3 * nv, r, r))
         for i in range(r):
-            lin[:, i] = (fp[i] - fm[i]) / (2.0 * h)
-            quad[:, i, i] = (fp[i] + fm[i] - 2.0 * f0) / (2.0 * h * h)
-        for i in range(r):
-            for j in range(i + 1, r):
-                fij = free(h * (eye[i] + eye[j]))
-                cross = (fij - f0 - h * (lin[:, i] + lin[:, j])) / (h * h) - quad[:, i, i] - quad[:, j, j]
-                quad[:, i, j] = quad[:, j, i] = 0.5 * cross
-        nv = robot.nv
-        tau_u = robot.inertia(q) @ a_u
-        taud_u = tau_u - split.constant_inertia[:, None] * a_u
-        blocks = [slice(0, nv), slice(nv, 2 * nv), slice(2 * nv, 3 * nv)]
-        (a0, tau0, taud0) = (f0[b] for b in blocks)
-        (a1, tau1, taud1) = (lin[b] for b in blocks)
-        (a2, tau2, taud2) = (quad[b] for b in blocks)
-        return MotionPolynomial(v0, V1, a0, a1, a2, a_u, tau0, tau1, tau2, tau_u, taud0, taud1, taud2, taud_u)
+            quad[:, :, i, i] = (fp[:, i] + fm[:, i] - 2.0 * f0) / (2.0 * h * h)
+        for p, (i, j) in enumerate(pairs):
+            fij = F[:, 1 + 2 * r + p]
+            cross = (fij - f0 - h * (lin[:, :, i] + lin[:, :, j])) / (h * h) - quad[:, :, i, i] - quad[:, :, j, j]
+            quad[:, :, i, j] = quad[:, :, j, i] = 0.5 * cross
+        M = np.array([robot.inertia(q) for q in qs])
+        tau_u = M @ V1  # the acceleration map's A_1 equals V_1
+        taud_u = tau_u - split.constant_inertia[:, None] * V1
+        a_u = V1.copy()
+        b = [slice(0, nv), slice(nv, 2 * nv), slice(2 * nv, 3 * nv)]
+        return MotionPolynomial(
+            v0, V1,
+            f0[:, b[0]], lin[:, b[0]], quad[:, b[0]], a_u,
+            f0[:, b[1]], lin[:, b[1]], quad[:, b[1]], tau_u,
+            f0[:, b[2]], lin[:, b[2]], quad[:, b[2]], taud_u,
+        )

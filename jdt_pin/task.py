@@ -60,6 +60,7 @@ class EndEffectorTask:
         self.dim = TASK_KINDS[kind]
         # Rows of Pinocchio's 6-D (linear, angular) quantities the task uses.
         self._rows = {"planar": [0, 1], "position": [0, 1, 2], "pose": list(range(6))}[kind]
+        self._reference_cache: dict[float, TaskReference] = {}
 
     def __repr__(self) -> str:
         return f"EndEffectorTask(kind={self.kind!r}, frame={self.frame!r}, m={self.dim}, path={self.path!r})"
@@ -70,11 +71,21 @@ class EndEffectorTask:
         return self.path.duration
 
     def reference(self, t: float) -> TaskReference:
-        """Desired task state at ``t`` [s], restricted to this task's coordinates."""
+        """Desired task state at ``t`` [s], restricted to this task's coordinates.
+
+        The last few results are cached (callers evaluate many nodes at one time).
+        """
+        t = float(t)
+        cached = self._reference_cache.get(t)
+        if cached is not None:
+            return cached
         ref = self.path.reference(t)
-        if self.kind == "pose":
-            return ref
-        return TaskReference(ref.position, None, ref.velocity[: self.dim], ref.acceleration[: self.dim])
+        if self.kind != "pose":
+            ref = TaskReference(ref.position, None, ref.velocity[: self.dim], ref.acceleration[: self.dim])
+        if len(self._reference_cache) > 8:
+            self._reference_cache.clear()
+        self._reference_cache[t] = ref
+        return ref
 
     def desired(self, t: float) -> np.ndarray:
         """Desired task coordinates x_d(t) (m,): see :meth:`measure`."""

@@ -23,6 +23,11 @@ class TimeScaling(ABC):
         """Return ``(s, sd, sdd)`` at time(s) ``t`` [s] for a motion lasting ``duration`` [s]."""
         if not duration > 0.0:
             raise TaskError(f"duration must be positive, got {duration!r} s")
+        if isinstance(t, (float, int)):  # scalar fast path: no numpy overhead
+            if t <= 0.0 or t >= duration:
+                return (0.0 if t <= 0.0 else 1.0), 0.0, 0.0
+            s, ds, dds = self.normalized(t / duration)
+            return float(s), float(ds) / duration, float(dds) / duration**2
         t = np.asarray(t, dtype=float)
         tau = np.clip(t / duration, 0.0, 1.0)
         inside = (t >= 0.0) & (t <= duration)
@@ -77,6 +82,12 @@ class TrapezoidalScaling(TimeScaling):
         f = self.accel_fraction
         vmax = 1.0 / (1.0 - f)  # peak ds/dtau
         acc = vmax / f
+        if isinstance(tau, float):
+            if tau < f:
+                return 0.5 * acc * tau**2, acc * tau, acc
+            if tau <= 1.0 - f:
+                return 0.5 * acc * f**2 + vmax * (tau - f), vmax, 0.0
+            return 1.0 - 0.5 * acc * (1.0 - tau) ** 2, acc * (1.0 - tau), -acc
         s = np.where(
             tau < f,
             0.5 * acc * tau**2,

@@ -1,0 +1,229 @@
+r"""Inverse kinematics and exact node dynamics, tabulated on knots and interpolated.
+
+The DP needs, at every node (q_ind, t), the polynomial dynamics of
+:meth:`jdt_pin.redundancy.RedundancyMap.dynamics_polynomial`: exact in the
+independent velocity and acceleration. Their dependence on (q_ind, t) is
+smooth, so they are computed with Pinocchio on a tensor grid of *knots*
+(spacing ``Grid.knot_position_step`` in each independent coordinate and
+``Grid.knot_dt`` in time) and interpolated to the DP's nodes by local cubic
+(4-point Lagrange) interpolation in each axis; the error is O(h^4) (measured
+in ``tests/test_tabulation.py``). A node is feasible only when every knot of
+its stencil is: inverse kinematics converged on the initial branch, with a
+regular dependent Jacobian.
+
+Knots are solved in order of distance from the initial configuration, each
+warm-started from a solved neighbour, so the IK branch is the initial one.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from .redundancy import RedundancyMap
+
+logger = logging.getLogger(__name__)
+
+
+class NodeDynamics(NamedTuple):
+    """Interpolated dynamics at n nodes of one stage (r independent joints, nv joints).
+
+    Attributes:
+        ok: (n,) node feasible (IK on the initial branch, regular Jacobian).
+        coords: (n, nv) joint coordinates [rad or m].
+        v0, v1: (n, nv), (n, nv, r): q_dot = v0 + v1 w.
+        tau0, tau1, tau2, tau_u: torque coefficients, shapes (n, nv), (n, nv, r), (n, nv, r, r), (n, nv, r).
+        taud0, taud1, taud2, taud_u: the same for the disturbance torque.
+    """
+
+    ok: np.ndarray
+    coords: np.ndarray
+    v0: np.ndarray
+    v1: np.ndarray
+    tau0: np.ndarray
+    tau1: np.ndarray
+    tau2: np.ndarray
+    tau_u: np.ndarray
+    taud0: np.ndarray
+    taud1: np.ndarray
+    taud2: np.ndarray
+    taud_u: np.ndarray
+
+
+def _lagrange4(s: np.ndarray) -> np.ndarray:
+    """Weights (..., 4) of the cubic through nodes -1, 0, 1, 2 evaluated at s."""
+    s = np.asarray(s, dtype=float)[..., None]
+    return np.concatenate(
+        [
+            -s * (s - 1) * (s - 2) / 6.0,
+            (s + 1) * (s - 1) * (s - 2) / 2.0,
+            -(s + 1) * s * (s - 2) / 2.0,
+            (s + 1) * s * (s - 1) / 6.0,
+        ],
+        axis=-1,
+    )
+
+
+class _Axis:
+    """Knots ``start + (m - 1) h``, m = 0 .. M + 2, covering [lower - h, upper + h]."""
+
+    def __init__(self, lower: float, upper: float, step: float, exact_end: bool = False):
+        count = max(1, math.ceil((upper - lower) / step - 1e-9))
+        self.h = (upper - lower) / count if exact_end else step
+        self.start = lower
+        self.count = count
+        self.knots = lower + self.h * (np.arange(count + 3) - 1.0)
+
+    def locate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Index m of the stencil's first knot (m-1 in knot terms) and the cubic weights."""
+        u = (np.asarray(x, dtype=float) - self.start) / self.h
+        cell = np.clip(np.floor(u), 0, self.count - 1).astype(int)
+        return cell, _lagrange4(u - cell)
+
+    def nearest(self, x: float) -> int:
+        return int(np.clip(np.rint((x - self.start) / self.h) + 1, 0, len(self.knots) - 1))
+
+
+class DynamicsTable:
+    """Knot table of one problem and grid: see the module docstring.
+
+    Args:
+        rmap: The redundancy map.
+        q0: Initial configuration (nq,) on the desired IK branch.
+        bounds: (r, 2) lower/upper independent coordinates to cover [rad or m].
+        duration: Task duration T [s].
+        position_step: Knot spacing in each independent coordinate [rad or m].
+        dt: Knot spacing in time [s] (adjusted to divide T).
+        progress: Optional callable ``progress(n_done, n_total)``.
+    """
+
+    def __init__(self, rmap: RedundancyMap, q0, bounds, duration, position_step, dt, progress=None):
+        self.rmap = rmap
+        robot = rmap.robot
+        self.nv, self.r = robot.nv, rmap.r
+        bounds = np.asarray(bounds, dtype=float).reshape(self.r, 2)
+        self.axes = [_Axis(lo, hi, position_step) for lo, hi in bounds]
+        self.time_axis = _Axis(0.0, duration, dt, exact_end=True)
+        shape = (len(self.time_axis.knots), *(len(a.knots) for a in self.axes))
+        nv, r = self.nv, self.r
+        self._sizes = [nv, nv, nv * r] + [nv, nv * r, nv * r * r, nv * r] * 2
+        self.data = np.zeros((*shape, sum(self._sizes)))
+        self.ok = np.zeros(shape, dtype=bool)
+        self.iterations = 0
+        self._fill(np.asarray(q0, dtype=float), progress)
+
+    @property
+    def knot_count(self) -> int:
+        """Number of knots."""
+        return self.ok.size
+
+    # ----------------------------------------------------------- building
+    def _fill(self, q0, progress) -> None:
+        rmap = self.rmap
+        x0 = rmap.independent_coordinates(q0)
+        seed = tuple(a.nearest(x) for a, x in zip(self.axes, x0))
+        space_shape = self.ok.shape[1:]
+        # Spatial knots in order of L1 distance from the seed: each has a solved parent.
+        order = sorted(np.ndindex(*space_shape), key=lambda idx: sum(abs(i - s) for i, s in zip(idx, seed)))
+        t_order = list(range(1, len(self.time_axis.knots))) + [0]
+        total = len(t_order) * len(order)
+        done = 0
+        seed_q = q0
+        seed_q_by_t = {}
+        max_jump = max(0.3, 10 * max(a.h for a in self.axes))
+        for tk in t_order:
+            t = self.time_axis.knots[tk]
+            guess = seed_q_by_t.get(tk + 1, seed_q) if tk == 0 else seed_q
+            solutions: dict[tuple, np.ndarray] = {}
+            for idx in order:
+                parent = self._parent(idx, seed)
+                warm = solutions.get(parent) if parent is not None else guess
+                done += 1
+                if warm is None:  # parent infeasible: this branch of the sweep is cut
+                    continue
+                grandparent = self._parent(parent, seed) if parent is not None else None
+                if grandparent is not None and grandparent in solutions:
+                    # linear predictor along the sweep direction
+                    warm = pin.integrate(rmap.robot.model, warm, pin.difference(rmap.robot.model, solutions[grandparent], warm))
+                x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
+                sol = rmap.solve(x, t, warm, max_jump=max_jump)
+                self.iterations += sol.iterations
+                if sol.ok:
+                    solutions[idx] = sol.q
+            if solutions:
+                keys = list(solutions)
+                qs = np.array([solutions[k] for k in keys])
+                features = self._features(qs, t)
+                for k, f in zip(keys, features):
+                    self.ok[(tk, *k)] = True
+                    self.data[(tk, *k)] = f
+            if seed in solutions:
+                seed_q = solutions[seed]
+                seed_q_by_t[tk] = seed_q
+            if progress is not None:
+                progress(done, total)
+
+    @staticmethod
+    def _parent(idx: tuple, seed: tuple) -> tuple | None:
+        for d in range(len(idx) - 1, -1, -1):
+            if idx[d] != seed[d]:
+                step = 1 if idx[d] < seed[d] else -1
+                return idx[:d] + (idx[d] + step,) + idx[d + 1 :]
+        return None
+
+    def _features(self, qs: np.ndarray, t: float) -> np.ndarray:
+        """Flattened node data (n, F) of configurations ``qs`` (n, nq) at time ``t``."""
+        poly = self.rmap.dynamics_polynomials(qs, t)
+        n = qs.shape[0]
+        parts = [
+            self.rmap.robot.coordinates(qs), poly.v0, poly.v1,
+            poly.tau0, poly.tau1, poly.tau2, poly.tau_u,
+            poly.taud0, poly.taud1, poly.taud2, poly.taud_u,
+        ]
+        return np.concatenate([p.reshape(n, -1) for p in parts], axis=1)
+
+    # ------------------------------------------------------- evaluation
+    def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Knot data and feasibility interpolated to time ``t`` [s]: (spatial..., F), (spatial...)."""
+        cell, weights = self.time_axis.locate(np.array(t))
+        cell = int(cell)
+        block = self.data[cell : cell + 4]
+        data = np.tensordot(weights, block, axes=(0, 0))
+        ok = np.all(self.ok[cell : cell + 4], axis=0)
+        return data, ok
+
+    def nodes(self, t: float, x: np.ndarray, at_time=None) -> NodeDynamics:
+        """Interpolated :class:`NodeDynamics` at independent coordinates ``x`` (n, r), time ``t``.
+
+        ``at_time`` may pass a precomputed :meth:`at_time` result for ``t``.
+        """
+        data, ok = at_time if at_time is not None else self.at_time(t)
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        n = x.shape[0]
+        out = np.zeros((n, data.shape[-1]))
+        good = np.ones(n, dtype=bool)
+        cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
+        for offsets in np.ndindex(*([4] * self.r)):
+            index = tuple(c + o for c, o in zip(cells, offsets))
+            w = np.ones(n)
+            for d, o in enumerate(offsets):
+                w = w * weights[d][:, o]
+            out += w[:, None] * data[index]
+            good &= ok[index]
+        inside = np.ones(n, dtype=bool)
+        for d, a in enumerate(self.axes):
+            inside &= (x[:, d] >= a.knots[1] - 1e-12) & (x[:, d] <= a.knots[-2] + 1e-12)
+        return self._unpack(out, good & inside)
+
+    def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeDynamics:
+        n, nv, r = flat.shape[0], self.nv, self.r
+        shapes = [(nv,), (nv,), (nv, r)] + [(nv,), (nv, r), (nv, r, r), (nv, r)] * 2
+        parts, start = [], 0
+        for size, shape in zip(self._sizes, shapes):
+            parts.append(flat[:, start : start + size].reshape(n, *shape))
+            start += size
+        return NodeDynamics(ok, *parts)
