@@ -4,6 +4,10 @@ Subcommands:
 
 * ``jdt robot SOURCE --ee FRAME``: load a URDF or example-robot-data robot,
   list its joints and frames, and print its constant inertia D-hat.
+* ``jdt solve PROBLEM.toml [--criterion C] [--preset P] [-o OUT.npz] [--quiet]``:
+  solve a problem file with the global DP and save the result.
+* ``jdt info OUT.npz``: print a saved result's summary.
+* ``jdt export OUT.npz --csv [FILE.csv]``: write a result's time series as CSV.
 
 ``main(argv=None)`` returns the exit status, so tests call it in-process.
 """
@@ -36,6 +40,26 @@ def get_argument_parser() -> argparse.ArgumentParser:
     robot.add_argument("--no-gravity", action="store_true", help="disable gravity")
     robot.add_argument("--package-dir", action="append", default=None, help="directory resolving package:// URIs")
     robot.set_defaults(handler=_cmd_robot)
+
+    solve = sub.add_parser("solve", help="solve a problem file with the global DP")
+    solve.add_argument("problem", help="problem file (TOML)")
+    solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
+                       help="override the file's criterion")
+    solve.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
+    solve.add_argument("-o", "--output", default=None,
+                       help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
+    solve.add_argument("--quiet", action="store_true", help="no progress bars")
+    solve.set_defaults(handler=_cmd_solve)
+
+    info = sub.add_parser("info", help="print a saved result's summary")
+    info.add_argument("result", help="results file (.npz)")
+    info.set_defaults(handler=_cmd_info)
+
+    export = sub.add_parser("export", help="export a saved result")
+    export.add_argument("result", help="results file (.npz)")
+    export.add_argument("--csv", nargs="?", const="", default=None, metavar="FILE",
+                        help="write CSV (default: the result's name with .csv)")
+    export.set_defaults(handler=_cmd_export)
     return parser
 
 
@@ -76,6 +100,52 @@ def _cmd_robot(args) -> int:
     frames = [f.name for f in robot.model.frames]
     print(f"  frames ({len(frames)}): {', '.join(frames)}")
     print(f"  end-effector frame: {robot.ee_frame!r}")
+    return 0
+
+
+def _cmd_solve(args) -> int:
+    from pathlib import Path
+
+    from .problem_file import load_problem
+    from .solver import solve
+
+    problem = load_problem(args.problem)
+    if args.criterion is not None:
+        problem = problem.with_criterion(args.criterion)
+    problem.grid(args.preset)  # unknown preset: clear error before any work
+    output = Path(args.output) if args.output else Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
+    if not args.quiet:
+        print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
+    result = solve(problem, args.preset, progress=not args.quiet)
+    path = result.save(output)
+    print(result.summary())
+    print(f"saved: {path}")
+    if not result.ok:
+        print(f"jdt solve: {result.status}: {result.meta.get('reason', '')}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from .result import load_result
+
+    result = load_result(args.result)
+    print(f"{args.result}: {len(result.t)} samples, joints {', '.join(result.joint_names)}, "
+          f"independent {', '.join(result.independent_joints)}")
+    print(result.summary())
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from pathlib import Path
+
+    from .result import load_result
+
+    if args.csv is None:
+        raise JdtPinError("choose an export format: --csv [FILE]")
+    result = load_result(args.result)
+    target = Path(args.csv) if args.csv else Path(args.result).with_suffix(".csv")
+    print(f"wrote {result.to_csv(target)}")
     return 0
 
 

@@ -1,0 +1,396 @@
+r"""Numba kernels of the dynamic programme with one independent joint (r = 1).
+
+Discretisation (see :mod:`jdt_pin.solver`): state (x, w) = (q_ind, q̇_ind) on a
+regular grid; on each step of length dt the independent acceleration a is
+constant, so
+
+    w' = w + a dt,    x' = x + w dt + a dt^2 / 2,
+
+and the stage cost is P(x, w, a, t_k) dt with P quadratic in a:
+P = p0 + p1 a + p2 a^2 (exact for the built-in criteria). The cost-to-go at
+the off-grid landing state is the bilinear interpolation of the next stage's
+node values; a landing cell with an infeasible corner (of non-zero weight) is
+infeasible. The last step's acceleration is the one that brings w exactly to
+zero, a = -w / dt, checked against every bound.
+
+Policy codes: a control index, ``STOP`` (the last step's exact stop), or ``NONE``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+NONE = np.uint16(65535)
+STOP = np.uint16(65534)
+MAX_CONTROLS = 65533
+_SNAP = 1e-9
+
+
+@njit(cache=True, inline="always")
+def _cell(value, origin, step, n):
+    """Grid cell of ``value``: (index, fraction), index -1 when outside [origin, origin + (n-1) step]."""
+    f = (value - origin) / step
+    i = math.floor(f)
+    frac = f - i
+    if frac < _SNAP:
+        frac = 0.0
+    elif frac > 1.0 - _SNAP:
+        i += 1
+        frac = 0.0
+    if i < 0 or i > n - 1 or (frac > 0.0 and i + 1 > n - 1):
+        return -1, 0.0
+    return i, frac
+
+
+@njit(cache=True, inline="always")
+def _bilinear(V, i, fx, j, fw):
+    """Bilinear value; inf if a corner of non-zero weight is infeasible (inf)."""
+    total = 0.0
+    for di in range(2):
+        wx = (1.0 - fx) if di == 0 else fx
+        if wx == 0.0:
+            continue
+        for dj in range(2):
+            ww = (1.0 - fw) if dj == 0 else fw
+            if ww == 0.0:
+                continue
+            v = V[i + di, j + dj]
+            if v == np.inf:
+                return np.inf
+            total += wx * ww * v
+    return total
+
+
+@njit(cache=True, parallel=True)
+def node_quadratics(w_grid, y0, y1, y2, yu, weights):
+    """Coefficients (p0, p1, p2) of P(a) = sum_l weights_l y_l^2 at every node (n_x, n_w).
+
+    y(w, a) = y0 + y1 w + y2 w^2 + yu a with y0..yu of shape (n_x, nv).
+    """
+    n_x, nv = y0.shape
+    n_w = w_grid.shape[0]
+    p0 = np.empty((n_x, n_w))
+    p1 = np.empty((n_x, n_w))
+    p2 = np.empty((n_x, n_w))
+    for i in prange(n_x):
+        for j in range(n_w):
+            w = w_grid[j]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for l in range(nv):
+                c = y0[i, l] + y1[i, l] * w + y2[i, l] * w * w
+                u = yu[i, l]
+                s0 += weights[l] * c * c
+                s1 += 2.0 * weights[l] * c * u
+                s2 += weights[l] * u * u
+            p0[i, j] = s0
+            p1[i, j] = s1
+            p2[i, j] = s2
+    return p0, p1, p2
+
+
+@njit(cache=True, parallel=True)
+def node_bounds(w_grid, x_ok, v0, v1, v_limit, tau0, tau1, tau2, tau_u, effort, use_effort):
+    """Node feasibility and acceleration interval from joint speed and effort limits.
+
+    Returns ``ok`` (n_x, n_w), ``a_lo``, ``a_hi`` (n_x, n_w) [rad/s^2 or m/s^2].
+    """
+    n_x, nv = v0.shape
+    n_w = w_grid.shape[0]
+    ok = np.zeros((n_x, n_w), dtype=np.bool_)
+    a_lo = np.full((n_x, n_w), -np.inf)
+    a_hi = np.full((n_x, n_w), np.inf)
+    for i in prange(n_x):
+        if not x_ok[i]:
+            continue
+        for j in range(n_w):
+            w = w_grid[j]
+            good = True
+            for l in range(nv):
+                if abs(v0[i, l] + v1[i, l] * w) > v_limit[l]:
+                    good = False
+                    break
+            if not good:
+                continue
+            lo = -np.inf
+            hi = np.inf
+            if use_effort:
+                for l in range(nv):
+                    c = tau0[i, l] + tau1[i, l] * w + tau2[i, l] * w * w
+                    u = tau_u[i, l]
+                    if u > 0.0:
+                        lo = max(lo, (-effort[l] - c) / u)
+                        hi = min(hi, (effort[l] - c) / u)
+                    elif u < 0.0:
+                        lo = max(lo, (effort[l] - c) / u)
+                        hi = min(hi, (-effort[l] - c) / u)
+                    elif abs(c) > effort[l]:
+                        good = False
+                if lo > hi:
+                    good = False
+            ok[i, j] = good
+            a_lo[i, j] = lo
+            a_hi[i, j] = hi
+    return ok, a_lo, a_hi
+
+
+@njit(cache=True, inline="always")
+def control_to_accel(c, u_lo, u_step, torque_control, c_ind, b_ind):
+    """Acceleration of control index c (torque control: a = (u - c_ind) / b_ind)."""
+    u = u_lo + c * u_step
+    if torque_control:
+        return (u - c_ind) / b_ind
+    return u
+
+
+@njit(cache=True, inline="always")
+def control_index_range(a_lo, a_hi, u_lo, u_step, n_u, torque_control, c_ind, b_ind):
+    """Control indices whose acceleration lies in [a_lo, a_hi]: (first, last), first > last if none."""
+    if torque_control:
+        if abs(b_ind) < 1e-12:
+            return 0, -1
+        if b_ind > 0.0:
+            u_min, u_max = c_ind + b_ind * a_lo, c_ind + b_ind * a_hi
+        else:
+            u_min, u_max = c_ind + b_ind * a_hi, c_ind + b_ind * a_lo
+    else:
+        u_min, u_max = a_lo, a_hi
+    first = max(0, math.ceil((u_min - u_lo) / u_step - 1e-9))
+    last = min(n_u - 1, math.floor((u_max - u_lo) / u_step + 1e-9))
+    return first, last
+
+
+@njit(cache=True, inline="always")
+def _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, p0, p1, p2):
+    """Stage cost plus interpolated cost-to-go of control index c (inf if infeasible)."""
+    a = alpha + beta * c
+    xi, fx = _cell(x + w * dt + 0.5 * a * dt * dt, x_min, dx, n_x)
+    if xi < 0:
+        return np.inf
+    wj, fw = _cell(w + a * dt, w_min, dw, n_w)
+    if wj < 0:
+        return np.inf
+    value = _bilinear(V_next, xi, fx, wj, fw)
+    if value == np.inf:
+        return value
+    return value + (p0 + p1 * a + p2 * a * a) * dt
+
+
+@njit(cache=True, inline="always")
+def _last_in_cell(f0, slope, c):
+    """Largest c' >= c with floor(f0 + slope c'') equal to floor(f0 + slope c) and a non-zero fraction
+    for every c'' in (c, c']: the end of the piece on which the interpolation cell is fixed."""
+    f = f0 + slope * c
+    i = math.floor(f)
+    if slope > 0.0:
+        crossing = (i + 1 - f0) / slope
+    elif slope < 0.0:
+        if f - i < _SNAP:  # on a grid line, moving down: the next value is in another cell
+            return c
+        crossing = (i - f0) / slope
+    else:
+        return 1 << 30
+    return max(c, math.ceil(crossing - 1e-9) - 1)
+
+
+@njit(cache=True, parallel=True)
+def backward_stage(
+    x_grid, w_grid, dt, ok, a_lo, a_hi, p0, p1, p2,
+    torque_control, c_ind, b_ind, u_lo, u_step, n_u,
+    V_next, last, land_ok,
+):
+    """One backward step: values (n_x, n_w) and policy codes (n_x, n_w) of stage k.
+
+    Same result as :func:`backward_stage_reference` (every control evaluated),
+    found faster: the landing states of consecutive controls move along a line,
+    and on each stretch where they stay in one interpolation cell the total
+    cost is a quadratic in the control index, so only its integer minimiser
+    and the stretch's end points are evaluated.
+
+    ``V_next``: values of stage k+1 (ignored when ``last``). ``land_ok`` (n_x):
+    for the last step, the stage-N positions where the arm may come to rest.
+    ``c_ind`` (n_x, n_w), ``b_ind`` (n_x): the independent torque is
+    c_ind + b_ind a (used for torque control and its bounds).
+    """
+    n_x = x_grid.shape[0]
+    n_w = w_grid.shape[0]
+    dx = x_grid[1] - x_grid[0] if n_x > 1 else 1.0
+    dw = w_grid[1] - w_grid[0] if n_w > 1 else 1.0
+    x_min = x_grid[0]
+    w_min = w_grid[0]
+    w_max = w_grid[n_w - 1]
+    u_hi = u_lo + (n_u - 1) * u_step
+    V = np.full((n_x, n_w), np.inf)
+    policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
+    for i in prange(n_x):
+        x = x_grid[i]
+        for j in range(n_w):
+            if not ok[i, j]:
+                continue
+            w = w_grid[j]
+            if last:
+                a = -w / dt
+                if a < a_lo[i, j] - 1e-9 or a > a_hi[i, j] + 1e-9:
+                    continue
+                u = c_ind[i, j] + b_ind[i] * a if torque_control else a
+                if u < u_lo - 1e-9 or u > u_hi + 1e-9:
+                    continue
+                li, lf = _cell(x + 0.5 * w * dt, x_min, dx, n_x)
+                if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
+                    continue
+                V[i, j] = (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
+                policy[i, j] = STOP
+                continue
+            lo = max(a_lo[i, j], (w_min - w) / dt)
+            hi = min(a_hi[i, j], (w_max - w) / dt)
+            first, final = control_index_range(lo, hi, u_lo, u_step, n_u, torque_control, c_ind[i, j], b_ind[i])
+            if first > final:
+                continue
+            if torque_control:
+                alpha = (u_lo - c_ind[i, j]) / b_ind[i]
+                beta = u_step / b_ind[i]
+            else:
+                alpha = u_lo
+                beta = u_step
+            P0, P1, P2 = p0[i, j], p1[i, j], p2[i, j]
+            # landing coordinates in cell units: fx = fx0 + fx1 c, fw = fw0 + fw1 c
+            fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
+            fx1 = 0.5 * beta * dt * dt / dx
+            fw0 = (w + alpha * dt - w_min) / dw
+            fw1 = beta * dt / dw
+            best = np.inf
+            best_c = -1
+            c = first
+            while c <= final:
+                value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                if value < best:
+                    best = value
+                    best_c = c
+                end = min(final, _last_in_cell(fx0, fx1, c), _last_in_cell(fw0, fw1, c))
+                if end <= c + 1:
+                    if end == c + 1:
+                        value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                        if value < best:
+                            best = value
+                            best_c = end
+                    c = end + 1
+                    continue
+                # (c, end]: one cell, all fractions non-zero -> total cost quadratic in c
+                fx_mid = fx0 + fx1 * (c + 1)
+                fw_mid = fw0 + fw1 * (c + 1)
+                xi = math.floor(fx_mid)
+                wj = math.floor(fw_mid)
+                if xi < 0 or wj < 0 or xi + 1 > n_x - 1 or wj + 1 > n_w - 1:
+                    for cc in range(c + 1, end + 1):  # partly outside the grid: plain evaluation
+                        value = _transition_value(cc, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                        if value < best:
+                            best = value
+                            best_c = cc
+                    c = end + 1
+                    continue
+                v00 = V_next[xi, wj]
+                v10 = V_next[xi + 1, wj]
+                v01 = V_next[xi, wj + 1]
+                v11 = V_next[xi + 1, wj + 1]
+                if v00 == np.inf or v10 == np.inf or v01 == np.inf or v11 == np.inf:
+                    c = end + 1  # every control of the stretch lands in a cell with an infeasible corner
+                    continue
+                gx0 = fx0 - xi
+                gw0 = fw0 - wj
+                cross = v00 - v10 - v01 + v11
+                # total(cc) = q0 + q1 cc + q2 cc^2 on the stretch
+                q2 = cross * fx1 * fw1 + P2 * beta * beta * dt
+                q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + (P1 * beta + 2.0 * P2 * alpha * beta) * dt
+                q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + (P0 + P1 * alpha + P2 * alpha * alpha) * dt
+                lo_c = c + 1
+                hi_c = end
+                if q2 > 0.0:
+                    star = -q1 / (2.0 * q2)
+                    cand = min(max(math.floor(star), lo_c), hi_c)
+                    value = q0 + (q1 + q2 * cand) * cand
+                    if cand + 1 <= hi_c:
+                        v2 = q0 + (q1 + q2 * (cand + 1)) * (cand + 1)
+                        if v2 < value:
+                            value = v2
+                            cand = cand + 1
+                else:
+                    cand = lo_c
+                    value = q0 + (q1 + q2 * lo_c) * lo_c
+                    v2 = q0 + (q1 + q2 * hi_c) * hi_c
+                    if v2 < value:
+                        value = v2
+                        cand = hi_c
+                if value < best:
+                    best = value
+                    best_c = cand
+                c = end + 1
+            if best_c >= 0:
+                V[i, j] = best
+                policy[i, j] = best_c
+    return V, policy
+
+
+@njit(cache=True, parallel=True)
+def backward_stage_reference(
+    x_grid, w_grid, dt, ok, a_lo, a_hi, p0, p1, p2,
+    torque_control, c_ind, b_ind, u_lo, u_step, n_u,
+    V_next, last, land_ok,
+):
+    """:func:`backward_stage` by plain enumeration of every control (the reference for tests)."""
+    n_x = x_grid.shape[0]
+    n_w = w_grid.shape[0]
+    dx = x_grid[1] - x_grid[0] if n_x > 1 else 1.0
+    dw = w_grid[1] - w_grid[0] if n_w > 1 else 1.0
+    x_min = x_grid[0]
+    w_min = w_grid[0]
+    w_max = w_grid[n_w - 1]
+    u_hi = u_lo + (n_u - 1) * u_step
+    V = np.full((n_x, n_w), np.inf)
+    policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
+    for i in prange(n_x):
+        x = x_grid[i]
+        for j in range(n_w):
+            if not ok[i, j]:
+                continue
+            w = w_grid[j]
+            lo = max(a_lo[i, j], (w_min - w) / dt)
+            hi = min(a_hi[i, j], (w_max - w) / dt)
+            if last:
+                a = -w / dt
+                if a < a_lo[i, j] - 1e-9 or a > a_hi[i, j] + 1e-9:
+                    continue
+                u = c_ind[i, j] + b_ind[i] * a if torque_control else a
+                if u < u_lo - 1e-9 or u > u_hi + 1e-9:
+                    continue
+                li, lf = _cell(x + 0.5 * w * dt, x_min, dx, n_x)
+                if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
+                    continue
+                V[i, j] = (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
+                policy[i, j] = STOP
+                continue
+            first, final = control_index_range(lo, hi, u_lo, u_step, n_u, torque_control, c_ind[i, j], b_ind[i])
+            best = np.inf
+            best_c = -1
+            for c in range(first, final + 1):
+                a = control_to_accel(c, u_lo, u_step, torque_control, c_ind[i, j], b_ind[i])
+                xi, fx = _cell(x + w * dt + 0.5 * a * dt * dt, x_min, dx, n_x)
+                if xi < 0:
+                    continue
+                wj, fw = _cell(w + a * dt, w_min, dw, n_w)
+                if wj < 0:
+                    continue
+                value = _bilinear(V_next, xi, fx, wj, fw)
+                if value == np.inf:
+                    continue
+                value += (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
+                if value < best:
+                    best = value
+                    best_c = c
+            if best_c >= 0:
+                V[i, j] = best
+                policy[i, j] = best_c
+    return V, policy

@@ -1,0 +1,361 @@
+r"""Global dynamic programming over the independent joints (paper section III, generalised).
+
+:func:`solve` takes a :class:`~jdt_pin.problem.Problem` and a grid preset and
+returns a :class:`~jdt_pin.result.Result`. Four phases:
+
+1. **precompute** — inverse kinematics and the exact node dynamics on knots
+   (:class:`~jdt_pin.tabulation.DynamicsTable`), interpolated to each stage's
+   position nodes;
+2. **backward** — for stages N-1 … 0 the cost-to-go of every node
+   (:mod:`jdt_pin.dp_kernels`): the minimum over the control grid of the
+   stage cost P dt plus the bilinearly interpolated cost-to-go of the landing
+   state. Only two stages of values are kept; per node the policy is one
+   ``uint16`` control index (the paper keeps 2 bytes per node too);
+3. **forward** — from the initial state, at each stage the acceleration is
+   the bilinear interpolation of the optimal accelerations of the four
+   surrounding nodes (so an off-grid state applies a control consistent with
+   its neighbours'), clipped to the bounds at the actual state; the last step
+   brings the independent velocity exactly to zero;
+4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
+   (IK, RNEA): τ, τd, P1, P2 and the objective Σ P dt are *not* read off the
+   grid. The DP's own prediction is reported beside it.
+
+Rest at T is reached exactly: the last step's acceleration is a = -w/dt,
+checked against every bound, instead of a terminal penalty interpolated
+between grid nodes (which would make almost every path look infeasible).
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import __version__
+from . import dp_kernels as K
+from .exceptions import JdtPinError
+from .problem import Grid, Problem, ProblemError
+from .result import Result
+from .tabulation import DynamicsTable, NodeDynamics
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class _Discretisation:
+    x: np.ndarray  # (n_x,) independent positions
+    w: np.ndarray  # (n_w,) independent velocities
+    u: np.ndarray  # (n_u,) controls
+    n_steps: int
+    dt: float
+    i0: int
+    j0: int
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.dt * np.arange(self.n_steps + 1)
+
+
+def _discretise(problem: Problem, grid: Grid) -> _Discretisation:
+    rmap = problem.redundancy
+    if rmap.r != 1:
+        raise ProblemError(
+            f"this solver handles one independent joint; the problem has {rmap.r} ({', '.join(rmap.independent_joints)})"
+        )
+    name = rmap.independent_joints[0]
+    g = grid.joints[name]
+    x0 = float(rmap.independent_coordinates(problem.q0)[0])
+    x = g.position.aligned(anchor=x0)
+    w = g.velocity.aligned(anchor=0.0)
+    u = g.control.points()
+    if len(u) > K.MAX_CONTROLS:
+        raise ProblemError(f"{len(u)} controls per node: at most {K.MAX_CONTROLS} are supported; use a larger control step")
+    if len(x) < 2 or len(w) < 2:
+        raise ProblemError("the position and velocity grids need at least 2 points each")
+    n_steps, dt = grid.stages(problem.task.duration)
+    i0 = int(np.argmin(np.abs(x - x0)))
+    j0 = int(np.argmin(np.abs(w)))
+    return _Discretisation(x, w, u, n_steps, dt, i0, j0)
+
+
+class _Stage:
+    """Node arrays of one stage, for the kernels."""
+
+    def __init__(self, problem: Problem, nd: NodeDynamics, w_grid: np.ndarray):
+        robot = problem.robot
+        ind = int(problem.redundancy.independent_index[0])
+        lower, upper = robot.position_limits()
+        x_ok = nd.ok & np.all((nd.coords >= lower - 1e-12) & (nd.coords <= upper + 1e-12), axis=1)
+        v_limit = robot.velocity_limits()
+        v_limit = np.where(v_limit > 0, v_limit, np.inf)
+        tau1, tau2, tau_u = nd.tau1[..., 0], nd.tau2[..., 0, 0], nd.tau_u[..., 0]
+        self.ok, self.a_lo, self.a_hi = K.node_bounds(
+            w_grid, x_ok, nd.v0, nd.v1[..., 0], v_limit, nd.tau0, tau1, tau2, tau_u,
+            robot.effort_limits(), bool(problem.effort_limits),
+        )
+        W = w_grid[None, :]
+        self.c_ind = nd.tau0[:, ind, None] + tau1[:, ind, None] * W + tau2[:, ind, None] * W * W
+        self.b_ind = np.ascontiguousarray(tau_u[:, ind])
+        crit = problem.criterion
+        if crit.builtin:
+            if crit.target == "tau_d":
+                y = (nd.taud0, nd.taud1[..., 0], nd.taud2[..., 0, 0], nd.taud_u[..., 0])
+            else:
+                y = (nd.tau0, tau1, tau2, tau_u)
+            self.p0, self.p1, self.p2 = K.node_quadratics(w_grid, *(np.ascontiguousarray(a) for a in y), crit.weights)
+        else:
+            self.p0, self.p1, self.p2 = _sampled_quadratics(crit, nd, w_grid)
+
+
+def _sampled_quadratics(crit, nd: NodeDynamics, w_grid):
+    """P(a) of a callable criterion, fitted by a quadratic through a = -1, 0, 1 at each node."""
+    W = w_grid[None, :, None]
+
+    def torques(a):
+        tau = nd.tau0[:, None] + nd.tau1[:, None, :, 0] * W + nd.tau2[:, None, :, 0, 0] * W**2 + nd.tau_u[:, None, :, 0] * a
+        taud = nd.taud0[:, None] + nd.taud1[:, None, :, 0] * W + nd.taud2[:, None, :, 0, 0] * W**2 + nd.taud_u[:, None, :, 0] * a
+        return crit.evaluate(tau, taud)
+
+    pm, p0, pp = torques(-1.0), torques(0.0), torques(1.0)
+    return p0, 0.5 * (pp - pm), 0.5 * (pp + pm) - p0
+
+
+def _progress_bar(enabled: bool, total: int, desc: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="it", leave=False)
+
+
+def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False) -> Result:
+    """Solve ``problem`` on the grid ``preset``; see the module docstring.
+
+    Never raises for an infeasible problem: the result's status says why.
+
+    Raises:
+        ProblemError: Malformed grid (checked before any long work).
+    """
+    grid = problem.grid(preset)
+    preset_name = preset if isinstance(preset, str) else "custom"
+    disc = _discretise(problem, grid)
+    timings: dict[str, float] = {}
+    rmap, task = problem.redundancy, problem.task
+
+    # 1. precompute -------------------------------------------------------
+    start = time.perf_counter()
+    bounds = [[disc.x[0], disc.x[-1]]]
+    bar = _progress_bar(progress, 1, "IK/dynamics knots")
+    last_done = [0]
+
+    def report(done, total):
+        if bar is not None:
+            bar.total = total
+            bar.update(done - last_done[0])
+            last_done[0] = done
+
+    table = DynamicsTable(rmap, problem.q0, bounds, task.duration, grid.knot_position_step, grid.knot_dt, report)
+    if bar is not None:
+        bar.close()
+    X = disc.x[:, None]
+    timings["precompute"] = time.perf_counter() - start
+
+    # 2. backward ----------------------------------------------------------
+    start = time.perf_counter()
+    N, dt = disc.n_steps, disc.dt
+    times = disc.times
+    policy = np.empty((N, len(disc.x), len(disc.w)), dtype=np.uint16)
+    torque_control = problem.control_type == "torque"
+    u_lo = float(disc.u[0])
+    u_step = float(disc.u[1] - disc.u[0]) if len(disc.u) > 1 else 1.0
+    final = _Stage(problem, table.nodes(times[N], X), disc.w)
+    land_ok = final.ok[:, disc.j0].copy()
+    if problem.terminal_position is not None:
+        tol = problem.terminal_tolerance or grid.joints[rmap.independent_joints[0]].position.step
+        land_ok &= np.abs(disc.x - problem.terminal_position[0]) <= tol + 1e-12
+    V_next = np.zeros((len(disc.x), len(disc.w)))
+    bar = _progress_bar(progress, N, "backward pass")
+    infeasible_stage = None
+    for k in range(N - 1, -1, -1):
+        stage = _Stage(problem, table.nodes(times[k], X), disc.w)
+        V_next, policy[k] = K.backward_stage(
+            disc.x, disc.w, dt, stage.ok, stage.a_lo, stage.a_hi, stage.p0, stage.p1, stage.p2,
+            torque_control, stage.c_ind, stage.b_ind, u_lo, u_step, len(disc.u),
+            V_next, k == N - 1, land_ok,
+        )
+        if infeasible_stage is None and not np.isfinite(V_next).any():
+            infeasible_stage = k
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    timings["backward"] = time.perf_counter() - start
+    objective_dp = float(V_next[disc.i0, disc.j0])
+
+    meta = {
+        "problem": problem.name,
+        "problem_file": problem.source,
+        "preset": preset_name,
+        "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
+                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist()},
+        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
+                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
+        "grid": grid.to_dict(),
+        "discretisation": {"n_steps": N, "dt": dt, "n_positions": len(disc.x), "n_velocities": len(disc.w),
+                           "n_controls": len(disc.u), "nodes": int(N + 1) * len(disc.x) * len(disc.w),
+                           "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
+        "criterion": problem.criterion.to_dict(),
+        "control_type": problem.control_type,
+        "effort_limits": problem.effort_limits,
+        "terminal_position": None if problem.terminal_position is None else problem.terminal_position.tolist(),
+        "objective_dp": objective_dp,
+        "policy_bytes": int(policy.nbytes),
+        "version": __version__,
+    }
+    if not np.isfinite(objective_dp):
+        where = (f"no feasible node at stage {infeasible_stage} (t = {times[infeasible_stage]:.4g} s)"
+                 if infeasible_stage is not None else "the initial state has no feasible path")
+        reason = (f"no motion reaches rest at T = {task.duration:g} s within the bounds: {where}; "
+                  "widen the grid bounds or the control range, or check the joint limits")
+        meta.update(status="infeasible", reason=reason, objective=float("nan"))
+        return _finish(_empty_result(problem), meta, timings)
+
+    # 3. forward -------------------------------------------------------------
+    start = time.perf_counter()
+    xs, ws, accels = _forward(problem, table, disc, policy, torque_control, u_lo, u_step)
+    del policy
+    timings["forward"] = time.perf_counter() - start
+
+    # 4. evaluate ------------------------------------------------------------
+    start = time.perf_counter()
+    result = _evaluate(problem, times, xs, ws, accels, meta)
+    timings["evaluate"] = time.perf_counter() - start
+    return _finish(result, meta, timings)
+
+
+def _finish(result: Result, meta: dict, timings: dict) -> Result:
+    meta["timings"] = {k: float(v) for k, v in timings.items()}
+    meta["peak_rss_bytes"] = int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+    result.meta = meta
+    return result
+
+
+def _forward(problem, table, disc, policy, torque_control, u_lo, u_step):
+    """Reconstruct (x_k, w_k, a_k) from the initial state with the stored policy."""
+    N, dt = disc.n_steps, disc.dt
+    times = disc.times
+    x_grid, w_grid = disc.x, disc.w
+    dx, dw = x_grid[1] - x_grid[0], w_grid[1] - w_grid[0]
+    xs = np.empty(N + 1)
+    ws = np.empty(N + 1)
+    accels = np.zeros(N + 1)
+    x, w = float(x_grid[disc.i0]), 0.0
+    u_hi = u_lo + (len(disc.u) - 1) * u_step
+    for k in range(N):
+        xs[k], ws[k] = x, w
+        i, fx = _cell(x, x_grid[0], dx, len(x_grid))
+        j, fw = _cell(w, w_grid[0], dw, len(w_grid))
+        if i < 0 or j < 0:
+            raise JdtPinError(f"internal error: forward pass left the grid at stage {k}")
+        xq = np.array([[x], [x_grid[i]], [x_grid[min(i + 1, len(x_grid) - 1)]]])
+        stage = _Stage(problem, table.nodes(times[k], xq), np.array([w, w_grid[j], w_grid[min(j + 1, len(w_grid) - 1)]]))
+        if k == N - 1:
+            a = -w / dt
+        else:
+            total, weight = 0.0, 0.0
+            for di, wx in ((0, 1.0 - fx), (1, fx)):
+                for dj, wv in ((0, 1.0 - fw), (1, fw)):
+                    if wx * wv == 0.0:
+                        continue
+                    code = policy[k, i + di, j + dj]
+                    if code >= K.STOP:
+                        continue
+                    a_c = K.control_to_accel(int(code), u_lo, u_step, torque_control,
+                                             stage.c_ind[1 + di, 1 + dj], stage.b_ind[1 + di])
+                    total += wx * wv * a_c
+                    weight += wx * wv
+            if weight == 0.0:
+                raise JdtPinError(f"internal error: no feasible neighbour in the forward pass at stage {k}")
+            a = total / weight
+            # clip to the bounds at the actual state
+            lo = max(stage.a_lo[0, 0], (w_grid[0] - w) / dt)
+            hi = min(stage.a_hi[0, 0], (w_grid[-1] - w) / dt)
+            if torque_control:
+                b, c = stage.b_ind[0], stage.c_ind[0, 0]
+                bound = sorted(((u_lo - c) / b, (u_hi - c) / b))
+                lo, hi = max(lo, bound[0]), min(hi, bound[1])
+            else:
+                lo, hi = max(lo, u_lo), min(hi, u_hi)
+            if lo <= hi:
+                a = min(max(a, lo), hi)
+        accels[k] = a
+        x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+    xs[N], ws[N] = x, 0.0 if abs(w) < 1e-9 else w
+    return xs, ws, accels
+
+
+def _cell(value, origin, step, n):
+    i, f = K._cell.py_func(value, origin, step, n)
+    return int(i), float(f)
+
+
+def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
+    """Pinocchio along the reconstructed motion: IK, velocities, accelerations, torques."""
+    rmap, robot, task = problem.redundancy, problem.robot, problem.task
+    sols = rmap.trace(times, xs, problem.q0, max_jump=0.5)
+    bad = [(k, s) for k, s in enumerate(sols) if not s.ok]
+    n = len(times)
+    Q = np.array([s.q for s in sols])
+    V = np.zeros((n, robot.nv))
+    A = np.zeros((n, robot.nv))
+    for k, (q, t) in enumerate(zip(Q, times)):
+        V[k], A[k] = rmap.joint_motion(q, t, ws[k], accels[k])
+    terms = robot.disturbance_terms(Q, V, A)
+    P1 = np.sum(terms.disturbance**2, axis=1)
+    P2 = np.sum(terms.torque**2, axis=1)
+    P = problem.criterion.evaluate(terms.torque, terms.disturbance)
+    dt = float(times[1] - times[0])
+    x_des = np.array([task.desired(t) for t in times])
+    x = np.array([task.measure(q) for q in Q])
+    violations = _violations(problem, Q, V, terms.torque, ws, accels, dt)
+    status, reason = "ok", ""
+    if bad:
+        status, reason = "ik_failed", f"inverse kinematics failed along the solution at t = {times[bad[0][0]]:.4g} s: {bad[0][1].reason}"
+    elif violations:
+        status, reason = "constraint_violation", "; ".join(violations)
+    meta.update(
+        status=status,
+        reason=reason,
+        objective=float(np.sum(P[:-1]) * dt),
+        integral_P1=float(np.sum(P1[:-1]) * dt),
+        integral_P2=float(np.sum(P2[:-1]) * dt),
+        max_task_error=float(np.max(np.abs(x - x_des))),
+    )
+    return Result(times, Q, V, A, terms.torque, terms.disturbance, P1, P2, x_des, x,
+                  robot.joint_names, rmap.independent_joints, meta)
+
+
+def _violations(problem, Q, V, tau, ws, accels, dt) -> list[str]:
+    robot = problem.robot
+    out = []
+    lower, upper = robot.position_limits()
+    coords = robot.coordinates(Q)
+    if np.any(coords < lower - 1e-9) or np.any(coords > upper + 1e-9):
+        out.append("joint position limits exceeded")
+    vlim = robot.velocity_limits()
+    vlim = np.where(vlim > 0, vlim, np.inf)
+    if np.any(np.abs(V) > vlim * (1 + 1e-6) + 1e-9):
+        out.append("joint velocity limits exceeded")
+    if problem.effort_limits and np.any(np.abs(tau) > robot.effort_limits() * (1 + 1e-6) + 1e-9):
+        out.append("joint effort limits exceeded")
+    return out
+
+
+def _empty_result(problem: Problem) -> Result:
+    robot, m = problem.robot, problem.task.dim
+    z = np.zeros((0, robot.nv))
+    return Result(np.zeros(0), np.zeros((0, robot.nq)), z, z, z, z, np.zeros(0), np.zeros(0),
+                  np.zeros((0, m)), np.zeros((0, m)), robot.joint_names, problem.redundancy.independent_joints, {})
