@@ -27,6 +27,7 @@ between grid nodes (which would make almost every path look infeasible).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import resource
 import time
@@ -141,6 +142,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     """
     grid = problem.grid(preset)
     preset_name = preset if isinstance(preset, str) else "custom"
+    if problem.redundancy.r > 1:
+        return _solve_nd(problem, grid, preset_name, progress)
     disc = _discretise(problem, grid)
     timings: dict[str, float] = {}
     rmap, task = problem.redundancy, problem.task
@@ -359,3 +362,171 @@ def _empty_result(problem: Problem) -> Result:
     z = np.zeros((0, robot.nv))
     return Result(np.zeros(0), np.zeros((0, robot.nq)), z, z, z, z, np.zeros(0), np.zeros(0),
                   np.zeros((0, m)), np.zeros((0, m)), robot.joint_names, problem.redundancy.independent_joints, {})
+
+
+# ---------------------------------------------------------------- r >= 2
+def _stage_nd(problem: Problem, nd: NodeDynamics, W: np.ndarray):
+    """Flattened node arrays of one stage for :func:`jdt_pin.dp_generic.backward_stage_nd`."""
+    robot = problem.robot
+    ind = problem.redundancy.independent_index
+    n_pos, n_vel, r = nd.ok.shape[0], W.shape[0], W.shape[1]
+    lower, upper = robot.position_limits()
+    x_ok = nd.ok & np.all((nd.coords >= lower - 1e-12) & (nd.coords <= upper + 1e-12), axis=1)
+    vlim = robot.velocity_limits()
+    vlim = np.where(vlim > 0, vlim, np.inf)
+    vel = nd.v0[:, None] + np.einsum("pnr,vr->pvn", nd.v1, W)
+    ok = x_ok[:, None] & np.all(np.abs(vel) <= vlim, axis=2)
+
+    def poly(c0, c1, c2):
+        return c0[:, None] + np.einsum("pnr,vr->pvn", c1, W) + np.einsum("pnrs,vr,vs->pvn", c2, W, W)
+
+    tc = poly(nd.tau0, nd.tau1, nd.tau2)
+    crit = problem.criterion
+    if not crit.builtin:
+        raise ProblemError("callable criteria are supported with one independent joint; use a built-in criterion for r >= 2")
+    if crit.target == "tau_d":
+        c, yu = poly(nd.taud0, nd.taud1, nd.taud2), nd.taud_u
+    else:
+        c, yu = tc, nd.tau_u
+    wts = crit.weights
+    p0 = np.sum(wts * c * c, axis=2)
+    p1 = 2.0 * np.einsum("pvn,pnr->pvr", wts * c, yu)
+    p2 = np.einsum("pnr,pns->prs", wts[None, :, None] * yu, yu)
+    p2 = np.broadcast_to(p2[:, None], (n_pos, n_vel, r, r))
+    B = nd.tau_u[:, ind, :]
+    det = np.linalg.det(B)
+    regular = np.abs(det) > 1e-12
+    B_inv = np.zeros_like(B)
+    B_inv[regular] = np.linalg.inv(B[regular])
+    if problem.control_type == "torque":
+        ok &= regular[:, None]
+    n = n_pos * n_vel
+    return dict(
+        ok=ok.reshape(n), p0=p0.reshape(n), p1=p1.reshape(n, r), p2=np.ascontiguousarray(p2).reshape(n, r, r),
+        c_ind=np.ascontiguousarray(tc[..., ind]).reshape(n, r), B_inv=B_inv, B=np.ascontiguousarray(B),
+        tc=tc.reshape(n, -1), tu=np.ascontiguousarray(nd.tau_u), x_ok=x_ok,
+    )
+
+
+def _solve_nd(problem: Problem, grid: Grid, preset_name: str, progress: bool) -> Result:
+    from . import dp_generic as G
+
+    rmap, task = problem.redundancy, problem.task
+    r = rmap.r
+    x0 = rmap.independent_coordinates(problem.q0)
+    axes_x = [grid.joints[n].position.aligned(anchor=x) for n, x in zip(rmap.independent_joints, x0)]
+    axes_w = [grid.joints[n].velocity.aligned(anchor=0.0) for n in rmap.independent_joints]
+    axes_u = [grid.joints[n].control.points() for n in rmap.independent_joints]
+    if any(len(a) < 2 for a in axes_x + axes_w):
+        raise ProblemError("the position and velocity grids need at least 2 points per joint")
+    positions = G.product_points(axes_x)
+    velocities = G.product_points(axes_w)
+    controls = G.product_points(axes_u)
+    if len(controls) > K.MAX_CONTROLS:
+        raise ProblemError(f"{len(controls)} control combinations per node: at most {K.MAX_CONTROLS}; use larger control steps")
+    n_pos, n_vel = len(positions), len(velocities)
+    origins, steps, counts, strides = G.grid_strides(axes_x, axes_w)
+    N, dt = grid.stages(task.duration)
+    times = dt * np.arange(N + 1)
+    i0 = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a - x))) for a, x in zip(axes_x, x0)), [len(a) for a in axes_x])
+    j0 = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a))) for a in axes_w), [len(a) for a in axes_w])
+    timings = {}
+    start = time.perf_counter()
+    table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in axes_x], task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    timings["precompute"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    torque_control = problem.control_type == "torque"
+    u_lo = np.array([a[0] for a in axes_u])
+    u_hi = np.array([a[-1] for a in axes_u])
+    effort = problem.robot.effort_limits()
+    final = _stage_nd(problem, table.nodes(times[N], positions), velocities)
+    V_next = np.full(n_pos * n_vel, np.inf)
+    land = final["x_ok"].copy()
+    if problem.terminal_position is not None:
+        tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+        land &= np.all(np.abs(positions - problem.terminal_position) <= tol + 1e-12, axis=1)
+    V_next.reshape(n_pos, n_vel)[land, j0] = 0.0
+    policy = np.empty((N, n_pos * n_vel), dtype=np.uint16)
+    stages = {}
+    bar = _progress_bar(progress, N, "backward pass")
+    for k in range(N - 1, -1, -1):
+        st = _stage_nd(problem, table.nodes(times[k], positions), velocities)
+        V_next, policy[k] = G.backward_stage_nd(
+            positions, velocities, dt, st["ok"], st["p0"], st["p1"], st["p2"], torque_control,
+            st["c_ind"], st["B_inv"], st["B"], controls, u_lo, u_hi, st["tc"], st["tu"], effort,
+            bool(problem.effort_limits), origins, steps, counts, strides, V_next, k == N - 1,
+        )
+        stages[k] = st
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    timings["backward"] = time.perf_counter() - start
+    objective_dp = float(V_next[i0 * n_vel + j0])
+    meta = {
+        "problem": problem.name, "problem_file": problem.source, "preset": preset_name,
+        "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
+                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist()},
+        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
+                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
+        "grid": grid.to_dict(),
+        "discretisation": {"n_steps": N, "dt": dt, "n_positions": n_pos, "n_velocities": n_vel,
+                           "n_controls": len(controls), "nodes": int(N + 1) * n_pos * n_vel,
+                           "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
+        "criterion": problem.criterion.to_dict(), "control_type": problem.control_type,
+        "effort_limits": problem.effort_limits,
+        "terminal_position": None if problem.terminal_position is None else problem.terminal_position.tolist(),
+        "objective_dp": objective_dp, "policy_bytes": int(policy.nbytes), "version": __version__,
+    }
+    if not np.isfinite(objective_dp):
+        meta.update(status="infeasible", objective=float("nan"),
+                    reason=f"no motion reaches rest at T = {task.duration:g} s within the bounds; widen the grid "
+                           "bounds or the control range, or check the joint limits")
+        return _finish(_empty_result(problem), meta, timings)
+
+    # forward: interpolate the corner nodes' optimal accelerations
+    start = time.perf_counter()
+    xs = np.empty((N + 1, r))
+    ws = np.empty((N + 1, r))
+    accels = np.zeros((N + 1, r))
+    x, w = positions[i0].copy(), np.zeros(r)
+    for k in range(N):
+        xs[k], ws[k] = x, w
+        if k == N - 1:
+            a = -w / dt
+        else:
+            st = stages[k]
+            state = np.concatenate([x, w])
+            located = [G._locate.py_func(s, o, h, n) for s, o, h, n in zip(state, origins, steps, counts)]
+            total, weight = np.zeros(r), 0.0
+            for corner in itertools.product((0, 1), repeat=2 * r):
+                wt = np.prod([f if b else 1.0 - f for (i, f), b in zip(located, corner)])
+                if wt == 0.0:
+                    continue
+                flat = sum((i + b) * s for (i, _), b, s in zip(located, corner, strides))
+                code = policy[k, flat]
+                if code >= K.STOP:
+                    continue
+                u = controls[code]
+                p = flat // n_vel
+                a_c = st["B_inv"][p] @ (u - st["c_ind"][flat]) if torque_control else u
+                total += wt * a_c
+                weight += wt
+            if weight == 0.0:
+                raise JdtPinError(f"internal error: no feasible neighbour in the forward pass at stage {k}")
+            a = total / weight
+            w_lo, w_hi = np.array([g[0] for g in axes_w]), np.array([g[-1] for g in axes_w])
+            a = np.clip(a, (w_lo - w) / dt, (w_hi - w) / dt)
+            if not torque_control:
+                a = np.clip(a, u_lo, u_hi)
+        accels[k] = a
+        x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+    xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)
+    del policy, stages
+    timings["forward"] = time.perf_counter() - start
+    start = time.perf_counter()
+    result = _evaluate(problem, times, xs, ws, accels, meta)
+    timings["evaluate"] = time.perf_counter() - start
+    return _finish(result, meta, timings)
