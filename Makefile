@@ -17,7 +17,8 @@ $(VENV)/.stamp-test: $(VENV)/.stamp-base
 	touch $@
 
 demo: $(VENV)/.stamp-base
-	$(PY) scripts/planar3_demo.py
+	$(VENV)/bin/jdt solve robots/planar3.toml --criterion disturbance --preset default -o results/planar3_disturbance.npz
+	$(VENV)/bin/jdt solve robots/planar3.toml --criterion torque --preset default -o results/planar3_torque.npz
 
 test: $(VENV)/.stamp-test
 	$(PY) -m pytest -q

@@ -17,6 +17,7 @@ from .exceptions import (
     TaskError,
     UnsupportedJointError,
 )
+from .result import Result, load_result
 from .robot import Robot, load_robot
 
 __version__ = "0.1.0"
@@ -28,11 +29,13 @@ __all__ = [
     "JdtPinError",
     "JointNotFoundError",
     "RedundancyError",
+    "Result",
     "Robot",
     "RobotFileError",
     "TaskError",
     "UnsupportedJointError",
     "__version__",
     "constant_inertia",
+    "load_result",
     "load_robot",
 ]

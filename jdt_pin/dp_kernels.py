@@ -138,6 +138,19 @@ def node_bounds(w_grid, x_ok, v0, v1, v_limit, tau0, tau1, tau2, tau_u, effort, 
     return ok, a_lo, a_hi
 
 
+@njit(cache=True, parallel=True)
+def node_polynomial(w_grid, c0, c1, c2):
+    """c0 + c1 w + c2 w^2 at every node (n_x, n_w), from per-position coefficients (n_x,)."""
+    n_x = c0.shape[0]
+    n_w = w_grid.shape[0]
+    out = np.empty((n_x, n_w))
+    for i in prange(n_x):
+        for j in range(n_w):
+            w = w_grid[j]
+            out[i, j] = c0[i] + (c1[i] + c2[i] * w) * w
+    return out
+
+
 @njit(cache=True, inline="always")
 def control_to_accel(c, u_lo, u_step, torque_control, c_ind, b_ind):
     """Acceleration of control index c (torque control: a = (u - c_ind) / b_ind)."""
@@ -181,17 +194,18 @@ def _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, 
 
 
 @njit(cache=True, inline="always")
-def _last_in_cell(f0, slope, c):
+def _last_in_cell(f0, slope, c, inv_slope):
     """Largest c' >= c with floor(f0 + slope c'') equal to floor(f0 + slope c) and a non-zero fraction
-    for every c'' in (c, c']: the end of the piece on which the interpolation cell is fixed."""
+    for every c'' in (c, c']: the end of the piece on which the interpolation cell is fixed.
+    ``inv_slope`` is 1 / slope (0 when slope is 0)."""
     f = f0 + slope * c
     i = math.floor(f)
     if slope > 0.0:
-        crossing = (i + 1 - f0) / slope
+        crossing = (i + 1 - f0) * inv_slope
     elif slope < 0.0:
         if f - i < _SNAP:  # on a grid line, moving down: the next value is in another cell
             return c
-        crossing = (i - f0) / slope
+        crossing = (i - f0) * inv_slope
     else:
         return 1 << 30
     return max(c, math.ceil(crossing - 1e-9) - 1)
@@ -203,7 +217,8 @@ def backward_stage(
     torque_control, c_ind, b_ind, u_lo, u_step, n_u,
     V_next, last, land_ok,
 ):
-    """One backward step: values (n_x, n_w) and policy codes (n_x, n_w) of stage k.
+    """One backward step: values (n_x, n_w), policy codes (n_x, n_w) of stage k, and
+    the number of (node, control) transitions it covered.
 
     Same result as :func:`backward_stage_reference` (every control evaluated),
     found faster: the landing states of consecutive controls move along a line,
@@ -226,7 +241,11 @@ def backward_stage(
     u_hi = u_lo + (n_u - 1) * u_step
     V = np.full((n_x, n_w), np.inf)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
-    for i in prange(n_x):
+    counts = np.zeros(n_x, dtype=np.int64)
+    half = (n_x + 1) // 2
+    for ii in prange(n_x):
+        # interleave rows so both threads get a share of every region of the grid
+        i = 2 * ii if ii < half else 2 * (ii - half) + 1
         x = x_grid[i]
         for j in range(n_w):
             if not ok[i, j]:
@@ -244,12 +263,14 @@ def backward_stage(
                     continue
                 V[i, j] = (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
                 policy[i, j] = STOP
+                counts[i] += 1
                 continue
             lo = max(a_lo[i, j], (w_min - w) / dt)
             hi = min(a_hi[i, j], (w_max - w) / dt)
             first, final = control_index_range(lo, hi, u_lo, u_step, n_u, torque_control, c_ind[i, j], b_ind[i])
             if first > final:
                 continue
+            counts[i] += final - first + 1
             if torque_control:
                 alpha = (u_lo - c_ind[i, j]) / b_ind[i]
                 beta = u_step / b_ind[i]
@@ -262,30 +283,43 @@ def backward_stage(
             fx1 = 0.5 * beta * dt * dt / dx
             fw0 = (w + alpha * dt - w_min) / dw
             fw1 = beta * dt / dw
+            inv_fx1 = 1.0 / fx1 if fx1 != 0.0 else 0.0
+            inv_fw1 = 1.0 / fw1 if fw1 != 0.0 else 0.0
             best = np.inf
             best_c = -1
             c = first
             while c <= final:
-                value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
-                if value < best:
-                    best = value
-                    best_c = c
-                end = min(final, _last_in_cell(fx0, fx1, c), _last_in_cell(fw0, fw1, c))
-                if end <= c + 1:
-                    if end == c + 1:
-                        value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
-                        if value < best:
-                            best = value
-                            best_c = end
-                    c = end + 1
-                    continue
-                # (c, end]: one cell, all fractions non-zero -> total cost quadratic in c
-                fx_mid = fx0 + fx1 * (c + 1)
-                fw_mid = fw0 + fw1 * (c + 1)
-                xi = math.floor(fx_mid)
-                wj = math.floor(fw_mid)
+                end = min(final, _last_in_cell(fx0, fx1, c, inv_fx1), _last_in_cell(fw0, fw1, c, inv_fw1))
+                # Is control c itself strictly inside the stretch's cell? Then the
+                # quadratic covers [c, end]; otherwise c is evaluated on its own.
+                fxc = fx0 + fx1 * c
+                fwc = fw0 + fw1 * c
+                xi = math.floor(fxc)
+                wj = math.floor(fwc)
+                gx = fxc - xi
+                gw = fwc - wj
+                start = c
+                if not (end > c and gx > _SNAP and gx < 1.0 - _SNAP and gw > _SNAP and gw < 1.0 - _SNAP):
+                    value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                    if value < best:
+                        best = value
+                        best_c = c
+                    if end <= c + 1:
+                        if end == c + 1:
+                            value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                            if value < best:
+                                best = value
+                                best_c = end
+                        c = end + 1
+                        continue
+                    start = c + 1
+                    fx_mid = fx0 + fx1 * start
+                    fw_mid = fw0 + fw1 * start
+                    xi = math.floor(fx_mid)
+                    wj = math.floor(fw_mid)
+                # [start, end]: one cell, all fractions non-zero -> total cost quadratic in c
                 if xi < 0 or wj < 0 or xi + 1 > n_x - 1 or wj + 1 > n_w - 1:
-                    for cc in range(c + 1, end + 1):  # partly outside the grid: plain evaluation
+                    for cc in range(start, end + 1):  # partly outside the grid: plain evaluation
                         value = _transition_value(cc, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
                         if value < best:
                             best = value
@@ -306,7 +340,7 @@ def backward_stage(
                 q2 = cross * fx1 * fw1 + P2 * beta * beta * dt
                 q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + (P1 * beta + 2.0 * P2 * alpha * beta) * dt
                 q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + (P0 + P1 * alpha + P2 * alpha * alpha) * dt
-                lo_c = c + 1
+                lo_c = start
                 hi_c = end
                 if q2 > 0.0:
                     star = -q1 / (2.0 * q2)
@@ -331,7 +365,7 @@ def backward_stage(
             if best_c >= 0:
                 V[i, j] = best
                 policy[i, j] = best_c
-    return V, policy
+    return V, policy, counts.sum()
 
 
 @njit(cache=True, parallel=True)

@@ -97,8 +97,9 @@ class _Stage:
             w_grid, x_ok, nd.v0, nd.v1[..., 0], v_limit, nd.tau0, tau1, tau2, tau_u,
             robot.effort_limits(), bool(problem.effort_limits),
         )
-        W = w_grid[None, :]
-        self.c_ind = nd.tau0[:, ind, None] + tau1[:, ind, None] * W + tau2[:, ind, None] * W * W
+        self.c_ind = K.node_polynomial(
+            w_grid, np.ascontiguousarray(nd.tau0[:, ind]), np.ascontiguousarray(tau1[:, ind]), np.ascontiguousarray(tau2[:, ind])
+        )
         self.b_ind = np.ascontiguousarray(tau_u[:, ind])
         crit = problem.criterion
         if crit.builtin:
@@ -182,13 +183,15 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     V_next = np.zeros((len(disc.x), len(disc.w)))
     bar = _progress_bar(progress, N, "backward pass")
     infeasible_stage = None
+    transitions = 0
     for k in range(N - 1, -1, -1):
         stage = _Stage(problem, table.nodes(times[k], X), disc.w)
-        V_next, policy[k] = K.backward_stage(
+        V_next, policy[k], covered = K.backward_stage(
             disc.x, disc.w, dt, stage.ok, stage.a_lo, stage.a_hi, stage.p0, stage.p1, stage.p2,
             torque_control, stage.c_ind, stage.b_ind, u_lo, u_step, len(disc.u),
             V_next, k == N - 1, land_ok,
         )
+        transitions += int(covered)
         if infeasible_stage is None and not np.isfinite(V_next).any():
             infeasible_stage = k
         if bar is not None:
@@ -209,6 +212,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         "grid": grid.to_dict(),
         "discretisation": {"n_steps": N, "dt": dt, "n_positions": len(disc.x), "n_velocities": len(disc.w),
                            "n_controls": len(disc.u), "nodes": int(N + 1) * len(disc.x) * len(disc.w),
+                           "transitions": transitions,
                            "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
         "criterion": problem.criterion.to_dict(),
         "control_type": problem.control_type,

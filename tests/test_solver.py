@@ -127,7 +127,7 @@ def test_fast_kernel_equals_enumeration_on_random_stages():
             b_ind = rng.choice([-1, 1], n_x) * rng.uniform(0.02, 1.0, n_x)
             args = (x, w, 0.02 + 0.01 * trial, ok, a_lo, a_hi, p0, p1, p2, torque, c_ind, b_ind,
                     -10.0 if torque else -60.0, 0.2 if torque else 1.3, 101, V_next, False, np.ones(n_x, bool))
-            V_fast, pol_fast = K.backward_stage(*args)
+            V_fast, pol_fast, _ = K.backward_stage(*args)
             V_ref, pol_ref = K.backward_stage_reference(*args)
             np.testing.assert_array_equal(np.isfinite(V_fast), np.isfinite(V_ref))
             fin = np.isfinite(V_ref)
@@ -210,3 +210,81 @@ def test_paper_problem_file_loads():
     assert problem.grids["paper"].joints["joint3"].position.step == 0.00021
     assert problem.redundancy.independent_joints == ("joint3",)
     np.testing.assert_allclose(problem.task.desired(0.0), [1.9428203230, 0.8330127019], atol=1e-9)
+
+
+# ------------------------------------------------------------------- r = 2
+def _planar4_lattice():
+    problem = load_problem(ROOT / "robots" / "planar4.toml")
+    n_steps, dw = 3, 0.5
+    dt = problem.task.duration / n_steps
+    da, dx = dw / dt, dw * dt / 2.0
+    x0 = problem.redundancy.independent_coordinates(problem.q0)
+    joints = {
+        name: {"position": [x - 4 * dx, x + 4 * dx, dx], "velocity": [-1.0, 1.0, dw], "control": [-da, da, da]}
+        for name, x in zip(problem.redundancy.independent_joints, x0)
+    }
+    grid = {"dt": dt, "knot_position_step": 0.1, "knot_dt": 0.05, **joints}
+    return build_problem(problem.task, problem.redundancy.independent_joints, problem.q0,
+                         control_type="acceleration", grids={"lattice": grid})
+
+
+def test_r2_dp_equals_brute_force_on_a_lattice():
+    problem = _planar4_lattice()
+    grid = problem.grid("lattice")
+    rmap = problem.redundancy
+    names = rmap.independent_joints
+    axes_x = [grid.joints[n].position.aligned(anchor=x) for n, x in zip(names, rmap.independent_coordinates(problem.q0))]
+    axes_w = [grid.joints[n].velocity.aligned(anchor=0.0) for n in names]
+    controls = list(itertools.product(*[grid.joints[n].control.points() for n in names]))
+    n_steps, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(n_steps + 1)
+    table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in axes_x], problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    robot = problem.robot
+    lower, upper = robot.position_limits()
+
+    def inside(v, axes):
+        return all(a[0] - 1e-9 <= c <= a[-1] + 1e-9 for c, a in zip(v, axes))
+
+    def node_cost(k, x, w, a):
+        nd = table.nodes(times[k], x[None])
+        if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
+            return None
+        if np.any(np.abs(nd.v0[0] + nd.v1[0] @ w) > robot.velocity_limits()):
+            return None
+        taud = nd.taud0[0] + nd.taud1[0] @ w + np.einsum("nrs,r,s->n", nd.taud2[0], w, w) + nd.taud_u[0] @ a
+        return float(np.sum(taud**2)) * dt
+
+    x_start = np.array([a[int(np.argmin(np.abs(a - x)))] for a, x in zip(axes_x, rmap.independent_coordinates(problem.q0))])
+    best = np.inf
+    for seq in itertools.product(controls, repeat=n_steps - 1):
+        x, w, total = x_start.copy(), np.zeros(2), 0.0
+        for k in range(n_steps):
+            a = np.array(seq[k]) if k < n_steps - 1 else -w / dt
+            cost = node_cost(k, x, w, a)
+            if cost is None or (k == n_steps - 1 and np.any(np.abs(a) > controls[-1][0] + 1e-9)):
+                total = np.inf
+                break
+            total += cost
+            x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+            if not (inside(x, axes_x) and inside(w, axes_w)):
+                total = np.inf
+                break
+        if total < np.inf and not table.nodes(times[-1], x[None]).ok[0]:
+            total = np.inf
+        best = min(best, total)
+    assert np.isfinite(best)
+    result = solve(problem, "lattice")
+    assert result.ok, result.meta.get("reason")
+    assert result.meta["objective_dp"] == pytest.approx(best, rel=1e-9)
+    np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
+    np.testing.assert_allclose(result.qd[-1], 0.0, atol=1e-9)
+    assert result.objective == pytest.approx(best, rel=1e-3)
+
+
+def test_r2_coarse_solve_of_planar4():
+    problem = load_problem(ROOT / "robots" / "planar4.toml")
+    result = solve(problem, "coarse")
+    assert result.ok
+    np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
+    assert result.independent_joints == ("joint3", "joint4")

@@ -1,0 +1,50 @@
+"""Knot tabulation: interpolated node dynamics against direct Pinocchio evaluation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from jdt_pin.tabulation import DynamicsTable
+
+FIELDS = ("coords", "v0", "v1", "tau0", "tau1", "tau2", "tau_u", "taud0", "taud1", "taud2", "taud_u")
+
+
+def _max_relative_error(paper, position_step, dt, points):
+    task, rmap, q0 = paper
+    table = DynamicsTable(rmap, q0, [[-1.2, 1.2]], task.duration, position_step, dt)
+    worst = 0.0
+    for t, x in points:
+        nd = table.nodes(t, [[x]])
+        assert nd.ok[0]
+        sol = rmap.solve([x], t, rmap.robot.configuration(nd.coords[0]))
+        assert sol.ok
+        exact = rmap.dynamics_polynomial(sol.q, t)
+        for name in FIELDS:
+            approx = getattr(nd, name)[0]
+            ref = rmap.robot.coordinates(sol.q) if name == "coords" else getattr(exact, name)
+            scale = max(1.0, float(np.max(np.abs(ref))))
+            worst = max(worst, float(np.max(np.abs(approx - ref))) / scale)
+    return worst
+
+
+@pytest.fixture(scope="module")
+def points():
+    rng = np.random.default_rng(3)
+    return [(float(t), float(x)) for t, x in zip(rng.uniform(0.0, 1.01, 25), rng.uniform(-1.0, 1.0, 25))]
+
+
+def test_interpolated_dynamics_are_accurate_and_converge(paper, points):
+    coarse = _max_relative_error(paper, 0.08, 0.04, points)
+    default = _max_relative_error(paper, 0.04, 0.02, points)
+    assert default < 1e-4
+    assert coarse / default > 6.0  # fourth-order interpolation: ~16x per halving
+
+
+def test_knots_on_the_initial_branch(paper):
+    task, rmap, q0 = paper
+    table = DynamicsTable(rmap, q0, [[-1.5, 1.5]], task.duration, 0.05, 0.05)
+    elbow = table.data[..., 1]  # joint 2 coordinate
+    assert np.all(elbow[table.ok] > 0.0)  # the elbow never flips to the other IK branch
+    nd = table.nodes(0.0, [[q0[2]]])
+    np.testing.assert_allclose(nd.coords[0], q0, atol=1e-9)
