@@ -8,6 +8,10 @@ Subcommands:
   solve a problem file with the global DP and save the result.
 * ``jdt info OUT.npz``: print a saved result's summary.
 * ``jdt export OUT.npz --csv [FILE.csv]``: write a result's time series as CSV.
+* ``jdt plot OUT.npz [OTHER.npz ...] [--out DIR]``: the paper's figures for saved results.
+* ``jdt animate OUT.npz [OTHER.npz] [--html FILE.html]``: play results in the browser
+  (MeshCat, live), or write a standalone offline HTML animation.
+* ``jdt paper [--preset default|paper]``: the paper's study end to end.
 
 ``main(argv=None)`` returns the exit status, so tests call it in-process.
 """
@@ -60,6 +64,24 @@ def get_argument_parser() -> argparse.ArgumentParser:
     export.add_argument("--csv", nargs="?", const="", default=None, metavar="FILE",
                         help="write CSV (default: the result's name with .csv)")
     export.set_defaults(handler=_cmd_export)
+
+    plot = sub.add_parser("plot", help="write the paper's figures for saved results")
+    plot.add_argument("results", nargs="+", help="results files (.npz)")
+    plot.add_argument("--out", default=None, help="output folder (default: next to the first result)")
+    plot.set_defaults(handler=_cmd_plot)
+
+    animate = sub.add_parser("animate", help="play results in the browser with MeshCat")
+    animate.add_argument("results", nargs="+", help="one or two results files (.npz)")
+    animate.add_argument("--html", default=None, metavar="FILE", help="write a standalone offline HTML file instead")
+    animate.add_argument("--loops", type=int, default=None, help="stop after this many loops (default: until Ctrl-C)")
+    animate.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1: real time)")
+    animate.set_defaults(handler=_cmd_animate)
+
+    paper = sub.add_parser("paper", help="the paper's study: both criteria, table, claims, figures, animation")
+    paper.add_argument("--preset", default="default", help="grid preset: default or paper (Table 1)")
+    paper.add_argument("--out", default="results/planar3", help="output folder")
+    paper.add_argument("--quiet", action="store_true", help="no progress bars")
+    paper.set_defaults(handler=_cmd_paper)
     return parser
 
 
@@ -146,6 +168,49 @@ def _cmd_export(args) -> int:
     result = load_result(args.result)
     target = Path(args.csv) if args.csv else Path(args.result).with_suffix(".csv")
     print(f"wrote {result.to_csv(target)}")
+    return 0
+
+
+def _load_results(paths):
+    from .result import load_result
+
+    return [load_result(p) for p in paths]
+
+
+def _cmd_plot(args) -> int:
+    from pathlib import Path
+
+    from .plots import write_figures
+
+    results = _load_results(args.results)
+    out = Path(args.out) if args.out else Path(args.results[0]).parent / (Path(args.results[0]).stem + "_figures")
+    for path in write_figures(results, out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    from . import viewer
+
+    if len(args.results) > 2:
+        raise JdtPinError(f"give one or two results to animate, got {len(args.results)}")
+    results = _load_results(args.results)
+    if args.html:
+        print(f"wrote {viewer.write_html(results, args.html)}")
+        return 0
+
+    def ready(url, pid):
+        print(f"MeshCat viewer: {url}  (meshcat server pid {pid}; Ctrl-C to stop)", flush=True)
+
+    viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready)
+    print("viewer stopped; meshcat server ended", flush=True)
+    return 0
+
+
+def _cmd_paper(args) -> int:
+    from .study import run_paper_study
+
+    run_paper_study(args.preset, args.out, args.quiet)
     return 0
 
 

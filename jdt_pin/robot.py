@@ -360,9 +360,8 @@ def _locked_joint_values(locked) -> dict[str, float]:
     return {str(name): 0.0 for name in locked}
 
 
-def _lock_joints(model: pin.Model, locks: Mapping[str, float]) -> pin.Model:
-    if not locks:
-        return model
+def lock_configuration(model: pin.Model, locks: Mapping[str, float]) -> tuple[list[int], np.ndarray]:
+    """Joint ids to lock and the reference configuration holding them at their values."""
     moving = list(model.names[1:])
     q_ref = pin.neutral(model)
     ids = []
@@ -379,7 +378,14 @@ def _lock_joints(model: pin.Model, locks: Mapping[str, float]) -> pin.Model:
         else:
             q_ref[joint.idx_q] = value
         ids.append(jid)
-    reduced = pin.buildReducedModel(model, sorted(ids), q_ref)
+    return sorted(ids), q_ref
+
+
+def _lock_joints(model: pin.Model, locks: Mapping[str, float]) -> pin.Model:
+    if not locks:
+        return model
+    ids, q_ref = lock_configuration(model, locks)
+    reduced = pin.buildReducedModel(model, ids, q_ref)
     if reduced.nv == 0:
         raise JointNotFoundError("every joint is locked: nothing is left to move")
     return reduced

@@ -1,0 +1,81 @@
+"""Compare saved results: one table of criteria, peaks and joint excursions, and the paper's claims."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from .result import Result
+
+
+def metrics(result: Result) -> dict:
+    """Scalar figures of one result (SI units)."""
+    dt = float(result.t[1] - result.t[0]) if len(result.t) > 1 else 0.0
+    timings = result.meta.get("timings", {})
+    return {
+        "integral_P1": float(np.sum(result.P1[:-1]) * dt),
+        "integral_P2": float(np.sum(result.P2[:-1]) * dt),
+        "peak_P1": float(result.P1.max()),
+        "peak_P2": float(result.P2.max()),
+        "peak_abs_tau_d": np.max(np.abs(result.tau_d), axis=0),
+        "peak_abs_tau": np.max(np.abs(result.tau), axis=0),
+        "excursion": np.ptp(_travel(result.t, result.qd), axis=0),
+        "solve_time": float(sum(timings.values())),
+    }
+
+
+def _travel(t: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Joint coordinates relative to the start (N, nv), integrating the velocity (exact for the
+    DP's piecewise-linear velocities; works for continuous joints too)."""
+    if len(t) < 2:
+        return np.zeros_like(qd)
+    steps = 0.5 * (qd[1:] + qd[:-1]) * np.diff(t)[:, None]
+    return np.vstack([np.zeros((1, qd.shape[1])), np.cumsum(steps, axis=0)])
+
+
+def comparison_table(results: Mapping[str, Result]) -> str:
+    """A Markdown table with one column per labelled result."""
+    labels = list(results)
+    stats = {k: metrics(r) for k, r in results.items()}
+    names = next(iter(results.values())).joint_names
+    rows = [
+        ("∫P1 dt [N²m²s]", [f"{stats[k]['integral_P1']:.4g}" for k in labels]),
+        ("∫P2 dt [N²m²s]", [f"{stats[k]['integral_P2']:.4g}" for k in labels]),
+        ("peak P1 [N²m²]", [f"{stats[k]['peak_P1']:.4g}" for k in labels]),
+        ("peak P2 [N²m²]", [f"{stats[k]['peak_P2']:.4g}" for k in labels]),
+    ]
+    for i, n in enumerate(names):
+        rows.append((f"peak abs τd {n} [N·m]", [f"{stats[k]['peak_abs_tau_d'][i]:.4g}" for k in labels]))
+    for i, n in enumerate(names):
+        rows.append((f"peak abs τ {n} [N·m]", [f"{stats[k]['peak_abs_tau'][i]:.4g}" for k in labels]))
+    for i, n in enumerate(names):
+        rows.append((f"excursion {n} (max − min) [rad]", [f"{stats[k]['excursion'][i]:.4g}" for k in labels]))
+    rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
+    lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
+    lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
+    return "\n".join(lines)
+
+
+def paper_verdict(disturbance: Result, torque: Result) -> list[str]:
+    """The paper's two claims, checked on the numbers of two solutions.
+
+    1. Peak P1 along the disturbance-optimal motion is an order of magnitude
+       (at least 10x) below the peak P1 along the torque-optimal motion
+       (paper Fig. 3c vs Fig. 5c).
+    2. The disturbance-optimal motion moves the joints less (Fig. 7): smaller
+       total joint excursion.
+    """
+    md, mt = metrics(disturbance), metrics(torque)
+    ratio = mt["peak_P1"] / md["peak_P1"] if md["peak_P1"] > 0 else np.inf
+    holds1 = ratio >= 10.0
+    ex_d, ex_t = float(np.sum(md["excursion"])), float(np.sum(mt["excursion"]))
+    smaller = [n for n, a, b in zip(disturbance.joint_names, md["excursion"], mt["excursion"]) if a < b]
+    holds2 = ex_d < ex_t
+    return [
+        f"Claim 1 (peak P1 an order of magnitude lower when minimising P1): "
+        f"{'HOLDS' if holds1 else 'DOES NOT HOLD'} — peak P1 {md['peak_P1']:.4g} vs {mt['peak_P1']:.4g} N²m², "
+        f"ratio {ratio:.3g}.",
+        f"Claim 2 (minimising P1 moves the joints less): {'HOLDS' if holds2 else 'DOES NOT HOLD'} — total "
+        f"excursion {ex_d:.4g} vs {ex_t:.4g} rad; smaller for {', '.join(smaller) or 'no joint'}.",
+    ]
