@@ -17,8 +17,7 @@ $(VENV)/.stamp-test: $(VENV)/.stamp-base
 	touch $@
 
 demo: $(VENV)/.stamp-base
-	$(VENV)/bin/jdt solve robots/planar3.toml --criterion disturbance --preset default -o results/planar3_disturbance.npz
-	$(VENV)/bin/jdt solve robots/planar3.toml --criterion torque --preset default -o results/planar3_torque.npz
+	$(PY) scripts/planar3_paper.py --preset default --out results/planar3
 
 test: $(VENV)/.stamp-test
 	$(PY) -m pytest -q

@@ -20,18 +20,18 @@ def metrics(result: Result) -> dict:
         "peak_P2": float(result.P2.max()),
         "peak_abs_tau_d": np.max(np.abs(result.tau_d), axis=0),
         "peak_abs_tau": np.max(np.abs(result.tau), axis=0),
-        "excursion": np.ptp(_travel(result.t, result.qd), axis=0),
+        "excursion": np.ptp(joint_coordinates(result), axis=0),
         "solve_time": float(sum(timings.values())),
     }
 
 
-def _travel(t: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Joint coordinates relative to the start (N, nv), integrating the velocity (exact for the
-    DP's piecewise-linear velocities; works for continuous joints too)."""
-    if len(t) < 2:
-        return np.zeros_like(qd)
-    steps = 0.5 * (qd[1:] + qd[:-1]) * np.diff(t)[:, None]
-    return np.vstack([np.zeros((1, qd.shape[1])), np.cumsum(steps, axis=0)])
+def joint_coordinates(result: Result) -> np.ndarray:
+    """Joint angles/displacements (N, nv) along a result; continuous joints unwrapped."""
+    if result.q.shape[1] == result.qd.shape[1]:
+        return result.q
+    from .replay import robot_of
+
+    return np.unwrap(robot_of(result).coordinates(result.q), axis=0)
 
 
 def comparison_table(results: Mapping[str, Result]) -> str:

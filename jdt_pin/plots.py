@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .compare import joint_coordinates
 from .replay import joint_points, robot_of
 from .result import Result
 
@@ -92,7 +93,7 @@ def joints_figure(results: Mapping[str, Result], path: Path) -> Path:
     n = len(first.joint_names)
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.5), sharex=True, squeeze=False)
     for label, res in results.items():
-        coords = robot_of(res).coordinates(res.q) if res.q.shape[1] != n else res.q
+        coords = joint_coordinates(res)
         for i in range(n):
             axes[0, i].plot(res.t, coords[:, i], label=label)
             axes[1, i].plot(res.t, res.qd[:, i], label=label)
@@ -138,7 +139,8 @@ def p1_overlay_figure(results: Mapping[str, Result], path: Path) -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for label, res in results.items():
-        ax.semilogy(res.t, np.maximum(res.P1, 1e-12), label=f"{label} (peak {res.P1.max():.4g})")
+        # the last row is the arm at rest after T (P1 = 0): not part of the motion
+        ax.semilogy(res.t[:-1], np.maximum(res.P1[:-1], 1e-9), label=f"{label} (peak {res.P1.max():.4g})")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("P1 = |τd|² [N²·m²]")
     ax.grid(True, which="both", alpha=0.3)

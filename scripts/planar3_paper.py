@@ -11,6 +11,7 @@ motions side by side into the output folder.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -25,8 +26,17 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="results/planar3", help="output folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--no-html", action="store_true", help="skip the HTML animation")
+    parser.add_argument("--docs", default=None, metavar="DIR",
+                        help="also copy the README's figures and table into DIR (e.g. docs)")
     args = parser.parse_args(argv)
-    run_paper_study(args.preset, args.out, args.quiet, html=not args.no_html)
+    study = run_paper_study(args.preset, args.out, args.quiet, html=not args.no_html)
+    if args.docs:
+        docs = Path(args.docs)
+        docs.mkdir(parents=True, exist_ok=True)
+        for name in ("P1_overlay.png", "disturbance_motion.png", "torque_motion.png"):
+            shutil.copyfile(Path(args.out) / name, docs / f"planar3_{name}")
+        (docs / "planar3_table.md").write_text(study["table"] + "\n\n" + "\n".join(f"* {v}" for v in study["verdict"]) + "\n")
+        print(f"copied the figures and the table into {docs}/")
     return 0
 
 

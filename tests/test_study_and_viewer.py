@@ -1,0 +1,109 @@
+"""The study's table and verdict, figures, and the MeshCat views tested in a real (headless) browser."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from browser import chromium, colour_pixels, screenshot
+from conftest import ROOT
+from test_solver import coarse_grid, planar3_spec
+
+from jdt_pin.cli import main
+from jdt_pin.compare import comparison_table, metrics, paper_verdict
+from jdt_pin.problem_file import problem_from_dict
+from jdt_pin.solver import solve
+
+LINK1_ORANGE = (217, 84, 26)  # robots/planar3/planar3.urdf link colours
+LINK2_BLUE = (33, 140, 204)
+
+needs_chromium = pytest.mark.skipif(
+    chromium() is None, reason="Debian's chromium is not installed (apt-get install chromium); .ci/run installs it"
+)
+
+
+@pytest.fixture(scope="module")
+def two_results(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("results")
+    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
+    out = {}
+    for criterion in ("disturbance", "torque"):
+        res = solve(problem.with_criterion(criterion), "test")
+        assert res.ok
+        out[criterion] = (res, res.save(folder / f"{criterion}.npz"))
+    return out
+
+
+def test_comparison_table_and_verdict(two_results):
+    dist, torq = two_results["disturbance"][0], two_results["torque"][0]
+    table = comparison_table({"P1": dist, "P2": torq})
+    assert "| peak P1 [N²m²] |" in table and "excursion joint3" in table
+    m = metrics(dist)
+    assert m["integral_P1"] == pytest.approx(dist.meta["integral_P1"])
+    np.testing.assert_allclose(m["excursion"], np.ptp(dist.q, axis=0), rtol=1e-9, atol=1e-9)
+    verdict = paper_verdict(dist, torq)
+    ratio = metrics(torq)["peak_P1"] / m["peak_P1"]
+    assert ("HOLDS" in verdict[0] and "DOES NOT" not in verdict[0]) == (ratio >= 10)
+    # swapping the roles must not claim the same
+    assert paper_verdict(torq, dist)[0].split("—")[0].endswith("DOES NOT HOLD ")
+
+
+def test_plot_command_writes_every_figure(two_results, tmp_path, capsys):
+    paths = [str(p) for _, p in two_results.values()]
+    assert main(["plot", *paths, "--out", str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"disturbance_torques.png", "torque_torques.png", "disturbance_motion.png", "torque_motion.png",
+            "joints.png", "end_effector.png", "P1_overlay.png"} <= names
+    from PIL import Image
+
+    img = np.asarray(Image.open(tmp_path / "P1_overlay.png").convert("RGB"))
+    assert img.shape[0] > 200 and img.std() > 10  # a drawn figure, not a blank canvas
+
+
+@needs_chromium
+def test_offline_html_renders_the_robot_and_animates(two_results, tmp_path):
+    paths = [str(p) for _, p in two_results.values()]
+    html = tmp_path / "anim.html"
+    assert main(["animate", *paths, "--html", str(html)]) == 0
+    text = html.read_text()
+    assert "MeshCat.Viewer" in text and "http://" not in text.split("<script>")[0]
+    early = screenshot(f"file://{html}#t=0.05", tmp_path / "early.png", tmp_path)
+    late = screenshot(f"file://{html}#t=0.9", tmp_path / "late.png", tmp_path)
+    for image in (early, late):
+        assert colour_pixels(image, LINK1_ORANGE) > 200, "link 1 (orange) is not drawn"
+        assert colour_pixels(image, LINK2_BLUE) > 200, "link 2 (blue) is not drawn"
+    changed = np.mean(np.any(np.abs(early.astype(int) - late.astype(int)) > 30, axis=2))
+    assert changed > 0.002, "the two animation times look the same"
+
+
+@needs_chromium
+def test_live_viewer_renders_and_its_server_stops(two_results, tmp_path):
+    path = str(two_results["disturbance"][1])
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jdt_pin", "animate", path, "--loops", "4"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+    )
+    try:
+        line = ""
+        deadline = time.time() + 120
+        while "MeshCat viewer" not in line and time.time() < deadline:
+            line = proc.stdout.readline()
+            if not line and proc.poll() is not None:
+                break
+        match = re.search(r"(http://127\.0\.0\.1:\d+/static/)\s+\(meshcat server pid (\d+)", line)
+        assert match, f"no viewer URL printed: {line!r}"
+        url, server_pid = match.group(1), int(match.group(2))
+        image = screenshot(url, tmp_path / "live.png", tmp_path, budget_ms=None, timeout=60)
+        assert colour_pixels(image, LINK1_ORANGE) > 200, "the live scene does not show the robot"
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(server_pid, 0)
