@@ -198,7 +198,17 @@ class RedundancyMap:
         return pin.integrate(self.robot.model, np.asarray(q, dtype=float), dq)
 
     # -------------------------------------------------------------- IK
-    def solve(self, q_ind, t: float, q_guess: np.ndarray, max_jump: float | None = None) -> IKSolution:
+    def branch(self, q: np.ndarray) -> float:
+        """Sign (+1 or -1) of det(J_dep) at ``q``: constant on one IK branch of the dependent joints.
+
+        Two solutions of the same (q_ind, t) with opposite signs lie on different
+        branches (e.g. elbow up / elbow down), separated by a singularity.
+        """
+        J = self.task.jacobian(q)
+        return float(np.sign(np.linalg.det(J[:, self.dependent_index])))
+
+    def solve(self, q_ind, t: float, q_guess: np.ndarray, max_jump: float | None = None,
+              branch: float | None = None) -> IKSolution:
         """Dependent joints for independent coordinates ``q_ind`` at time ``t`` [s].
 
         Damped Newton on the task error, started from ``q_guess`` (nq,) with
@@ -211,6 +221,8 @@ class RedundancyMap:
             q_guess: Warm start, typically the solution at a neighbouring node.
             max_jump: If given, a solution whose dependent joints moved more
                 than this [rad or m] from the warm start is a ``branch_jump``.
+            branch: If given (+1 or -1, see :meth:`branch`), a solution on the
+                other side of a singularity is a ``branch_jump``.
         """
         model = self.robot.model
         dep = self.dependent_index
@@ -246,6 +258,11 @@ class RedundancyMap:
                 q, "singular", f"dependent Jacobian is singular (sigma_min = {sigma_min:.3g}) at t = {t:.6g} s",
                 err_norm, it, sigma_min,
             )
+        if branch is not None and np.sign(np.linalg.det(J[:, dep])) != branch:
+            return IKSolution(
+                q, "branch_jump", f"the solution at t = {t:.6g} s is on another IK branch (det J_dep changed sign)",
+                err_norm, it, sigma_min,
+            )
         if max_jump is not None:
             jump = float(np.max(np.abs(pin.difference(model, q_start, q)[dep])))
             if jump > max_jump:
@@ -256,7 +273,8 @@ class RedundancyMap:
                 )
         return IKSolution(q, "ok", "", err_norm, it, sigma_min)
 
-    def trace(self, times, q_ind, q_start: np.ndarray, max_jump: float | None = None) -> list[IKSolution]:
+    def trace(self, times, q_ind, q_start: np.ndarray, max_jump: float | None = None,
+              same_branch: bool = True) -> list[IKSolution]:
         """Solve along a sequence of nodes, each warm-started from the previous solution.
 
         Args:
@@ -264,6 +282,7 @@ class RedundancyMap:
             q_ind: Independent coordinates (N, r) or (N,) for r = 1.
             q_start: Configuration on the desired branch (e.g. the initial one).
             max_jump: Passed to :meth:`solve` (flag branch jumps between nodes).
+            same_branch: Flag solutions on another IK branch than ``q_start``'s.
 
         Returns:
             One :class:`IKSolution` per node; after an infeasible node the next
@@ -272,9 +291,10 @@ class RedundancyMap:
         times = np.asarray(times, dtype=float)
         q_ind = np.asarray(q_ind, dtype=float).reshape(len(times), -1)
         guess = np.asarray(q_start, dtype=float)
+        branch = self.branch(guess) if same_branch else None
         out = []
         for t, qi in zip(times, q_ind):
-            sol = self.solve(qi, t, guess, max_jump=max_jump)
+            sol = self.solve(qi, t, guess, max_jump=max_jump, branch=branch)
             out.append(sol)
             if sol.ok:
                 guess = sol.q

@@ -8,8 +8,8 @@ smooth, so they are computed with Pinocchio on a tensor grid of *knots*
 ``Grid.knot_dt`` in time) and interpolated to the DP's nodes by local cubic
 (4-point Lagrange) interpolation in each axis; the error is O(h^4) (measured
 in ``tests/test_tabulation.py``). A node is feasible only when every knot of
-its stencil is: inverse kinematics converged on the initial branch, with a
-regular dependent Jacobian.
+its stencil is: inverse kinematics converged on the initial branch (same sign
+of det J_dep as the initial configuration), with a regular dependent Jacobian.
 
 Knots are solved in order of distance from the initial configuration, each
 warm-started from a solved neighbour, so the IK branch is the initial one.
@@ -54,38 +54,55 @@ class NodeDynamics(NamedTuple):
     taud_u: np.ndarray
 
 
-def _lagrange4(s: np.ndarray) -> np.ndarray:
-    """Weights (..., 4) of the cubic through nodes -1, 0, 1, 2 evaluated at s."""
-    s = np.asarray(s, dtype=float)[..., None]
+def _lagrange4(z: np.ndarray) -> np.ndarray:
+    """Weights (..., 4) of the cubic through nodes 0, 1, 2, 3 evaluated at z."""
+    z = np.asarray(z, dtype=float)[..., None]
     return np.concatenate(
         [
-            -s * (s - 1) * (s - 2) / 6.0,
-            (s + 1) * (s - 1) * (s - 2) / 2.0,
-            -(s + 1) * s * (s - 2) / 2.0,
-            (s + 1) * s * (s - 1) / 6.0,
+            -(z - 1) * (z - 2) * (z - 3) / 6.0,
+            z * (z - 2) * (z - 3) / 2.0,
+            -z * (z - 1) * (z - 3) / 2.0,
+            z * (z - 1) * (z - 2) / 6.0,
         ],
         axis=-1,
     )
 
 
 class _Axis:
-    """Knots ``start + (m - 1) h``, m = 0 .. M + 2, covering [lower - h, upper + h]."""
+    """Equally spaced knots and 4-point stencils on them.
 
-    def __init__(self, lower: float, upper: float, step: float, exact_end: bool = False):
-        count = max(1, math.ceil((upper - lower) / step - 1e-9))
-        self.h = (upper - lower) / count if exact_end else step
+    With ``ghost`` the knots are ``lower + (m - 1) h``, m = 0 .. M + 2: one
+    beyond each end, so every point of [lower, upper] gets a centred stencil
+    (used for the independent coordinates, where the data is smooth past the
+    bounds). Without, the knots span [lower, upper] exactly and the stencils
+    are one-sided at the ends (used for time: the path is at rest outside
+    [0, T], which is not smooth across the ends).
+    """
+
+    def __init__(self, lower: float, upper: float, step: float, ghost: bool = True):
+        count = max(3, math.ceil((upper - lower) / step - 1e-9))
+        self.ghost = ghost
+        self.h = step if ghost else (upper - lower) / count
         self.start = lower
         self.count = count
-        self.knots = lower + self.h * (np.arange(count + 3) - 1.0)
+        offset = 1.0 if ghost else 0.0
+        n = count + 3 if ghost else count + 1
+        self.knots = lower + self.h * (np.arange(n) - offset)
+        self.lower, self.upper = (self.knots[1], self.knots[-2]) if ghost else (self.knots[0], self.knots[-1])
 
     def locate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index m of the stencil's first knot (m-1 in knot terms) and the cubic weights."""
+        """Index of each stencil's first knot, and the 4 cubic weights."""
         u = (np.asarray(x, dtype=float) - self.start) / self.h
         cell = np.clip(np.floor(u), 0, self.count - 1).astype(int)
-        return cell, _lagrange4(u - cell)
+        if self.ghost:
+            first = cell  # knots[cell] is node -1 of the cell
+            return first, _lagrange4(u - cell + 1.0)
+        first = np.clip(cell - 1, 0, self.count - 3)
+        return first, _lagrange4(u - first)
 
     def nearest(self, x: float) -> int:
-        return int(np.clip(np.rint((x - self.start) / self.h) + 1, 0, len(self.knots) - 1))
+        offset = 1 if self.ghost else 0
+        return int(np.clip(np.rint((x - self.start) / self.h) + offset, 0, len(self.knots) - 1))
 
 
 class DynamicsTable:
@@ -107,7 +124,7 @@ class DynamicsTable:
         self.nv, self.r = robot.nv, rmap.r
         bounds = np.asarray(bounds, dtype=float).reshape(self.r, 2)
         self.axes = [_Axis(lo, hi, position_step) for lo, hi in bounds]
-        self.time_axis = _Axis(0.0, duration, dt, exact_end=True)
+        self.time_axis = _Axis(0.0, duration, dt, ghost=False)
         shape = (len(self.time_axis.knots), *(len(a.knots) for a in self.axes))
         nv, r = self.nv, self.r
         self._sizes = [nv, nv, nv * r] + [nv, nv * r, nv * r * r, nv * r] * 2
@@ -129,15 +146,15 @@ class DynamicsTable:
         space_shape = self.ok.shape[1:]
         # Spatial knots in order of L1 distance from the seed: each has a solved parent.
         order = sorted(np.ndindex(*space_shape), key=lambda idx: sum(abs(i - s) for i, s in zip(idx, seed)))
-        t_order = list(range(1, len(self.time_axis.knots))) + [0]
+        t_order = range(len(self.time_axis.knots))
         total = len(t_order) * len(order)
         done = 0
         seed_q = q0
-        seed_q_by_t = {}
         max_jump = max(0.3, 10 * max(a.h for a in self.axes))
+        branch = rmap.branch(q0)
         for tk in t_order:
             t = self.time_axis.knots[tk]
-            guess = seed_q_by_t.get(tk + 1, seed_q) if tk == 0 else seed_q
+            guess = seed_q
             solutions: dict[tuple, np.ndarray] = {}
             for idx in order:
                 parent = self._parent(idx, seed)
@@ -150,7 +167,7 @@ class DynamicsTable:
                     # linear predictor along the sweep direction
                     warm = pin.integrate(rmap.robot.model, warm, pin.difference(rmap.robot.model, solutions[grandparent], warm))
                 x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
-                sol = rmap.solve(x, t, warm, max_jump=max_jump)
+                sol = rmap.solve(x, t, warm, max_jump=max_jump, branch=branch)
                 self.iterations += sol.iterations
                 if sol.ok:
                     solutions[idx] = sol.q
@@ -163,7 +180,6 @@ class DynamicsTable:
                     self.data[(tk, *k)] = f
             if seed in solutions:
                 seed_q = solutions[seed]
-                seed_q_by_t[tk] = seed_q
             if progress is not None:
                 progress(done, total)
 
@@ -216,7 +232,7 @@ class DynamicsTable:
             good &= ok[index]
         inside = np.ones(n, dtype=bool)
         for d, a in enumerate(self.axes):
-            inside &= (x[:, d] >= a.knots[1] - 1e-12) & (x[:, d] <= a.knots[-2] + 1e-12)
+            inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return self._unpack(out, good & inside)
 
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeDynamics:

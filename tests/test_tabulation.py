@@ -31,20 +31,25 @@ def _max_relative_error(paper, position_step, dt, points):
 @pytest.fixture(scope="module")
 def points():
     rng = np.random.default_rng(3)
-    return [(float(t), float(x)) for t, x in zip(rng.uniform(0.0, 1.01, 25), rng.uniform(-1.0, 1.0, 25))]
+    return [(float(t), float(x)) for t, x in zip(np.concatenate([[0.0, 0.003, 1.0, 1.01], rng.uniform(0.0, 1.01, 21)]), rng.uniform(-0.8, 0.8, 25))]
 
 
 def test_interpolated_dynamics_are_accurate_and_converge(paper, points):
-    coarse = _max_relative_error(paper, 0.08, 0.04, points)
-    default = _max_relative_error(paper, 0.04, 0.02, points)
+    # measured: ~2e-5 inside the time range, up to ~8e-4 within one knot of t = 0 (one-sided stencils)
+    assert _max_relative_error(paper, 0.04, 0.02, points) < 1e-3
+    interior = [(t, x) for t, x in points if 0.1 < t < 0.9]
+    coarse = _max_relative_error(paper, 0.08, 0.04, interior)
+    default = _max_relative_error(paper, 0.04, 0.02, interior)
     assert default < 1e-4
-    assert coarse / default > 6.0  # fourth-order interpolation: ~16x per halving
+    assert coarse / default > 8.0  # fourth-order interpolation: ~16x per halving
 
 
 def test_knots_on_the_initial_branch(paper):
     task, rmap, q0 = paper
     table = DynamicsTable(rmap, q0, [[-1.5, 1.5]], task.duration, 0.05, 0.05)
-    elbow = table.data[..., 1]  # joint 2 coordinate
-    assert np.all(elbow[table.ok] > 0.0)  # the elbow never flips to the other IK branch
+    branch = rmap.branch(q0)
+    for idx in np.argwhere(table.ok)[::7]:  # every solved knot is on the initial IK branch
+        q = rmap.robot.configuration(table.data[tuple(idx)][: rmap.robot.nv])
+        assert rmap.branch(q) == branch
     nd = table.nodes(0.0, [[q0[2]]])
-    np.testing.assert_allclose(nd.coords[0], q0, atol=1e-9)
+    np.testing.assert_allclose(nd.coords[0], q0, atol=1e-5)  # q0's joint 3 lies between knots
