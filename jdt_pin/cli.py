@@ -202,6 +202,15 @@ def _cmd_animate(args) -> int:
     def ready(url, pid):
         print(f"MeshCat viewer: {url}  (meshcat server pid {pid}; Ctrl-C to stop)", flush=True)
 
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    # Ctrl-C (even where the parent ignored SIGINT) and SIGTERM stop playback and the server.
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+
     viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready)
     print("viewer stopped; meshcat server ended", flush=True)
     return 0

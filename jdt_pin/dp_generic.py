@@ -19,25 +19,7 @@ import itertools
 import numpy as np
 from numba import njit, prange
 
-from .dp_kernels import NONE, STOP
-
-_SNAP = 1e-9
-
-
-@njit(cache=True)
-def _locate(value, origin, step, n):
-    f = (value - origin) / step
-    i = np.floor(f)
-    frac = f - i
-    i = int(i)
-    if frac < _SNAP:
-        frac = 0.0
-    elif frac > 1.0 - _SNAP:
-        i += 1
-        frac = 0.0
-    if i < 0 or i > n - 1 or (frac > 0.0 and i + 1 > n - 1):
-        return -1, 0.0
-    return i, frac
+from .dp_kernels import NONE, STOP, _cell
 
 
 @njit(cache=True)
@@ -47,7 +29,7 @@ def _interpolate(V, state, origins, steps, counts, strides):
     idx = np.empty(D, dtype=np.int64)
     frac = np.empty(D)
     for d in range(D):
-        i, f = _locate(state[d], origins[d], steps[d], counts[d])
+        i, f = _cell(state[d], origins[d], steps[d], counts[d])
         if i < 0:
             return np.inf
         idx[d] = i

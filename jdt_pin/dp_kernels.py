@@ -194,6 +194,21 @@ def _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, 
 
 
 @njit(cache=True, inline="always")
+def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, x_min, dx, n_x, land_ok, p0, p1, p2):
+    """Cost of the last step, whose acceleration -w/dt stops the joint exactly (inf if out of bounds)."""
+    a = -w / dt
+    if a < a_lo - 1e-9 or a > a_hi + 1e-9:
+        return np.inf
+    u = c_ind + b_ind * a if torque_control else a
+    if u < u_lo - 1e-9 or u > u_hi + 1e-9:
+        return np.inf
+    li, lf = _cell(x + 0.5 * w * dt, x_min, dx, n_x)
+    if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
+        return np.inf
+    return (p0 + p1 * a + p2 * a * a) * dt
+
+
+@njit(cache=True, inline="always")
 def _last_in_cell(f0, slope, c, inv_slope):
     """Largest c' >= c with floor(f0 + slope c'') equal to floor(f0 + slope c) and a non-zero fraction
     for every c'' in (c, c']: the end of the piece on which the interpolation cell is fixed.
@@ -252,18 +267,12 @@ def backward_stage(
                 continue
             w = w_grid[j]
             if last:
-                a = -w / dt
-                if a < a_lo[i, j] - 1e-9 or a > a_hi[i, j] + 1e-9:
-                    continue
-                u = c_ind[i, j] + b_ind[i] * a if torque_control else a
-                if u < u_lo - 1e-9 or u > u_hi + 1e-9:
-                    continue
-                li, lf = _cell(x + 0.5 * w * dt, x_min, dx, n_x)
-                if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
-                    continue
-                V[i, j] = (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
-                policy[i, j] = STOP
-                counts[i] += 1
+                value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b_ind[i],
+                                    u_lo, u_hi, x_min, dx, n_x, land_ok, p0[i, j], p1[i, j], p2[i, j])
+                if value < np.inf:
+                    V[i, j] = value
+                    policy[i, j] = STOP
+                    counts[i] += 1
                 continue
             lo = max(a_lo[i, j], (w_min - w) / dt)
             hi = min(a_hi[i, j], (w_max - w) / dt)
@@ -394,17 +403,11 @@ def backward_stage_reference(
             lo = max(a_lo[i, j], (w_min - w) / dt)
             hi = min(a_hi[i, j], (w_max - w) / dt)
             if last:
-                a = -w / dt
-                if a < a_lo[i, j] - 1e-9 or a > a_hi[i, j] + 1e-9:
-                    continue
-                u = c_ind[i, j] + b_ind[i] * a if torque_control else a
-                if u < u_lo - 1e-9 or u > u_hi + 1e-9:
-                    continue
-                li, lf = _cell(x + 0.5 * w * dt, x_min, dx, n_x)
-                if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
-                    continue
-                V[i, j] = (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
-                policy[i, j] = STOP
+                value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b_ind[i],
+                                    u_lo, u_hi, x_min, dx, n_x, land_ok, p0[i, j], p1[i, j], p2[i, j])
+                if value < np.inf:
+                    V[i, j] = value
+                    policy[i, j] = STOP
                 continue
             first, final = control_index_range(lo, hi, u_lo, u_step, n_u, torque_control, c_ind[i, j], b_ind[i])
             best = np.inf

@@ -305,30 +305,24 @@ class RedundancyMap:
         J = self.task.jacobian(q)
         return J[:, self.dependent_index], J[:, self.independent_index]
 
+    def _rate_map(self, q: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(r0, R1)`` with rates r = r0 + R1 r_ind solving J_dep r_dep + J_ind r_ind = target."""
+        J_dep, J_ind = self._split_jacobian(q)
+        sol = np.linalg.solve(J_dep, np.column_stack([target, -J_ind]))
+        r0 = np.zeros(self.robot.nv)
+        R1 = np.zeros((self.robot.nv, self.r))
+        r0[self.dependent_index] = sol[:, 0]
+        R1[self.dependent_index] = sol[:, 1:]
+        R1[self.independent_index] = np.eye(self.r)
+        return r0, R1
+
     def velocity_map(self, q: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         r"""``(v0, V1)`` with :math:`\dot q = v_0 + V_1 \dot q_{ind}`: shapes (nv,), (nv, r)."""
-        J_dep, J_ind = self._split_jacobian(q)
-        rhs = np.column_stack([self.task.reference(t).velocity, -J_ind])
-        sol = np.linalg.solve(J_dep, rhs)
-        v0 = np.zeros(self.robot.nv)
-        V1 = np.zeros((self.robot.nv, self.r))
-        v0[self.dependent_index] = sol[:, 0]
-        V1[self.dependent_index] = sol[:, 1:]
-        V1[self.independent_index] = np.eye(self.r)
-        return v0, V1
+        return self._rate_map(q, self.task.reference(t).velocity)
 
     def acceleration_map(self, q: np.ndarray, v: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         r"""``(a0, A1)`` with :math:`\ddot q = a_0 + A_1 \ddot q_{ind}` at velocity ``v`` (nv,)."""
-        J_dep, J_ind = self._split_jacobian(q)
-        drift = self.task.drift(q, v)
-        rhs = np.column_stack([self.task.reference(t).acceleration - drift, -J_ind])
-        sol = np.linalg.solve(J_dep, rhs)
-        a0 = np.zeros(self.robot.nv)
-        A1 = np.zeros((self.robot.nv, self.r))
-        a0[self.dependent_index] = sol[:, 0]
-        A1[self.dependent_index] = sol[:, 1:]
-        A1[self.independent_index] = np.eye(self.r)
-        return a0, A1
+        return self._rate_map(q, self.task.reference(t).acceleration - self.task.drift(q, v))
 
     def joint_motion(self, q: np.ndarray, t: float, qd_ind, qdd_ind) -> tuple[np.ndarray, np.ndarray]:
         """Joint velocity and acceleration (nv,) for independent velocity/acceleration (r,)."""

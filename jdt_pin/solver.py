@@ -503,7 +503,7 @@ def _solve_nd(problem: Problem, grid: Grid, preset_name: str, progress: bool) ->
         else:
             st = stages[k]
             state = np.concatenate([x, w])
-            located = [G._locate.py_func(s, o, h, n) for s, o, h, n in zip(state, origins, steps, counts)]
+            located = [_cell(s, o, h, n) for s, o, h, n in zip(state, origins, steps, counts)]
             total, weight = np.zeros(r), 0.0
             for corner in itertools.product((0, 1), repeat=2 * r):
                 wt = np.prod([f if b else 1.0 - f for (i, f), b in zip(located, corner)])

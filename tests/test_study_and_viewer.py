@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -82,10 +83,10 @@ def test_offline_html_renders_the_robot_and_animates(two_results, tmp_path):
 
 
 @needs_chromium
-def test_live_viewer_renders_and_its_server_stops(two_results, tmp_path):
+def test_live_viewer_renders_and_its_server_stops_on_ctrl_c(two_results, tmp_path):
     path = str(two_results["disturbance"][1])
     proc = subprocess.Popen(
-        [sys.executable, "-m", "jdt_pin", "animate", path, "--loops", "4"],
+        [sys.executable, "-m", "jdt_pin", "animate", path],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
     )
     try:
@@ -98,9 +99,16 @@ def test_live_viewer_renders_and_its_server_stops(two_results, tmp_path):
         match = re.search(r"(http://127\.0\.0\.1:\d+/static/)\s+\(meshcat server pid (\d+)", line)
         assert match, f"no viewer URL printed: {line!r}"
         url, server_pid = match.group(1), int(match.group(2))
-        image = screenshot(url, tmp_path / "live.png", tmp_path, budget_ms=None, timeout=60)
-        assert colour_pixels(image, LINK1_ORANGE) > 200, "the live scene does not show the robot"
-        proc.wait(timeout=120)
+        os.kill(server_pid, 0)  # the server runs
+        drawn = 0
+        for attempt in range(3):  # the scene reaches the page over a websocket, asynchronously
+            image = screenshot(url, tmp_path / f"live{attempt}.png", tmp_path, budget_ms=4000, timeout=60)
+            drawn = colour_pixels(image, LINK1_ORANGE)
+            if drawn > 200:
+                break
+        assert drawn > 200, "the live scene does not show the robot"
+        proc.send_signal(signal.SIGINT)  # Ctrl-C
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
