@@ -12,6 +12,7 @@ Subcommands:
 * ``jdt animate OUT.npz [OTHER.npz] [--html FILE.html]``: play results in the browser
   (MeshCat, live), or write a standalone offline HTML animation.
 * ``jdt paper [--preset default|paper]``: the paper's study end to end.
+* ``jdt check PROBLEM.toml [--preset P]``: look a problem over before solving it.
 
 ``main(argv=None)`` returns the exit status, so tests call it in-process.
 """
@@ -82,6 +83,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
     paper.add_argument("--out", default="results/planar3", help="output folder")
     paper.add_argument("--quiet", action="store_true", help="no progress bars")
     paper.set_defaults(handler=_cmd_paper)
+
+    check = sub.add_parser("check", help="look a problem file over before solving it")
+    check.add_argument("problem", help="problem file (TOML)")
+    check.add_argument("--preset", default=None, help="grid preset to size (default: every preset)")
+    check.set_defaults(handler=_cmd_check)
     return parser
 
 
@@ -214,6 +220,18 @@ def _cmd_animate(args) -> int:
     viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready)
     print("viewer stopped; meshcat server ended", flush=True)
     return 0
+
+
+def _cmd_check(args) -> int:
+    from .check import check_problem
+    from .problem_file import load_problem
+
+    problem = load_problem(args.problem)
+    if args.preset:
+        problem.grid(args.preset)
+    lines, good = check_problem(problem, args.preset)
+    print("\n".join(lines))
+    return 0 if good else 1
 
 
 def _cmd_paper(args) -> int:

@@ -57,6 +57,12 @@ class EndEffectorTask:
         self.kind = kind
         self.frame = frame or robot.ee_frame
         self.frame_id = frame_id(robot.model, self.frame)
+        if robot.model.frames[self.frame_id].parentJoint == 0:
+            moved = [f.name for f in robot.model.frames if f.parentJoint == robot.model.njoints - 1]
+            raise TaskError(
+                f"frame {self.frame!r} is fixed to the base: no joint moves it; choose a frame on the "
+                f"arm downstream of the moving joints, e.g. one of {', '.join(repr(m) for m in moved[-3:])}"
+            )
         self.dim = TASK_KINDS[kind]
         # Rows of Pinocchio's 6-D (linear, angular) quantities the task uses.
         self._rows = {"planar": [0, 1], "position": [0, 1, 2], "pose": list(range(6))}[kind]
