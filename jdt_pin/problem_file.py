@@ -38,7 +38,9 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     joint3 = { position = [-1.5708, 1.5708, 0.01], velocity = [-3.1416, 3.1416, 0.05], control = [-10.0, 10.0, 0.2] }
 
 Pose waypoints are tables ``{ position = [x, y, z], rpy = [r, p, y] }`` (rad)
-or ``{ position = [...], quaternion = [x, y, z, w] }``.
+or ``{ position = [...], quaternion = [x, y, z, w] }``. ``{ offset = [dx, dy, dz] }``
+is the initial point or pose moved by that world-frame offset [m], orientation
+unchanged.
 """
 
 from __future__ import annotations
@@ -221,6 +223,15 @@ def _waypoint(w, k: int, start: pin.SE3, kind: str):
             return np.array([float(v) for v in w])
         except (TypeError, ValueError):
             raise ProblemError(f"{where} must be numbers, got {w!r}") from None
+    if isinstance(w, Mapping) and "offset" in w:
+        _check_keys(w, {"offset"}, where)
+        offset = np.array([float(v) for v in w["offset"]])
+        dim = 2 if kind == "planar" else 3
+        if offset.shape != (dim,):
+            raise ProblemError(f"{where}.offset must have {dim} numbers [m], got {w['offset']!r}")
+        if kind == "pose":
+            return pin.SE3(start.rotation, start.translation + offset)
+        return start.translation[:dim] + offset
     if isinstance(w, Mapping):
         _check_keys(w, {"position", "rpy", "quaternion"}, where)
         pos = np.array([float(v) for v in _require(w, "position", where)])
@@ -234,4 +245,4 @@ def _waypoint(w, k: int, start: pin.SE3, kind: str):
         else:
             return pos
         return pin.SE3(rot, pos)
-    raise ProblemError(f"{where} must be 'initial', a list of coordinates or a pose table, got {w!r}")
+    raise ProblemError(f"{where} must be 'initial', a list of coordinates, an offset or a pose table, got {w!r}")
