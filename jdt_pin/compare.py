@@ -22,6 +22,8 @@ def metrics(result: Result) -> dict:
         "peak_abs_tau": np.max(np.abs(result.tau), axis=0),
         "excursion": np.ptp(joint_coordinates(result), axis=0),
         "solve_time": float(sum(timings.values())),
+        "gravity_share": float(np.sum(result.tau_g[:-1] ** 2) / max(np.sum(result.tau_d[:-1] ** 2), 1e-300))
+        if result.tau_g is not None else float("nan"),
     }
 
 
@@ -51,6 +53,8 @@ def comparison_table(results: Mapping[str, Result]) -> str:
         rows.append((f"peak abs τ {n} [N·m]", [f"{stats[k]['peak_abs_tau'][i]:.4g}" for k in labels]))
     for i, n in enumerate(names):
         rows.append((f"excursion {n} (max − min) [rad]", [f"{stats[k]['excursion'][i]:.4g}" for k in labels]))
+    if any(np.isfinite(stats[k]["gravity_share"]) and stats[k]["gravity_share"] > 0 for k in labels):
+        rows.append(("gravity share of τd: Σ‖g‖² / Σ‖τd‖²", [f"{stats[k]['gravity_share']:.3g}" for k in labels]))
     rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
     lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]

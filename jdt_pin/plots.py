@@ -43,11 +43,15 @@ def torque_figure(result: Result, label: str, path: Path) -> Path:
     """τ, τd and P1/P2 vs time."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    gravity = result.tau_g is not None and np.any(result.tau_g != 0.0)
     for i, name in enumerate(result.joint_names):
-        axes[0].plot(result.t, result.tau[:, i], label=name)
-        axes[1].plot(result.t, result.tau_d[:, i], label=name)
+        line = axes[0].plot(result.t, result.tau[:, i], label=name)[0]
+        axes[1].plot(result.t, result.tau_d[:, i], label=name, color=line.get_color())
+        if gravity:
+            axes[1].plot(result.t, result.tau_g[:, i], "--", color=line.get_color(), lw=1,
+                         label=f"{name}: gravity part" if i == 0 else f"{name}: gravity")
     axes[0].set_ylabel("joint torque τ [N·m]")
-    axes[1].set_ylabel("disturbance torque τd [N·m]")
+    axes[1].set_ylabel("disturbance torque τd [N·m]" + ("\n(dashed: gravity part g)" if gravity else ""))
     axes[2].plot(result.t, result.P1, label="P1 = |τd|²")
     axes[2].plot(result.t, result.P2, label="P2 = |τ|²")
     axes[2].set_ylabel("P [N²·m²]")

@@ -12,9 +12,9 @@ from .robot import Robot, load_robot
 def robot_of(result: Result) -> Robot:
     """The robot a result was computed for (from its metadata)."""
     info = result.meta.get("robot", {})
-    source = info.get("urdf") or info.get("source")
-    gravity = info.get("gravity", True)
-    return load_robot(source, info.get("ee_frame"), locked_joints=info.get("locked_joints", {}), gravity=gravity)
+    source = info.get("source") or info.get("urdf")
+    return load_robot(source, info.get("ee_frame"), locked_joints=info.get("locked_joints", {}),
+                      gravity=info.get("gravity", True), package_dirs=info.get("package_dirs"))
 
 
 def joint_points(robot: Robot, q: np.ndarray) -> np.ndarray:

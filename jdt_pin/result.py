@@ -10,6 +10,8 @@ key                  shape        content
 ``qd``, ``qdd``      (N, nv)      joint velocity [rad/s, m/s], acceleration
 ``tau``              (N, nv)      joint torque τ [N·m, N] (RNEA)
 ``tau_d``            (N, nv)      disturbance torque τd = τ − D̂ ⊙ q̈
+``tau_g``            (N, nv)      its gravity part g(q) (optional: absent in
+                                  files without it; zero without gravity)
 ``P1``, ``P2``       (N,)         ‖τd‖², ‖τ‖² [N²·m²]
 ``x_des``, ``x``     (N, m)       desired and achieved task coordinates [m; rad]
 ``joint_names``      (nv,)        joint names, velocity order
@@ -64,6 +66,7 @@ class Result:
     joint_names: tuple[str, ...]
     independent_joints: tuple[str, ...]
     meta: dict = field(default_factory=dict)
+    tau_g: np.ndarray | None = None
 
     @property
     def status(self) -> str:
@@ -96,6 +99,8 @@ class Result:
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {m.get('max_task_error', float('nan')):.3g} (m; rad)",
             ]
+            if m.get("gravity_share"):
+                lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m['gravity_share']:.3g}")
         timings = m.get("timings", {})
         if timings:
             lines.append("wall time: " + ", ".join(f"{k} {v:.3g} s" for k, v in timings.items()))
@@ -114,6 +119,8 @@ class Result:
         arrays["joint_names"] = np.array(self.joint_names, dtype=str)
         arrays["independent_joints"] = np.array(self.independent_joints, dtype=str)
         arrays["meta"] = np.array(json.dumps(self.meta, default=_json_default))
+        if self.tau_g is not None:
+            arrays["tau_g"] = np.asarray(self.tau_g)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as fh:
@@ -135,6 +142,7 @@ class Result:
             ("qdd", [f"qdd_{n}" for n in self.joint_names]),
             ("tau", [f"tau_{n}" for n in self.joint_names]),
             ("tau_d", [f"tau_d_{n}" for n in self.joint_names]),
+            *([("tau_g", [f"tau_g_{n}" for n in self.joint_names])] if self.tau_g is not None else []),
             ("P1", ["P1"]),
             ("P2", ["P2"]),
             ("x_des", [f"x_des[{i}]" for i in range(self.x_des.shape[1])]),
@@ -165,11 +173,12 @@ def load_result(path: str | Path) -> Result:
             names = tuple(str(n) for n in data["joint_names"])
             independent = tuple(str(n) for n in data["independent_joints"])
             meta = json.loads(str(data["meta"]))
+            tau_g = data["tau_g"] if "tau_g" in data else None
     except (OSError, ValueError) as exc:
         if isinstance(exc, ResultFileError):
             raise
         raise ResultFileError(f"cannot read results file {path}: {exc}") from exc
-    return Result(**arrays, joint_names=names, independent_joints=independent, meta=meta)
+    return Result(**arrays, joint_names=names, independent_joints=independent, meta=meta, tau_g=tau_g)
 
 
 def _json_default(obj):

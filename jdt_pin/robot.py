@@ -284,7 +284,7 @@ def _resolve_source(source: str | Path) -> tuple[Path, tuple[str, ...]]:
         if not path.is_file():
             raise RobotFileError(f"robot file {str(path)!r} does not exist")
         path = path.resolve()
-        return path, tuple(str(p) for p in [path.parent, *path.parents][:4])
+        return path, tuple(str(p) for p in [path.parent, *path.parents][:6])
     return _example_robot_data_urdf(str(source))
 
 
@@ -301,7 +301,7 @@ def _example_robot_data_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
 
     subpath = Path(loader_cls.path) / loader_cls.urdf_subpath / loader_cls.urdf_filename
     model_dir = Path(getModelPath(str(subpath)))
-    return (model_dir / subpath).resolve(), (str(model_dir), str(model_dir.parent))
+    return (model_dir / subpath).resolve(), (str(model_dir), str(model_dir.parent), str(model_dir.parent.parent))
 
 
 def _package_dirs(given, default: tuple[str, ...]) -> tuple[str, ...]:

@@ -206,7 +206,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         "problem_file": problem.source,
         "preset": preset_name,
         "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
-                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist()},
+                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist(),
+                  "package_dirs": list(problem.robot.package_dirs)},
         "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
                  "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
         "grid": grid.to_dict(),
@@ -327,6 +328,7 @@ def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
     dt = float(times[1] - times[0])
     x_des = np.array([task.desired(t) for t in times])
     x = np.array([task.measure(q) for q in Q])
+    task_error = max(float(np.linalg.norm(task.residual(q, t)[0])) for q, t in zip(Q, times))
     violations = _violations(problem, Q, V, terms.torque, ws, accels, dt)
     status, reason = "ok", ""
     if bad:
@@ -339,10 +341,11 @@ def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
         objective=float(np.sum(P[:-1]) * dt),
         integral_P1=float(np.sum(P1[:-1]) * dt),
         integral_P2=float(np.sum(P2[:-1]) * dt),
-        max_task_error=float(np.max(np.abs(x - x_des))),
+        max_task_error=task_error,
+        gravity_share=float(np.sum(terms.gravity[:-1] ** 2) / max(np.sum(terms.disturbance[:-1] ** 2), 1e-300)),
     )
     return Result(times, Q, V, A, terms.torque, terms.disturbance, P1, P2, x_des, x,
-                  robot.joint_names, rmap.independent_joints, meta)
+                  robot.joint_names, rmap.independent_joints, meta, tau_g=terms.gravity)
 
 
 def _violations(problem, Q, V, tau, ws, accels, dt) -> list[str]:
@@ -472,7 +475,8 @@ def _solve_nd(problem: Problem, grid: Grid, preset_name: str, progress: bool) ->
     meta = {
         "problem": problem.name, "problem_file": problem.source, "preset": preset_name,
         "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
-                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist()},
+                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist(),
+                  "package_dirs": list(problem.robot.package_dirs)},
         "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
                  "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
         "grid": grid.to_dict(),

@@ -106,6 +106,12 @@ class _Scene:
                 drawer.initViewer(viewer=vis)
                 drawer.loadViewerModel(rootNodeName=root)
                 drawer.displayCollisions(False)
+            else:  # what can be drawn without meshes: a sphere at every joint and at the end effector
+                for j in range(robot.model.njoints + 1):
+                    vis[f"{root}/joints/{j}"].set_object(
+                        meshcat.geometry.Sphere(0.035 if j < robot.model.njoints else 0.025),
+                        meshcat.geometry.MeshLambertMaterial(color=0xE07020 if j < robot.model.njoints else 0x30A030),
+                    )
             vis[root].set_transform(_translation(offset))
             path = np.asarray(res.x_des[:, :3] if res.x_des.shape[1] >= 3 else
                               np.column_stack([res.x_des[:, :2], np.zeros(len(res.x_des))]), dtype=np.float64)
@@ -121,8 +127,14 @@ class _Scene:
         self._camera()
 
     def _camera(self):
-        """Look straight down on the (centred) scene; meshcat's camera frame is y-up: (x, z, -y)."""
-        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [0.0, 1.1 * self.extent + 0.8, -0.01])
+        """Planar tasks: look straight down on the (centred) scene; others: an oblique view.
+
+        meshcat's camera frame is y-up, positions are (x, z, -y) in world terms.
+        """
+        planar = all(r.meta.get("task", {}).get("kind") == "planar" for r in self.results)
+        e = self.extent
+        position = [0.0, 1.1 * e + 0.8, -0.01] if planar else [1.1 * e + 0.6, 0.7 * e + 0.5, 0.9 * e + 0.4]
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", position)
 
     def duration(self) -> float:
         return max(float(r.t[-1]) for r in self.results)
@@ -130,9 +142,12 @@ class _Scene:
     def show(self, t: float, viewer=None) -> None:
         """Place every robot at time ``t`` [s] (on ``viewer``, default the live visualizer)."""
         for res, (drawer, robot, root, offset) in zip(self.results, self.drawers):
-            if drawer is None:
-                continue
             k = int(np.clip(np.searchsorted(res.t, t), 0, len(res.t) - 1))
+            if drawer is None:
+                target = self.vis if viewer is None else viewer
+                for j, point in enumerate(joint_points(robot, res.q[k])[0]):
+                    target[f"{root}/joints/{j}"].set_transform(_translation(point))
+                continue
             if viewer is not None:
                 drawer.viewer = viewer
             drawer.display(res.q[k])
