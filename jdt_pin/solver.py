@@ -201,28 +201,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     timings["backward"] = time.perf_counter() - start
     objective_dp = float(V_next[disc.i0, disc.j0])
 
-    meta = {
-        "problem": problem.name,
-        "problem_file": problem.source,
-        "preset": preset_name,
-        "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
-                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist(),
-                  "package_dirs": list(problem.robot.package_dirs)},
-        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
-                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
-        "grid": grid.to_dict(),
-        "discretisation": {"n_steps": N, "dt": dt, "n_positions": len(disc.x), "n_velocities": len(disc.w),
-                           "n_controls": len(disc.u), "nodes": int(N + 1) * len(disc.x) * len(disc.w),
-                           "transitions": transitions,
-                           "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
-        "criterion": problem.criterion.to_dict(),
-        "control_type": problem.control_type,
-        "effort_limits": problem.effort_limits,
-        "terminal_position": None if problem.terminal_position is None else problem.terminal_position.tolist(),
-        "objective_dp": objective_dp,
-        "policy_bytes": int(policy.nbytes),
-        "version": __version__,
-    }
+    meta = _meta(problem, grid, preset_name, table, objective_dp, policy.nbytes, {
+        "n_steps": N, "dt": dt, "n_positions": len(disc.x), "n_velocities": len(disc.w),
+        "n_controls": len(disc.u), "nodes": int(N + 1) * len(disc.x) * len(disc.w), "transitions": transitions,
+    })
     if not np.isfinite(objective_dp):
         where = (f"no feasible node at stage {infeasible_stage} (t = {times[infeasible_stage]:.4g} s)"
                  if infeasible_stage is not None else "the initial state has no feasible path")
@@ -242,6 +224,31 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     result = _evaluate(problem, times, xs, ws, accels, meta)
     timings["evaluate"] = time.perf_counter() - start
     return _finish(result, meta, timings)
+
+
+def _meta(problem: Problem, grid: Grid, preset_name: str, table: DynamicsTable, objective_dp: float,
+          policy_bytes: int, discretisation: dict) -> dict:
+    """The result metadata common to every solver path."""
+    robot, task = problem.robot, problem.task
+    return {
+        "problem": problem.name,
+        "problem_file": problem.source,
+        "preset": preset_name,
+        "robot": {"source": robot.source, "urdf": str(robot.urdf_path), "ee_frame": task.frame,
+                  "locked_joints": robot.locked_joints, "gravity": robot.gravity.tolist(),
+                  "package_dirs": list(robot.package_dirs)},
+        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
+                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
+        "grid": grid.to_dict(),
+        "discretisation": {**discretisation, "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
+        "criterion": problem.criterion.to_dict(),
+        "control_type": problem.control_type,
+        "effort_limits": problem.effort_limits,
+        "terminal_position": None if problem.terminal_position is None else problem.terminal_position.tolist(),
+        "objective_dp": objective_dp,
+        "policy_bytes": int(policy_bytes),
+        "version": __version__,
+    }
 
 
 def _finish(result: Result, meta: dict, timings: dict) -> Result:
@@ -472,22 +479,10 @@ def _solve_nd(problem: Problem, grid: Grid, preset_name: str, progress: bool) ->
         bar.close()
     timings["backward"] = time.perf_counter() - start
     objective_dp = float(V_next[i0 * n_vel + j0])
-    meta = {
-        "problem": problem.name, "problem_file": problem.source, "preset": preset_name,
-        "robot": {"source": problem.robot.source, "urdf": str(problem.robot.urdf_path), "ee_frame": task.frame,
-                  "locked_joints": problem.robot.locked_joints, "gravity": problem.robot.gravity.tolist(),
-                  "package_dirs": list(problem.robot.package_dirs)},
-        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
-                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
-        "grid": grid.to_dict(),
-        "discretisation": {"n_steps": N, "dt": dt, "n_positions": n_pos, "n_velocities": n_vel,
-                           "n_controls": len(controls), "nodes": int(N + 1) * n_pos * n_vel,
-                           "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
-        "criterion": problem.criterion.to_dict(), "control_type": problem.control_type,
-        "effort_limits": problem.effort_limits,
-        "terminal_position": None if problem.terminal_position is None else problem.terminal_position.tolist(),
-        "objective_dp": objective_dp, "policy_bytes": int(policy.nbytes), "version": __version__,
-    }
+    meta = _meta(problem, grid, preset_name, table, objective_dp, policy.nbytes, {
+        "n_steps": N, "dt": dt, "n_positions": n_pos, "n_velocities": n_vel,
+        "n_controls": len(controls), "nodes": int(N + 1) * n_pos * n_vel,
+    })
     if not np.isfinite(objective_dp):
         meta.update(status="infeasible", objective=float("nan"),
                     reason=f"no motion reaches rest at T = {task.duration:g} s within the bounds; widen the grid "
