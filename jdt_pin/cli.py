@@ -13,6 +13,8 @@ Subcommands:
   (MeshCat, live), or write a standalone offline HTML animation.
 * ``jdt paper [--preset default|paper]``: the paper's study end to end.
 * ``jdt check PROBLEM.toml [--preset P]``: look a problem over before solving it.
+* ``jdt simulate OUT.npz [--wn W] [--zeta Z]``: independent-joint-control simulation.
+* ``jdt compare A.npz B.npz ...``: one table of several results, and an overlay figure.
 
 ``main(argv=None)`` returns the exit status, so tests call it in-process.
 """
@@ -88,6 +90,21 @@ def get_argument_parser() -> argparse.ArgumentParser:
     check.add_argument("problem", help="problem file (TOML)")
     check.add_argument("--preset", default=None, help="grid preset to size (default: every preset)")
     check.set_defaults(handler=_cmd_check)
+
+    sim = sub.add_parser("simulate", help="simulate independent joint control of a saved motion")
+    sim.add_argument("result", help="results file (.npz)")
+    sim.add_argument("--wn", type=float, nargs="+", default=[20.0], help="servo bandwidth [rad/s], one or per joint")
+    sim.add_argument("--zeta", type=float, nargs="+", default=[1.0], help="damping ratio, one or per joint")
+    sim.add_argument("--ki", type=float, default=0.0, help="integral gain [1/s^3] (default 0)")
+    sim.add_argument("--saturate", action="store_true", help="clip torques at the URDF effort limits")
+    sim.add_argument("--dt", type=float, default=1e-3, help="largest integration step [s] (default 1 ms)")
+    sim.add_argument("-o", "--output", default=None, help="simulation file (default NAME.sim.npz beside the result)")
+    sim.set_defaults(handler=_cmd_simulate)
+
+    comp = sub.add_parser("compare", help="compare saved results in one table")
+    comp.add_argument("results", nargs="+", help="results files (.npz)")
+    comp.add_argument("--figure", default=None, help="overlay figure path (default: compare_P1.png beside the first)")
+    comp.set_defaults(handler=_cmd_compare)
     return parser
 
 
@@ -232,6 +249,47 @@ def _cmd_check(args) -> int:
     lines, good = check_problem(problem, args.preset)
     print("\n".join(lines))
     return 0 if good else 1
+
+
+def _cmd_simulate(args) -> int:
+    import numpy as np
+
+    from .result import load_result
+    from .simulate import ServoGains, simulate, simulation_path
+
+    result = load_result(args.result)
+    if not result.ok:
+        raise JdtPinError(f"{args.result} holds no motion to simulate (status {result.status})")
+    nv = len(result.joint_names)
+    for name, values in (("--wn", args.wn), ("--zeta", args.zeta)):
+        if len(values) not in (1, nv):
+            raise JdtPinError(f"{name} takes one value or {nv} (one per joint: {', '.join(result.joint_names)})")
+    if min(args.wn) < 0 or min(args.zeta) < 0 or not args.dt > 0:
+        raise JdtPinError("--wn and --zeta must be non-negative and --dt positive")
+    gains = ServoGains(np.array(args.wn), np.array(args.zeta), args.ki, args.saturate)
+    sim = simulate(result, gains, dt=args.dt)
+    out = args.output or simulation_path(args.result)
+    print(sim.summary())
+    print(f"saved: {sim.save(out)}")
+    print(f"wrote {sim.plot(str(out).replace('.npz', '') + '_tracking.png', result.meta.get('criterion', {}).get('name', ''))}")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from pathlib import Path
+
+    from .compare import comparison_table
+    from .plots import p1_overlay_figure
+
+    results = {}
+    for path in args.results:
+        (res,) = _load_results([path])
+        label = f"{Path(path).stem}"
+        results[label] = res
+    print(comparison_table(results, simulations={k: p for k, p in zip(results, args.results)}))
+    figure = Path(args.figure) if args.figure else Path(args.results[0]).with_name("compare_P1.png")
+    print(f"wrote {p1_overlay_figure({k: r for k, r in results.items() if len(r.t)}, figure)}")
+    return 0
 
 
 def _cmd_paper(args) -> int:

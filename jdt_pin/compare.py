@@ -36,8 +36,13 @@ def joint_coordinates(result: Result) -> np.ndarray:
     return np.unwrap(robot_of(result).coordinates(result.q), axis=0)
 
 
-def comparison_table(results: Mapping[str, Result]) -> str:
-    """A Markdown table with one column per labelled result."""
+def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, str] | None = None) -> str:
+    """A Markdown table with one column per labelled result.
+
+    ``simulations`` maps labels to results-file paths: where a simulation
+    (``jdt simulate``, ``NAME.sim.npz``) lies beside the file, its tracking
+    errors are added.
+    """
     labels = list(results)
     stats = {k: metrics(r) for k, r in results.items()}
     names = next(iter(results.values())).joint_names
@@ -56,6 +61,16 @@ def comparison_table(results: Mapping[str, Result]) -> str:
     if any(np.isfinite(stats[k]["gravity_share"]) and stats[k]["gravity_share"] > 0 for k in labels):
         rows.append(("gravity share of τd: Σ‖g‖² / Σ‖τd‖²", [f"{stats[k]['gravity_share']:.3g}" for k in labels]))
     rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
+    if simulations:
+        from .simulate import load_simulation, simulation_path
+
+        sims = {k: simulation_path(p) for k, p in simulations.items()}
+        sims = {k: load_simulation(p).metrics for k, p in sims.items() if p.exists()}
+        if sims:
+            for i, n in enumerate(names):
+                rows.append((f"tracking error RMS {n} [rad]", [f"{sims[k]['rms_error'][i]:.3g}" if k in sims else "—" for k in labels]))
+            rows.append(("end effector off path RMS [mm]", [f"{sims[k]['ee_rms'] * 1e3:.3g}" if k in sims else "—" for k in labels]))
+            rows.append(("end effector off path max [mm]", [f"{sims[k]['ee_max'] * 1e3:.3g}" if k in sims else "—" for k in labels]))
     lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
     return "\n".join(lines)

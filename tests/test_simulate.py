@@ -1,0 +1,60 @@
+"""Independent-joint-control simulation and `jdt compare`."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from test_solver import coarse_grid, planar3_spec
+
+from jdt_pin.cli import main
+from jdt_pin.problem_file import problem_from_dict
+from jdt_pin.simulate import ServoGains, simulate
+from jdt_pin.solver import solve
+
+
+@pytest.fixture(scope="module")
+def coarse_results():
+    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
+    return {c: solve(problem.with_criterion(c), "test") for c in ("disturbance", "torque")}
+
+
+def test_perfect_model_and_zero_gains_reproduce_the_reference(coarse_results):
+    for result in coarse_results.values():
+        sim = simulate(result, ServoGains(wn=0.0), feedforward="model", hold=False)
+        assert max(sim.metrics["max_error"]) < 1e-8
+        assert sim.metrics["dt"] <= 1e-3
+
+
+def test_pd_at_rest_stays_at_rest(coarse_results):
+    result = coarse_results["disturbance"]
+    n = len(result.t)
+    rest = replace(result, q=np.repeat(result.q[:1], n, axis=0), qd=np.zeros_like(result.qd),
+                   qdd=np.zeros_like(result.qdd))
+    sim = simulate(rest, ServoGains(wn=15.0, zeta=0.8))
+    assert np.max(np.abs(sim.q - result.q[0])) < 1e-12
+    assert np.max(np.abs(sim.tau)) < 1e-9
+
+
+def test_feedback_rejects_the_disturbance(coarse_results):
+    result = coarse_results["torque"]
+    soft = simulate(result, ServoGains(wn=10.0))
+    stiff = simulate(result, ServoGains(wn=40.0))
+    assert 0.0 < stiff.metrics["ee_rms"] < soft.metrics["ee_rms"]
+    assert np.all(np.array(stiff.metrics["rms_error"]) < np.array(soft.metrics["rms_error"]))
+
+
+def test_compare_prints_every_result_and_tracking_rows(coarse_results, tmp_path, capsys):
+    paths = [str(r.save(tmp_path / f"{c}.npz")) for c, r in coarse_results.items()]
+    assert main(["simulate", paths[0]]) == 0
+    assert "end effector off the path" in capsys.readouterr().out
+    assert main(["compare", *paths]) == 0
+    out = capsys.readouterr().out
+    header = out.splitlines()[0]
+    assert "disturbance" in header and "torque" in header
+    assert "tracking error RMS joint1" in out and "—" in out  # only the first was simulated
+    assert (tmp_path / "compare_P1.png").exists()
+    assert main(["simulate", paths[0], "--wn", "1", "2"]) == 2
+    assert "one value or 3" in capsys.readouterr().err
