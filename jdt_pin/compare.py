@@ -61,6 +61,8 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
     if any(np.isfinite(stats[k]["gravity_share"]) and stats[k]["gravity_share"] > 0 for k in labels):
         rows.append(("gravity share of τd: Σ‖g‖² / Σ‖τd‖²", [f"{stats[k]['gravity_share']:.3g}" for k in labels]))
     rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
+    rows.append(("largest joint speed at T [rad/s]", [f"{np.max(np.abs(results[k].qd[-1])):.3g}" for k in labels]))
+    rows.append(("status", [results[k].status for k in labels]))
     if simulations:
         from .simulate import load_simulation, simulation_path
 

@@ -319,7 +319,7 @@ def _cell(value, origin, step, n):
 
 def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
     """Pinocchio along the reconstructed motion: IK, velocities, accelerations, torques."""
-    rmap, robot, task = problem.redundancy, problem.robot, problem.task
+    rmap, robot = problem.redundancy, problem.robot
     sols = rmap.trace(times, xs, problem.q0, max_jump=0.5)
     bad = [(k, s) for k, s in enumerate(sols) if not s.ok]
     n = len(times)
@@ -328,6 +328,21 @@ def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
     A = np.zeros((n, robot.nv))
     for k, (q, t) in enumerate(zip(Q, times)):
         V[k], A[k] = rmap.joint_motion(q, t, ws[k], accels[k])
+    status = None
+    if bad:
+        status = ("ik_failed", f"inverse kinematics failed along the solution at t = {times[bad[0][0]]:.4g} s: "
+                               f"{bad[0][1].reason}")
+    return motion_result(problem, times, Q, V, A, meta, status)
+
+
+def motion_result(problem: Problem, times, Q, V, A, meta: dict, status: tuple[str, str] | None = None) -> Result:
+    """A :class:`~jdt_pin.result.Result` of a whole-arm motion (q, v, a at ``times``), evaluated with Pinocchio.
+
+    τ, τd and its gravity part come from RNEA; P1, P2 and the problem's
+    criterion integrate them (left rectangles, the last row excluded); the
+    joint limits are checked. ``status`` (name, reason) overrides ``"ok"``.
+    """
+    robot, task = problem.robot, problem.task
     terms = robot.disturbance_terms(Q, V, A)
     P1 = np.sum(terms.disturbance**2, axis=1)
     P2 = np.sum(terms.torque**2, axis=1)
@@ -336,14 +351,12 @@ def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
     x_des = np.array([task.desired(t) for t in times])
     x = np.array([task.measure(q) for q in Q])
     task_error = max(float(np.linalg.norm(task.residual(q, t)[0])) for q, t in zip(Q, times))
-    violations = _violations(problem, Q, V, terms.torque, ws, accels, dt)
-    status, reason = "ok", ""
-    if bad:
-        status, reason = "ik_failed", f"inverse kinematics failed along the solution at t = {times[bad[0][0]]:.4g} s: {bad[0][1].reason}"
-    elif violations:
-        status, reason = "constraint_violation", "; ".join(violations)
+    violations = _violations(problem, Q, V, terms.torque)
+    name, reason = status or ("ok", "")
+    if name == "ok" and violations:
+        name, reason = "constraint_violation", "; ".join(violations)
     meta.update(
-        status=status,
+        status=name,
         reason=reason,
         objective=float(np.sum(P[:-1]) * dt),
         integral_P1=float(np.sum(P1[:-1]) * dt),
@@ -352,10 +365,10 @@ def _evaluate(problem: Problem, times, xs, ws, accels, meta) -> Result:
         gravity_share=float(np.sum(terms.gravity[:-1] ** 2) / max(np.sum(terms.disturbance[:-1] ** 2), 1e-300)),
     )
     return Result(times, Q, V, A, terms.torque, terms.disturbance, P1, P2, x_des, x,
-                  robot.joint_names, rmap.independent_joints, meta, tau_g=terms.gravity)
+                  robot.joint_names, problem.redundancy.independent_joints, meta, tau_g=terms.gravity)
 
 
-def _violations(problem, Q, V, tau, ws, accels, dt) -> list[str]:
+def _violations(problem, Q, V, tau) -> list[str]:
     robot = problem.robot
     out = []
     lower, upper = robot.position_limits()

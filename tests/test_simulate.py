@@ -58,3 +58,36 @@ def test_compare_prints_every_result_and_tracking_rows(coarse_results, tmp_path,
     assert (tmp_path / "compare_P1.png").exists()
     assert main(["simulate", paths[0], "--wn", "1", "2"]) == 2
     assert "one value or 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["min_velocity", "local_torque", "local_disturbance"])
+def test_local_baselines_track_the_task(method, paper):
+    from jdt_pin.baselines import run_baseline
+    from jdt_pin.problem_file import load_problem
+
+    problem = load_problem(ROOT / "robots" / "planar3.toml")
+    result = run_baseline(problem, method, n_samples=41)
+    assert result.status in ("ok", "diverged", "constraint_violation")
+    if result.status == "ok":
+        assert result.meta["max_task_error"] < 1e-6
+        np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
+    np.testing.assert_allclose(result.q[0], problem.q0, atol=1e-12)
+
+
+def test_local_minimisers_are_locally_optimal(paper):
+    """At each instant, the local scheme's acceleration beats any other one that satisfies the task."""
+    from jdt_pin.baselines import _accel_local
+    from jdt_pin.problem_file import load_problem
+
+    problem = load_problem(ROOT / "robots" / "planar3.toml")
+    robot, task, rmap = problem.robot, problem.task, problem.redundancy
+    accel = _accel_local(problem, "disturbance")
+    q = robot.configuration(np.array([0.1, 0.7, 0.4]))
+    sol = rmap.solve([0.4], 0.5, q)
+    v = rmap.velocity_map(sol.q, 0.5)[0] + rmap.velocity_map(sol.q, 0.5)[1] @ [0.3]
+    a = accel(robot.coordinates(sol.q), v, 0.5)
+    _, A1 = rmap.acceleration_map(sol.q, v, 0.5)
+    best = np.sum(robot.disturbance_torque(sol.q, v, a) ** 2)
+    for du in np.linspace(-5, 5, 11):
+        other = a + A1[:, 0] * du
+        assert np.sum(robot.disturbance_torque(sol.q, v, other) ** 2) >= best - 1e-9
