@@ -56,6 +56,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("-o", "--output", default=None,
                        help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
     solve.add_argument("--quiet", action="store_true", help="no progress bars")
+    solve.add_argument("--refine", action="store_true",
+                       help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.set_defaults(handler=_cmd_solve)
 
     info = sub.add_parser("info", help="print a saved result's summary")
@@ -168,6 +170,15 @@ def _cmd_solve(args) -> int:
     if not result.ok:
         print(f"jdt solve: {result.status}: {result.meta.get('reason', '')}", file=sys.stderr)
         return 1
+    if args.refine:
+        from .refine import refine
+
+        refined = refine(problem, result, args.preset)
+        r = refined.meta["refinement"]
+        refined_path = refined.save(path.with_name(path.stem + "_refined.npz"))
+        print(f"refined: objective {r['objective_before']:.6g} -> {r['objective_after']:.6g}, largest torque jump "
+              f"{r['max_torque_jump_before']:.4g} -> {r['max_torque_jump_after']:.4g} N m ({refined.status}); "
+              f"saved: {refined_path}")
     return 0
 
 

@@ -235,6 +235,27 @@ class DynamicsTable:
             inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return self._unpack(out, good & inside)
 
+    def points(self, ts: np.ndarray, x: np.ndarray) -> NodeDynamics:
+        """Interpolated :class:`NodeDynamics` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r)."""
+        ts = np.asarray(ts, dtype=float)
+        x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
+        n = len(ts)
+        t_cell, t_weights = self.time_axis.locate(ts)
+        cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
+        out = np.zeros((n, self.data.shape[-1]))
+        good = np.ones(n, dtype=bool)
+        for ot in range(4):
+            for offsets in np.ndindex(*([4] * self.r)):
+                index = (t_cell + ot, *(c + o for c, o in zip(cells, offsets)))
+                w = t_weights[:, ot].copy()
+                for d, o in enumerate(offsets):
+                    w *= weights[d][:, o]
+                out += w[:, None] * self.data[index]
+                good &= self.ok[index]
+        for d, a in enumerate(self.axes):
+            good &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
+        return self._unpack(out, good)
+
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeDynamics:
         n, nv, r = flat.shape[0], self.nv, self.r
         shapes = [(nv,), (nv,), (nv, r)] + [(nv,), (nv, r), (nv, r, r), (nv, r)] * 2

@@ -91,3 +91,31 @@ def test_local_minimisers_are_locally_optimal(paper):
     for du in np.linspace(-5, 5, 11):
         other = a + A1[:, 0] * du
         assert np.sum(robot.disturbance_torque(sol.q, v, other) ** 2) >= best - 1e-9
+
+
+def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_results):
+    """Stated bound: the refined objective is at most 1 % above the DP's (P1 on the paper's problem)."""
+    from jdt_pin.problem_file import problem_from_dict
+    from jdt_pin.refine import max_torque_jump, refine
+
+    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
+    dp = coarse_results["disturbance"]
+    refined = refine(problem, dp, "test")
+    r = refined.meta["refinement"]
+    assert refined.ok
+    assert r["objective_after"] <= 1.01 * r["objective_before"]
+    assert r["max_torque_jump_after"] < r["max_torque_jump_before"]
+    assert r["max_torque_jump_after"] == pytest.approx(max_torque_jump(problem, refined))
+    np.testing.assert_allclose(refined.x, refined.x_des, atol=1e-6)
+    np.testing.assert_allclose(refined.qd[[0, -1]], 0.0, atol=1e-9)
+    assert np.all(np.abs(refined.tau[:-1, 2]) <= 10.0 + 1e-3)  # the control bound
+
+
+def test_cli_solve_refine(tmp_path, capsys):
+    from test_problem_and_results import base_toml, write_toml
+
+    path = write_toml(tmp_path, base_toml())
+    out = tmp_path / "r.npz"
+    assert main(["solve", str(path), "--preset", "tiny", "-o", str(out), "--quiet", "--refine"]) == 0
+    assert "refined: objective" in capsys.readouterr().out
+    assert (tmp_path / "r_refined.npz").exists()

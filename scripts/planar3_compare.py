@@ -1,0 +1,70 @@
+"""Does it help the controller? The paper's problem solved six ways, simulated, compared.
+
+    python scripts/planar3_compare.py [--out results/planar3_compare] [--wn 20] [--docs docs]
+
+DP minimising P1 and P2 (default grid), the three local baselines
+(minimum-norm velocity, local torque and local disturbance minimisation) and
+the smoothly refined DP-P1 solution; each is simulated under independent
+joint control (ABA plant, RK4 at >= 1 kHz, D-hat feedforward + PD servo) and
+all are compared in one table (criteria, peaks, excursions, tracking errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from jdt_pin.baselines import METHODS, run_baseline  # noqa: E402
+from jdt_pin.compare import comparison_table  # noqa: E402
+from jdt_pin.plots import p1_overlay_figure  # noqa: E402
+from jdt_pin.problem_file import load_problem  # noqa: E402
+from jdt_pin.refine import refine  # noqa: E402
+from jdt_pin.simulate import ServoGains, simulate, simulation_path  # noqa: E402
+from jdt_pin.solver import solve  # noqa: E402
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="results/planar3_compare")
+    parser.add_argument("--preset", default="default")
+    parser.add_argument("--wn", type=float, default=20.0, help="servo bandwidth [rad/s]")
+    parser.add_argument("--docs", default=None, help="also write the table to DIR/planar3_compare_table.md")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_problem(ROOT / "robots" / "planar3.toml")
+    results = {}
+    for criterion in ("disturbance", "torque"):
+        print(f"DP, minimise {criterion} ...", flush=True)
+        results[f"DP-{'P1' if criterion == 'disturbance' else 'P2'}"] = solve(base.with_criterion(criterion), args.preset)
+    print("refining DP-P1 ...", flush=True)
+    results["DP-P1 refined"] = refine(base, results["DP-P1"], args.preset)
+    for method in METHODS:
+        print(f"local baseline {method} ...", flush=True)
+        results[method] = run_baseline(base, method)
+    paths = {}
+    for label, res in results.items():
+        path = res.save(out / f"{label.replace(' ', '_')}.npz")
+        paths[label] = str(path)
+        if len(res.t) > 1:
+            simulate(res, ServoGains(wn=args.wn)).save(simulation_path(path))
+    table = comparison_table(results, simulations=paths)
+    print(table)
+    r = results["DP-P1 refined"].meta["refinement"]
+    note = (f"Refinement of DP-P1: objective {r['objective_before']:.5g} -> {r['objective_after']:.5g}; largest "
+            f"torque jump {r['max_torque_jump_before']:.3g} -> {r['max_torque_jump_after']:.3g} N m.")
+    print(note)
+    print(f"wrote {p1_overlay_figure({k: v for k, v in results.items() if len(v.t) > 1}, out / 'P1_overlay.png')}")
+    if args.docs:
+        Path(args.docs).mkdir(parents=True, exist_ok=True)
+        (Path(args.docs) / "planar3_compare_table.md").write_text(
+            table + f"\n\nServo: omega_n = {args.wn:g} rad/s, zeta = 1 on every joint. {note}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
