@@ -98,7 +98,8 @@ class Simulation:
         lines = [f"independent joint control, omega_n = {m['wn']} rad/s, zeta = {m['zeta']}, step {m['dt'] * 1e3:.3g} ms (RK4)"]
         for name, rms, mx in zip(m["joint_names"], m["rms_error"], m["max_error"]):
             lines.append(f"  {name:<20} tracking error RMS {rms:.4g}  max {mx:.4g} (rad or m)")
-        lines.append(f"  end effector off the path: RMS {m['ee_rms'] * 1e3:.4g} mm, max {m['ee_max'] * 1e3:.4g} mm")
+        lines.append(f"  end effector off the path: RMS {m['ee_rms']:.4g} m, max {m['ee_max']:.4g} m "
+                     f"({m['ee_rms'] * 1e3:.3g} mm, {m['ee_max'] * 1e3:.3g} mm)")
         return "\n".join(lines)
 
     def plot(self, path, label: str = ""):

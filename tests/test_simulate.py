@@ -67,10 +67,9 @@ def test_local_baselines_track_the_task(method, paper):
 
     problem = load_problem(ROOT / "robots" / "planar3.toml")
     result = run_baseline(problem, method, n_samples=41)
-    assert result.status in ("ok", "diverged", "constraint_violation")
-    if result.status == "ok":
-        assert result.meta["max_task_error"] < 1e-6
-        np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
+    assert result.status == "ok", result.meta["reason"]
+    assert result.meta["max_task_error"] < 1e-6
+    np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
     np.testing.assert_allclose(result.q[0], problem.q0, atol=1e-12)
 
 
