@@ -86,7 +86,7 @@ def run_baseline(problem: Problem, method: str, n_samples: int | None = None, dt
         n_samples: Rows of the result (default: as the ``default`` grid's stages, else 101).
         dt: Largest integration step [s]; the step used divides the sample interval.
     """
-    from .solver import motion_result
+    from .solver import describe, motion_result
 
     if method not in METHODS:
         raise JdtPinError(f"unknown baseline {method!r}; valid choices: {format_choices(METHODS)}")
@@ -150,12 +150,7 @@ def run_baseline(problem: Problem, method: str, n_samples: int | None = None, dt
                 v = v + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
     n = len(Q)
     meta = {
-        "problem": problem.name, "problem_file": problem.source, "preset": f"baseline:{method}",
-        "robot": {"source": robot.source, "urdf": str(robot.urdf_path), "ee_frame": task.frame,
-                  "locked_joints": robot.locked_joints, "gravity": robot.gravity.tolist(),
-                  "package_dirs": list(robot.package_dirs)},
-        "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
-                 "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
+        **describe(problem, f"baseline:{method}"),
         "criterion": {"name": method, "weights": None, "callable": None},
         "method": method, "integration_step": h,
     }

@@ -226,9 +226,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     return _finish(result, meta, timings)
 
 
-def _meta(problem: Problem, grid: Grid, preset_name: str, table: DynamicsTable, objective_dp: float,
-          policy_bytes: int, discretisation: dict) -> dict:
-    """The result metadata common to every solver path."""
+def describe(problem: Problem, preset_name: str) -> dict:
+    """Metadata naming the problem, its robot (enough to reload it) and its task."""
     robot, task = problem.robot, problem.task
     return {
         "problem": problem.name,
@@ -239,6 +238,14 @@ def _meta(problem: Problem, grid: Grid, preset_name: str, table: DynamicsTable, 
                   "package_dirs": list(robot.package_dirs)},
         "task": {"kind": task.kind, "frame": task.frame, "duration": task.duration,
                  "waypoints": task.path.positions.tolist(), "scaling": task.path.scaling.name},
+    }
+
+
+def _meta(problem: Problem, grid: Grid, preset_name: str, table: DynamicsTable, objective_dp: float,
+          policy_bytes: int, discretisation: dict) -> dict:
+    """The result metadata common to every solver path."""
+    return {
+        **describe(problem, preset_name),
         "grid": grid.to_dict(),
         "discretisation": {**discretisation, "knots": table.knot_count, "feasible_knots": int(table.ok.sum())},
         "criterion": problem.criterion.to_dict(),
