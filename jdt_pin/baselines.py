@@ -32,7 +32,7 @@ METHODS = ("min_velocity", "local_torque", "local_disturbance")
 KP, KD = 400.0, 40.0
 
 
-def _task_state(task, robot, q, v, t):
+def _task_state(task, q, v, t):
     """Task error e, Jacobian J, velocity error, and drift J̇v at (q, v, t)."""
     err, _ = task.residual(q, t)
     J = task.jacobian(q)
@@ -48,7 +48,7 @@ def _accel_local(problem: Problem, weight: str):
 
     def accel(coords, v, t):
         q = robot.configuration(coords)
-        e, J, de, drift, ref = _task_state(task, robot, q, v, t)
+        e, J, de, drift, ref = _task_state(task, q, v, t)
         b = ref.acceleration + KD * de + KP * e - drift
         M = pin.crba(model, data, q)
         M = np.triu(M) + np.triu(M, 1).T

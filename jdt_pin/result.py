@@ -92,10 +92,9 @@ class Result:
             f"control: {m.get('control_type', '?')}  preset: {m.get('preset', '?')}",
         ]
         if self.ok and len(self.t):
-            dt = float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
             lines += [
-                f"objective (Pinocchio re-evaluation): {m['objective']:.6g}   DP prediction: {m['objective_dp']:.6g}",
-                f"integral P1 = {np.sum(self.P1[:-1]) * dt:.6g} N^2 m^2 s, integral P2 = {np.sum(self.P2[:-1]) * dt:.6g} N^2 m^2 s",
+                f"objective (Pinocchio re-evaluation): {m['objective']:.6g}   DP prediction: {m.get('objective_dp', float('nan')):.6g}",
+                f"integral P1 = {m['integral_P1']:.6g} N^2 m^2 s, integral P2 = {m['integral_P2']:.6g} N^2 m^2 s",
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {m.get('max_task_error', float('nan')):.3g} (m; rad)",
             ]

@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jdt_pin.problem import JointGrid, Range  # noqa: E402
+from jdt_pin.problem import JointGrid  # noqa: E402
 from jdt_pin.problem_file import load_problem  # noqa: E402
 from jdt_pin.solver import solve  # noqa: E402
 

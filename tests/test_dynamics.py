@@ -6,7 +6,6 @@ import itertools
 
 import numpy as np
 import pinocchio as pin
-import pytest
 from conftest import LENGTHS, MASSES, PLANAR3_URDF
 from lagrangian import planar_rod_arm
 

@@ -30,7 +30,7 @@ def write_urdf(path: Path, joints, mass=1.0, inertia=0.01, root_joint=None, iner
     body = []
     parent = "base"
     if root_joint:
-        links.append(f'<link name="world"/>')
+        links.append('<link name="world"/>')
         body.append(f'<joint name="root" type="{root_joint}"><parent link="world"/><child link="base"/></joint>')
     for k, (jtype, axis, xyz) in enumerate(joints):
         inertial = INERTIAL.format(mass=mass, i=inertia)

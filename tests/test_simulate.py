@@ -79,7 +79,7 @@ def test_local_minimisers_are_locally_optimal(paper):
     from jdt_pin.problem_file import load_problem
 
     problem = load_problem(ROOT / "robots" / "planar3.toml")
-    robot, task, rmap = problem.robot, problem.task, problem.redundancy
+    robot, rmap = problem.robot, problem.redundancy
     accel = _accel_local(problem, "disturbance")
     q = robot.configuration(np.array([0.1, 0.7, 0.4]))
     sol = rmap.solve([0.4], 0.5, q)
