@@ -58,6 +58,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--quiet", action="store_true", help="no progress bars")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
+    solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
+                       help="refinement: independent acceleration at t = 0 and T free (as the DP) or zero "
+                            "(no torque step at the ends) [default: free]")
     solve.set_defaults(handler=_cmd_solve)
 
     info = sub.add_parser("info", help="print a saved result's summary")
@@ -160,6 +163,9 @@ def _cmd_solve(args) -> int:
     if args.criterion is not None:
         problem = problem.with_criterion(args.criterion)
     problem.grid(args.preset)  # unknown preset: clear error before any work
+    if args.refine and problem.redundancy.r != 1:
+        raise JdtPinError(f"--refine handles one independent joint; {problem.name} has "
+                          f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
     output = Path(args.output) if args.output else Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
@@ -173,12 +179,16 @@ def _cmd_solve(args) -> int:
     if args.refine:
         from .refine import refine
 
-        refined = refine(problem, result, args.preset)
+        refined = refine(problem, result, args.preset, ends=args.refine_ends)
+        result.save(path)  # now with its continuous integral and torque jumps
         r = refined.meta["refinement"]
         refined_path = refined.save(path.with_name(path.stem + "_refined.npz"))
-        print(f"refined: objective {r['objective_before']:.6g} -> {r['objective_after']:.6g}, largest torque jump "
-              f"{r['max_torque_jump_before']:.4g} -> {r['max_torque_jump_after']:.4g} N m ({refined.status}); "
-              f"saved: {refined_path}")
+        before, after = r["jumps_before"], r["jumps_after"]
+        print(f"refined ({refined.status}): objective {r['objective_before']:.6g} -> {r['objective_after']:.6g} "
+              f"(left rectangles), {r['continuous_before']:.6g} -> {r['continuous_after']:.6g} (along the "
+              f"continuous motion); largest torque jump inside (0, T) {before['interior']:.4g} -> "
+              f"{after['interior']:.4g} N m, steps at start/end {before['start']:.4g}/{before['end']:.4g} -> "
+              f"{after['start']:.4g}/{after['end']:.4g} N m; saved: {refined_path}")
     return 0
 
 

@@ -39,6 +39,9 @@ def joint_coordinates(result: Result) -> np.ndarray:
 def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, str] | None = None) -> str:
     """A Markdown table with one column per labelled result.
 
+    Results annotated by :func:`jdt_pin.motion.annotate` add rows for the
+    integrals along the continuous motion and the torque jumps.
+
     ``simulations`` maps labels to results-file paths: where a simulation
     (``jdt simulate``, ``NAME.sim.npz``) lies beside the file, its tracking
     errors are added.
@@ -49,6 +52,9 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
     rows = [
         ("∫P1 dt [N²m²s]", [f"{stats[k]['integral_P1']:.4g}" for k in labels]),
         ("∫P2 dt [N²m²s]", [f"{stats[k]['integral_P2']:.4g}" for k in labels]),
+    ]
+    rows += _annotation_rows(results)
+    rows += [
         ("peak P1 [N²m²]", [f"{stats[k]['peak_P1']:.4g}" for k in labels]),
         ("peak P2 [N²m²]", [f"{stats[k]['peak_P2']:.4g}" for k in labels]),
     ]
@@ -76,6 +82,25 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
     lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
     return "\n".join(lines)
+
+
+def _annotation_rows(results: Mapping[str, Result]) -> list[tuple[str, list[str]]]:
+    """Rows of :func:`jdt_pin.motion.annotate`'s figures, where any result carries them ("—" elsewhere)."""
+    def cell(result, group, key, fmt):
+        value = result.meta.get(group, {}).get(key)
+        return "—" if value is None else format(value, fmt)
+
+    rows = []
+    for group, key, name in (
+        ("continuous", "P1", "∫P1 dt along the continuous motion [N²m²s]"),
+        ("continuous", "P2", "∫P2 dt along the continuous motion [N²m²s]"),
+        ("torque_jumps", "interior", "largest torque jump inside (0, T) [N·m]"),
+        ("torque_jumps", "start", "torque step at t = 0 [N·m]"),
+        ("torque_jumps", "end", "torque step at T [N·m]"),
+    ):
+        if any(key in r.meta.get(group, {}) for r in results.values()):
+            rows.append((name, [cell(r, group, key, ".4g") for r in results.values()]))
+    return rows
 
 
 def paper_verdict(disturbance: Result, torque: Result) -> list[str]:

@@ -22,7 +22,10 @@ key                  shape        content
 ==================== ============ ==============================================
 
 Row k holds the state at t_k and the acceleration applied on [t_k, t_k+1)
-(the last row: the arm at rest at T). The objective is the left-rectangle sum
+(the last row: the arm at rest at T). A smoothly refined result moves along
+the cubic B-spline in ``meta["motion"]`` instead; ``meta["continuous"]`` and
+``meta["torque_jumps"]``, where present, are the integrals and torque jumps
+along the continuous motion (:mod:`jdt_pin.motion`). The objective is the left-rectangle sum
 of P over the rows but the last, evaluated with Pinocchio along the stored
 motion. An infeasible result has N = 0 rows and its status and reason in meta.
 

@@ -4,7 +4,7 @@
 
 DP minimising P1 and P2 (default grid), the three local baselines
 (minimum-norm velocity, local torque and local disturbance minimisation) and
-the smoothly refined DP-P1 solution; each is simulated under independent
+the smoothly refined DP-P1 and DP-P2 solutions; each is simulated under independent
 joint control (ABA plant, RK4 at >= 1 kHz, D-hat feedforward + PD servo) and
 all are compared in one table (criteria, peaks, excursions, tracking errors).
 """
@@ -41,11 +41,12 @@ def main(argv=None) -> int:
     for criterion in ("disturbance", "torque"):
         print(f"DP, minimise {criterion} ...", flush=True)
         results[f"DP-{'P1' if criterion == 'disturbance' else 'P2'}"] = solve(base.with_criterion(criterion), args.preset)
-    print("refining DP-P1 ...", flush=True)
-    results["DP-P1 refined"] = refine(base, results["DP-P1"], args.preset)
+    for label, criterion in (("DP-P1", "disturbance"), ("DP-P2", "torque")):
+        print(f"refining {label} ...", flush=True)
+        results[f"{label} refined"] = refine(base.with_criterion(criterion), results[label], args.preset)
     for method in METHODS:
         print(f"local baseline {method} ...", flush=True)
-        results[method] = run_baseline(base, method)
+        results[method] = run_baseline(base, method)  # sampled RK4 motions: no continuous form to annotate
     paths = {}
     for label, res in results.items():
         path = res.save(out / f"{label.replace(' ', '_')}.npz")
@@ -54,9 +55,8 @@ def main(argv=None) -> int:
             simulate(res, ServoGains(wn=args.wn)).save(simulation_path(path))
     table = comparison_table(results, simulations=paths)
     print(table)
-    r = results["DP-P1 refined"].meta["refinement"]
-    note = (f"Refinement of DP-P1: objective {r['objective_before']:.5g} -> {r['objective_after']:.5g}; largest "
-            f"torque jump {r['max_torque_jump_before']:.3g} -> {r['max_torque_jump_after']:.3g} N m.")
+    note = " ".join(_refinement_note(label, results[f"{label} refined"].meta["refinement"])
+                    for label in ("DP-P1", "DP-P2"))
     print(note)
     print(f"wrote {p1_overlay_figure({k: v for k, v in results.items() if len(v.t) > 1}, out / 'P1_overlay.png')}")
     if args.docs:
@@ -64,6 +64,16 @@ def main(argv=None) -> int:
         (Path(args.docs) / "planar3_compare_table.md").write_text(
             table + f"\n\nServo: omega_n = {args.wn:g} rad/s, zeta = 1 on every joint. {note}\n")
     return 0
+
+
+def _refinement_note(label: str, r: dict) -> str:
+    before, after = r["jumps_before"], r["jumps_after"]
+    return (f"Refinement of {label} (ends {r['ends']}): objective {r['objective_before']:.5g} -> "
+            f"{r['objective_after']:.5g} (left rectangles at the samples), {r['continuous_before']:.5g} -> "
+            f"{r['continuous_after']:.5g} ({100 * (r['continuous_after'] / r['continuous_before'] - 1):+.2f} %, "
+            f"along the continuous motion); largest torque jump inside (0, T) {before['interior']:.3g} -> "
+            f"{after['interior']:.3g} N m; steps at t = 0 / T {before['start']:.3g} / {before['end']:.3g} -> "
+            f"{after['start']:.3g} / {after['end']:.3g} N m.")
 
 
 if __name__ == "__main__":

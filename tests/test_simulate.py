@@ -11,6 +11,7 @@ from test_solver import coarse_grid, planar3_spec
 
 from jdt_pin.cli import main
 from jdt_pin.problem_file import problem_from_dict
+from jdt_pin.result import load_result
 from jdt_pin.simulate import ServoGains, simulate
 from jdt_pin.solver import solve
 
@@ -92,22 +93,37 @@ def test_local_minimisers_are_locally_optimal(paper):
         assert np.sum(robot.disturbance_torque(sol.q, v, other) ** 2) >= best - 1e-9
 
 
-def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_results):
-    """Stated bound: the refined objective is at most 1 % above the DP's (P1 on the paper's problem)."""
-    from jdt_pin.problem_file import problem_from_dict
-    from jdt_pin.refine import max_torque_jump, refine
+@pytest.mark.parametrize("criterion", ["disturbance", "torque"])
+def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_results, criterion):
+    """Stated bound: the refined motion's integral of the criterion is at most 1 % above the DP motion's
+    (both along the continuous motion), on the paper's problem, for P1 and P2; no torque jump inside (0, T)."""
+    from jdt_pin.refine import refine
 
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
-    dp = coarse_results["disturbance"]
+    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots").with_criterion(criterion)
+    dp = coarse_results[criterion]
     refined = refine(problem, dp, "test")
     r = refined.meta["refinement"]
-    assert refined.ok
-    assert r["objective_after"] <= 1.01 * r["objective_before"]
-    assert r["max_torque_jump_after"] < r["max_torque_jump_before"]
-    assert r["max_torque_jump_after"] == pytest.approx(max_torque_jump(problem, refined))
+    assert refined.ok and r["optimizer"]["success"]
+    assert r["continuous_after"] <= 1.01 * r["continuous_before"]
+    assert r["jumps_before"]["interior"] > 0.1
+    assert r["jumps_after"]["interior"] < 1e-9
     np.testing.assert_allclose(refined.x, refined.x_des, atol=1e-6)
     np.testing.assert_allclose(refined.qd[[0, -1]], 0.0, atol=1e-9)
     assert np.all(np.abs(refined.tau[:-1, 2]) <= 10.0 + 1e-3)  # the control bound
+
+
+def test_refinement_with_rest_ends_has_no_torque_step(coarse_results):
+    from jdt_pin.exceptions import JdtPinError
+    from jdt_pin.refine import refine
+
+    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots").with_criterion("torque")
+    refined = refine(problem, coarse_results["torque"], "test", ends="rest")
+    jumps = refined.meta["torque_jumps"]
+    assert refined.ok
+    assert refined.meta["refinement"]["jumps_before"]["start"] > 1.0  # the DP's step, for contrast
+    assert jumps["start"] < 1e-6 and jumps["end"] < 1e-6
+    with pytest.raises(JdtPinError, match="'free', 'rest'"):
+        refine(problem, coarse_results["torque"], "test", ends="smooth")
 
 
 def test_cli_solve_refine(tmp_path, capsys):
@@ -116,5 +132,15 @@ def test_cli_solve_refine(tmp_path, capsys):
     path = write_toml(tmp_path, base_toml())
     out = tmp_path / "r.npz"
     assert main(["solve", str(path), "--preset", "tiny", "-o", str(out), "--quiet", "--refine"]) == 0
-    assert "refined: objective" in capsys.readouterr().out
-    assert (tmp_path / "r_refined.npz").exists()
+    out_text = capsys.readouterr().out
+    assert "refined (ok): objective" in out_text and "largest torque jump inside (0, T)" in out_text
+    refined = load_result(tmp_path / "r_refined.npz")
+    assert refined.meta["motion"]["kind"] == "cubic_bspline"
+    assert "torque_jumps" in load_result(out).meta  # the DP file, re-saved with its annotations
+
+
+def test_cli_refine_refuses_two_independent_joints_before_solving(tmp_path, capsys):
+    out = tmp_path / "never.npz"
+    assert main(["solve", str(ROOT / "robots" / "planar4.toml"), "--refine", "-o", str(out), "--quiet"]) == 2
+    assert "one independent joint" in capsys.readouterr().err
+    assert not out.exists()

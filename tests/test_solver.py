@@ -193,6 +193,10 @@ def test_fixed_terminal_position(coarse_problem, coarse_result):
     assert result.ok
     assert abs(result.q[-1, 2] - target) <= 0.03 + 1e-6
     assert result.objective >= coarse_result.objective - 1e-9 * coarse_result.objective
+    from jdt_pin.refine import refine
+
+    refined = refine(problem_from_dict(spec, base_dir=ROOT / "robots"), result, "test")
+    assert refined.ok and abs(refined.q[-1, 2] - target) <= 0.03 + 1e-6
 
 
 def test_torque_criterion_differs(coarse_problem, coarse_result):
