@@ -179,7 +179,7 @@ def _cmd_solve(args) -> int:
     if args.refine:
         from .refine import refine
 
-        refined = refine(problem, result, args.preset, ends=args.refine_ends)
+        refined = refine(problem, result, args.preset, ends=args.refine_ends, progress=not args.quiet)
         result.save(path)  # now with its continuous integral and torque jumps
         r = refined.meta["refinement"]
         refined_path = refined.save(path.with_name(path.stem + "_refined.npz"))
@@ -189,6 +189,12 @@ def _cmd_solve(args) -> int:
               f"continuous motion); largest torque jump inside (0, T) {before['interior']:.4g} -> "
               f"{after['interior']:.4g} N m, steps at start/end {before['start']:.4g}/{before['end']:.4g} -> "
               f"{after['start']:.4g}/{after['end']:.4g} N m; saved: {refined_path}")
+        if not r["optimizer"]["success"]:
+            print(f"refine: the optimiser stopped early: {r['optimizer']['message']} "
+                  f"(after {r['optimizer']['iterations']} iterations)", file=sys.stderr)
+        if not refined.ok:
+            print(f"jdt solve --refine: {refined.status}: {refined.meta.get('reason', '')}", file=sys.stderr)
+            return 1
     return 0
 
 

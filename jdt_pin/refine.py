@@ -42,7 +42,7 @@ ENDS = ("free", "rest")
 
 
 def refine(problem: Problem, result: Result, preset: str = "default", samples_per_knot: int | None = None,
-           maxiter: int = 200, ends: str = "free") -> Result:
+           maxiter: int = 200, ends: str = "free", progress: bool = False) -> Result:
     """Refine ``result`` (a DP solution of ``problem``) into a smooth motion; see the module docstring.
 
     Args:
@@ -53,6 +53,13 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
             sample instants (default: 2, more where that would exceed 60 coefficients).
         maxiter: SLSQP iterations.
         ends: ``"free"`` or ``"rest"`` (zero independent acceleration at 0 and T).
+        progress: Show a tqdm bar over the optimiser's iterations.
+
+    If the optimiser stops at a point that violates the constraints (by more
+    than 1e-6 in their units), the refined result has status
+    ``"refinement_infeasible"`` and says which; an iteration limit reached
+    at a feasible point keeps status ``"ok"`` (the optimiser's message is in
+    the metadata).
 
     Both results are annotated (:func:`~jdt_pin.motion.annotate`: continuous
     integrals and torque jumps in their metadata; ``result`` is annotated in
@@ -62,7 +69,7 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
     motion (Gauss-Legendre) and the torque jumps, plus the optimiser's
     status and the time taken [s].
     """
-    from .solver import _evaluate
+    from .solver import _evaluate, _progress_bar
 
     rmap, task = problem.redundancy, problem.task
     if rmap.r != 1:
@@ -135,13 +142,20 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
         return cache[key]
 
     scale = max(evaluate(p_start)[0], 1e-9)
-    res = minimize(
-        lambda p: evaluate(p)[0] / scale,
-        p_start,
-        method="SLSQP",
-        constraints=[{"type": "ineq", "fun": lambda p: evaluate(p)[1]}],
-        options={"maxiter": maxiter, "ftol": 1e-10},
-    )
+    bar = _progress_bar(progress, maxiter, "refine (SLSQP iterations)")
+    try:
+        res = minimize(
+            lambda p: evaluate(p)[0] / scale,
+            p_start,
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": lambda p: evaluate(p)[1]}],
+            options={"maxiter": maxiter, "ftol": 1e-10},
+            callback=None if bar is None else (lambda *_: bar.update()),
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    violation = max(0.0, -float(np.min(evaluate(res.x)[1])))
     c = coefficients(res.x)
     spline = BSpline(knots, c, 3)
     xs, ws, us = spline(times), spline(times, 1), spline(times, 2)
@@ -162,9 +176,14 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
         "continuous_after": refined.meta["continuous"]["objective"],
         "jumps_before": result.meta["torque_jumps"],
         "jumps_after": refined.meta["torque_jumps"],
-        "optimizer": {"success": bool(res.success), "message": str(res.message), "iterations": int(res.nit)},
+        "optimizer": {"success": bool(res.success), "message": str(res.message), "iterations": int(res.nit),
+                      "constraint_violation": violation},
         "coefficients": K,
         "time": time.perf_counter() - start,
     }
     refined.meta["timings"] = {"refine": time.perf_counter() - start}
+    if violation > 1e-6 and refined.ok:
+        refined.meta.update(status="refinement_infeasible",
+                            reason=f"the optimiser stopped ({res.message}) at a point violating the constraints "
+                                   f"by {violation:.3g} (grid bounds, control bounds, speed or effort limits)")
     return refined
