@@ -77,19 +77,24 @@ def independent_motion(problem: Problem, result: Result) -> IndependentMotion:
     return piecewise
 
 
-def _whole_arm(problem: Problem, times, motion: IndependentMotion, side="right", q_start=None):
+def _whole_arm(problem: Problem, times, motion: IndependentMotion, sides=("right",)):
+    """Joint positions and velocities along ``motion`` at ``times``, and the accelerations for each side."""
     rmap, robot = problem.redundancy, problem.robot
-    xs, ws, us = motion(times, side=side)
-    sols = rmap.trace(times, xs, problem.q0 if q_start is None else q_start, max_jump=0.5)
+    xs, ws, _ = motion(times)
+    sols = rmap.trace(times, xs, problem.q0, max_jump=0.5)
     bad = [s for s in sols if not s.ok]
     if bad:
         raise JdtPinError(f"inverse kinematics failed along the motion: {bad[0].reason}")
     Q = np.array([s.q for s in sols])
     V = np.zeros((len(times), robot.nv))
-    A = np.zeros_like(V)
-    for k, (q, t) in enumerate(zip(Q, times)):
-        V[k], A[k] = rmap.joint_motion(q, float(t), ws[k], us[k])
-    return Q, V, A
+    accelerations = []
+    for side in sides:
+        us = motion(times, side=side)[2]
+        A = np.zeros_like(V)
+        for k, (q, t) in enumerate(zip(Q, times)):
+            V[k], A[k] = rmap.joint_motion(q, float(t), ws[k], us[k])
+        accelerations.append(A)
+    return Q, V, *accelerations
 
 
 def gauss_nodes(times: np.ndarray, order: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -128,10 +133,8 @@ def torque_jumps(problem: Problem, result: Result) -> dict:
     motion is sampled more finely, a continuous change does).
     """
     times = result.t
-    motion = independent_motion(problem, result)
     robot = problem.robot
-    Q, V, A_right = _whole_arm(problem, times, motion, "right")
-    _, _, A_left = _whole_arm(problem, times, motion, "left")
+    Q, V, A_right, A_left = _whole_arm(problem, times, independent_motion(problem, result), ("right", "left"))
     zero = np.zeros_like(V)
     tau_right = robot.disturbance_terms(Q, V, A_right).torque
     tau_left = robot.disturbance_terms(Q, V, A_left).torque

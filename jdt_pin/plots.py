@@ -35,6 +35,14 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path: Path) -> Path:
+    """Lay out, write (PNG, 110 dpi) and close ``fig``; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
 def _label_of(result: Result) -> str:
     return result.meta.get("criterion", {}).get("name", "result")
 
@@ -60,10 +68,7 @@ def torque_figure(result: Result, label: str, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8, loc="best")
     fig.suptitle(f"{label}: torques and criteria")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def motion_figure(result: Result, label: str, path: Path, strobes: int = 12) -> Path:
@@ -83,10 +88,7 @@ def motion_figure(result: Result, label: str, path: Path, strobes: int = 12) -> 
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
     ax.set_title(f"{label}: motion (t = 0 dark to t = {result.t[-1]:.2f} s light)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def joints_figure(results: Mapping[str, Result], path: Path) -> Path:
@@ -110,10 +112,7 @@ def joints_figure(results: Mapping[str, Result], path: Path) -> Path:
         for ax in axes[:, i]:
             ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def end_effector_figure(result: Result, path: Path) -> Path:
@@ -132,10 +131,7 @@ def end_effector_figure(result: Result, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("end effector along its path")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def p1_overlay_figure(results: Mapping[str, Result], path: Path) -> Path:
@@ -150,10 +146,7 @@ def p1_overlay_figure(results: Mapping[str, Result], path: Path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax.set_title("disturbance criterion P1 along each solution")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_figures(results: Mapping[str, Result] | list[Result], out_dir: str | Path) -> list[Path]:

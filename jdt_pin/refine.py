@@ -63,7 +63,7 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
 
     Both results are annotated (:func:`~jdt_pin.motion.annotate`: continuous
     integrals and torque jumps in their metadata; ``result`` is annotated in
-    place if it was not). The returned result's ``meta["refinement"]``
+    place). The returned result's ``meta["refinement"]``
     holds, before and after: the sampled objective (left rectangles, as
     every result reports), the criterion's integral along the continuous
     motion (Gauss-Legendre) and the torque jumps, plus the optimiser's
@@ -120,16 +120,14 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
             spline = BSpline(knots, coefficients(p), 3)
             x, w, u = spline(t_all), spline(t_all, 1), spline(t_all, 2)
             nd = table.points(t_all, x[:, None])
-            W, U = w[:, None], u[:, None]
-            tau = nd.tau0 + nd.tau1[..., 0] * W + nd.tau2[..., 0, 0] * W**2 + nd.tau_u[..., 0] * U
-            taud = nd.taud0 + nd.taud1[..., 0] * W + nd.taud2[..., 0, 0] * W**2 + nd.taud_u[..., 0] * U
+            velocities, tau, taud = nd.at(w[:, None], u[:, None])
             objective = float(wq @ problem.criterion.evaluate(tau[:n_q], taud[:n_q]))
             control = tau[:, ind] if problem.control_type == "torque" else u
             cons = [
                 control - g.control.lower, g.control.upper - control,
                 x - g.position.lower, g.position.upper - x,
                 w - g.velocity.lower, g.velocity.upper - w,
-                (vlim - np.abs(nd.v0 + nd.v1[..., 0] * W)).ravel(),
+                (vlim - np.abs(velocities)).ravel(),
                 np.where(nd.ok, 1.0, -1.0),
             ]
             if problem.effort_limits:
@@ -165,8 +163,7 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
     meta["criterion"] = dict(meta.get("criterion", {}), name=f"{problem.criterion.name}_refined")
     meta["motion"] = spline_meta(knots, c)
     refined = _evaluate(problem, times, xs[:, None], ws[:, None], us[:, None], meta)
-    if "continuous" not in result.meta:
-        annotate(problem, result)
+    annotate(problem, result)  # again: its integral depends on this problem's criterion
     annotate(problem, refined)
     refined.meta["refinement"] = {
         "ends": ends,

@@ -104,7 +104,7 @@ class Simulation:
 
     def plot(self, path, label: str = ""):
         """Tracking error per joint and end-effector deviation vs time (PNG)."""
-        from .plots import _pyplot
+        from .plots import _pyplot, save_figure
 
         plt = _pyplot()
         fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
@@ -118,10 +118,7 @@ class Simulation:
             ax.grid(True, alpha=0.3)
         axes[0].legend(fontsize=8)
         fig.suptitle(f"{label} independent joint control (ω_n = {self.metrics['wn'][0]:g} rad/s)")
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return path
+        return save_figure(fig, path)
 
 
 def load_simulation(path) -> Simulation:

@@ -53,6 +53,19 @@ class NodeDynamics(NamedTuple):
     taud2: np.ndarray
     taud_u: np.ndarray
 
+    def at(self, w: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint velocities, torques τ and disturbance torques τd (n, nv) for each node's
+        independent velocity ``w`` and acceleration ``u`` (n, r)."""
+        w, u = np.asarray(w, float), np.asarray(u, float)
+
+        def poly(c0, c1, c2, cu):
+            return (c0 + np.einsum("nir,nr->ni", c1, w) + np.einsum("nirs,nr,ns->ni", c2, w, w)
+                    + np.einsum("nir,nr->ni", cu, u))
+
+        velocity = self.v0 + np.einsum("nir,nr->ni", self.v1, w)
+        return (velocity, poly(self.tau0, self.tau1, self.tau2, self.tau_u),
+                poly(self.taud0, self.taud1, self.taud2, self.taud_u))
+
 
 def _lagrange4(z: np.ndarray) -> np.ndarray:
     """Weights (..., 4) of the cubic through nodes 0, 1, 2, 3 evaluated at z."""
