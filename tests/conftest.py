@@ -1,4 +1,4 @@
-"""Shared fixtures: the paper's arm, its task and its redundancy map."""
+"""Shared fixtures and helpers: the paper's arm, its task, its problem and one coarse solve for the whole session."""
 
 from __future__ import annotations
 
@@ -9,17 +9,103 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+ROBOTS = ROOT / "robots"
 sys.path.insert(0, str(Path(__file__).parent))
 
 import jdt_pin  # noqa: E402
-from jdt_pin.paper import paper_task  # noqa: E402
-from jdt_pin.redundancy import RedundancyMap  # noqa: E402
+from jdt_pin.problem.file import problem_from_dict, tomllib  # noqa: E402
+from jdt_pin.problem.paper import paper_task  # noqa: E402
 
-PLANAR3_URDF = ROOT / "robots" / "planar3" / "planar3.urdf"
+PLANAR3_URDF = ROBOTS / "planar3" / "planar3.urdf"
+PLANAR3_TOML = ROBOTS / "planar3.toml"
 LENGTHS = (1.0, 0.8, 0.5)
 MASSES = (10.0, 8.0, 5.0)
 
 
+# ------------------------------------------------------------------ helpers
+def planar3_spec(**grid):
+    """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
+    spec = tomllib.loads(PLANAR3_TOML.read_text())
+    spec["grid"] = {"test": grid} if grid else spec["grid"]
+    return spec
+
+
+def coarse_grid(dt=0.0505, dx=0.02, dw=0.1, du=0.5, control=(-10.0, 10.0)):
+    """A coarse grid of the paper's problem (21 stages), for tests."""
+    return {"dt": dt, "joint3": {"position": [-1.5707963, 1.5707963, dx], "velocity": [-3.14159, 3.14159, dw],
+                                 "control": [control[0], control[1], du]}}
+
+
+def coarse_problem_from(**grid_changes):
+    """The paper's problem on :func:`coarse_grid` (with ``grid_changes``), preset ``test``."""
+    return problem_from_dict(planar3_spec(**coarse_grid(**grid_changes)), base_dir=ROBOTS)
+
+
+def write_toml(tmp_path, text, name="p.toml"):
+    """Write a problem file into ``tmp_path``."""
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def base_toml(grid_line="joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-10.0, 10.0, 0.5] }",
+              extra=""):
+    """A small problem file of the paper's arm with one preset ``tiny``."""
+    return f"""
+name = "t"
+[robot]
+urdf = "{PLANAR3_URDF}"
+ee_frame = "tool"
+gravity = false
+[initial]
+unit = "deg"
+joints = {{ joint1 = 0.0, joint2 = 30.0, joint3 = 30.0 }}
+[task]
+waypoints = ["initial", [1.36, 1.32]]
+duration = 1.01
+[redundancy]
+independent_joints = ["joint3"]
+{extra}
+[grid.tiny]
+dt = 0.0505
+{grid_line}
+"""
+
+
+INERTIAL = (
+    '<inertial><origin xyz="0.1 0 0"/><mass value="{mass}"/>'
+    '<inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>'
+)
+
+
+def write_urdf(path: Path, joints, mass=1.0, inertia=0.01, root_joint=None, inertials=None) -> Path:
+    """A serial chain: ``joints`` is a list of (type, axis, origin xyz) tuples; a 'tip' link ends it."""
+    links = ['<link name="base"/>']
+    body = []
+    parent = "base"
+    if root_joint:
+        links.append('<link name="world"/>')
+        body.append(f'<joint name="root" type="{root_joint}"><parent link="world"/><child link="base"/></joint>')
+    for k, (jtype, axis, xyz) in enumerate(joints):
+        inertial = INERTIAL.format(mass=mass, i=inertia)
+        if inertials is not None:
+            inertial = inertials[k]
+        links.append(f'<link name="link{k}">{inertial}</link>')
+        limit = '<limit lower="-0.4" upper="0.6" velocity="1" effort="10"/>' if jtype == "prismatic" else (
+            '<limit lower="-3" upper="3" velocity="5" effort="50"/>' if jtype == "revolute" else ""
+        )
+        body.append(
+            f'<joint name="j{k}" type="{jtype}"><parent link="{parent}"/><child link="link{k}"/>'
+            f'<origin xyz="{xyz}"/><axis xyz="{axis}"/>{limit}</joint>'
+        )
+        parent = f"link{k}"
+    links.append('<link name="tip"/>')
+    body.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="0.2 0 0"/></joint>')
+    path.write_text('<?xml version="1.0"?>\n<robot name="chain">' + "".join(links + body) + "</robot>\n")
+    return path
+
+
+# ----------------------------------------------------------------- fixtures
 @pytest.fixture(scope="session")
 def planar3():
     return jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=False)
@@ -29,7 +115,22 @@ def planar3():
 def paper(planar3):
     """(task, redundancy map, initial configuration) of the paper's problem."""
     task, q0 = paper_task(planar3)
-    return task, RedundancyMap(task, ["joint3"]), q0
+    return task, jdt_pin.RedundancyMap(task, ["joint3"]), q0
+
+
+@pytest.fixture(scope="session")
+def coarse_problem():
+    """The paper's problem on the coarse grid (preset ``test``), minimising P1."""
+    return coarse_problem_from()
+
+
+@pytest.fixture(scope="session")
+def coarse_results(coarse_problem):
+    """The coarse solves of the paper's problem for both criteria (results are immutable: share them)."""
+    out = {c: jdt_pin.solve(coarse_problem.with_criterion(c), "test") for c in ("disturbance", "torque")}
+    for result in out.values():
+        assert result.ok, result.reason
+    return out
 
 
 @pytest.fixture

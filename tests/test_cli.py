@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from conftest import PLANAR3_URDF
 
-from jdt_pin.cli import main
+from jdt_pin.app.cli import main
 
 
 def test_robot_command_lists_joints_and_constant_inertia(capsys):

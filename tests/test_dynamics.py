@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pinocchio as pin
-from conftest import LENGTHS, MASSES, PLANAR3_URDF
+from conftest import LENGTHS, MASSES, PLANAR3_URDF, write_urdf
 from lagrangian import planar_rod_arm
 
 import jdt_pin
@@ -107,8 +107,6 @@ def test_terms_add_up_and_batch_equals_single(rng):
 
 def test_constant_inertia_with_prismatic_and_continuous_joints(tmp_path):
     """D_ii's constant part: 3-angle mean for the continuous joint, limit-range mean for the prismatic."""
-    from test_robot import write_urdf
-
     urdf = write_urdf(
         tmp_path / "mixed.urdf",
         [("continuous", "0 0 1", "0 0 0"), ("prismatic", "1 0 0", "0.5 0 0"), ("revolute", "0 1 0", "0.3 0 0")],

@@ -4,25 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import ROOT
-from test_solver import coarse_grid, planar3_spec
 
-from jdt_pin.motion import (
-    annotate,
-    continuous_integrals,
-    independent_motion,
-    torque_jumps,
-)
-from jdt_pin.problem_file import problem_from_dict
-from jdt_pin.refine import refine
-from jdt_pin.result import load_result
-from jdt_pin.solver import solve
+from jdt_pin import load_result
+from jdt_pin.analysis.motion import annotate, continuous_integrals, independent_motion, torque_jumps
+from jdt_pin.analysis.refine import refine
+from jdt_pin.results import empty_result
 
 
 @pytest.fixture(scope="module")
-def solved():
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots").with_criterion("torque")
-    dp = solve(problem, "test")
+def solved(coarse_problem, coarse_results):
+    problem = coarse_problem.with_criterion("torque")
+    dp = coarse_results["torque"]
     return problem, dp, refine(problem, dp, "test")
 
 
@@ -54,9 +46,9 @@ def _midpoint_integral(problem, result, n_sub=24):
 def test_continuous_integral_agrees_with_a_fine_midpoint_rule(solved, which):
     problem, dp, refined = solved
     result = dp if which == "dp" else refined
-    gauss = continuous_integrals(problem, result)["P2"]
+    gauss = continuous_integrals(problem, result).P2
     assert gauss == pytest.approx(_midpoint_integral(problem, result), rel=2e-3)
-    assert gauss == pytest.approx(continuous_integrals(problem, result, order=5)["P2"], rel=1e-4)
+    assert gauss == pytest.approx(continuous_integrals(problem, result, order=5).P2, rel=1e-4)
 
 
 def test_dp_motion_is_the_forward_pass_between_samples(solved):
@@ -72,19 +64,19 @@ def test_torque_jumps_match_one_sided_evaluation(solved):
     problem, dp, refined = solved
     eps = 1e-6
     inner = dp.t[1:-1]
-    for result, expected in ((dp, torque_jumps(problem, dp)["interior"]), (refined, 0.0)):
+    for result, expected in ((dp, torque_jumps(problem, dp).interior), (refined, 0.0)):
         motion = independent_motion(problem, result)
         after = _torques(problem, motion, inner + eps, problem.q0)
         before = _torques(problem, motion, inner - eps, problem.q0)
         measured = float(np.max(np.abs(after - before)))
         assert measured == pytest.approx(expected, abs=0.02)
-    assert torque_jumps(problem, dp)["interior"] > 1.0
+    assert torque_jumps(problem, dp).interior > 1.0
 
 
 def test_step_at_the_start_is_the_first_torque(solved):
     problem, dp, _ = solved
     rest = problem.robot.disturbance_terms(dp.q[:1], 0 * dp.qd[:1], 0 * dp.qd[:1]).torque[0]
-    assert torque_jumps(problem, dp)["start"] == pytest.approx(np.max(np.abs(dp.tau[0] - rest)), rel=1e-9)
+    assert torque_jumps(problem, dp).start == pytest.approx(np.max(np.abs(dp.tau[0] - rest)), rel=1e-9)
 
 
 def test_spline_motion_survives_the_results_file(solved, tmp_path):
@@ -94,12 +86,13 @@ def test_spline_motion_survives_the_results_file(solved, tmp_path):
     x, _, u = independent_motion(problem, loaded)(loaded.t)
     np.testing.assert_allclose(x, problem.robot.coordinates(loaded.q)[:, ind], atol=1e-9)
     np.testing.assert_allclose(u[:-1], loaded.qdd[:-1, ind], atol=1e-9)
-    assert loaded.meta["continuous"] == pytest.approx(refined.meta["continuous"])
+    assert loaded.meta.continuous == refined.meta.continuous
 
 
-def test_annotate_leaves_an_infeasible_result_alone(solved):
-    from jdt_pin.solver import _empty_result
-
-    problem = solved[0]
-    empty = _empty_result(problem)
-    assert "continuous" not in annotate(problem, empty).meta
+def test_annotate_returns_a_new_result_and_leaves_an_infeasible_one_alone(solved):
+    problem, dp, _ = solved
+    annotated = annotate(problem, dp)
+    assert annotated.meta.continuous is not None and annotated.meta.torque_jumps is not None
+    assert dp.meta.continuous is None  # unchanged
+    empty = empty_result(problem, dp.meta.updated(status="infeasible"))
+    assert annotate(problem, empty) is empty

@@ -6,9 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from jdt_pin import TaskError
-from jdt_pin.path import CartesianPath
-from jdt_pin.timing import CubicScaling, QuinticScaling, TrapezoidalScaling, time_scaling
+from jdt_pin import CartesianPath, TaskError
+from jdt_pin.task.timing import CubicScaling, QuinticScaling, TrapezoidalScaling, time_scaling
 
 SCALINGS = [QuinticScaling(), CubicScaling(), TrapezoidalScaling(), TrapezoidalScaling(0.5)]
 

@@ -6,47 +6,11 @@ import json
 
 import numpy as np
 import pytest
-from conftest import ROOT
-from test_solver import coarse_grid, planar3_spec
+from conftest import base_toml, write_toml
 
-import jdt_pin.result as result_module
-from jdt_pin import JointNotFoundError
-from jdt_pin.cli import main
-from jdt_pin.criteria import CriterionError
-from jdt_pin.problem import ProblemError
-from jdt_pin.problem_file import load_problem, problem_from_dict
-from jdt_pin.result import ResultFileError, load_result
-
-ROBOTS = ROOT / "robots"
-
-
-def write_toml(tmp_path, text, name="p.toml"):
-    path = tmp_path / name
-    path.write_text(text)
-    return path
-
-
-def base_toml(grid_line="joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-10.0, 10.0, 0.5] }",
-              extra=""):
-    return f"""
-name = "t"
-[robot]
-urdf = "{ROBOTS / 'planar3' / 'planar3.urdf'}"
-ee_frame = "tool"
-gravity = false
-[initial]
-unit = "deg"
-joints = {{ joint1 = 0.0, joint2 = 30.0, joint3 = 30.0 }}
-[task]
-waypoints = ["initial", [1.36, 1.32]]
-duration = 1.01
-[redundancy]
-independent_joints = ["joint3"]
-{extra}
-[grid.tiny]
-dt = 0.0505
-{grid_line}
-"""
+import jdt_pin.results.result as result_module
+from jdt_pin import CriterionError, JointNotFoundError, ProblemError, ResultFileError, load_problem, load_result
+from jdt_pin.app.cli import main
 
 
 def test_malformed_toml_names_the_problem(tmp_path):
@@ -96,18 +60,16 @@ def test_unknown_choices_are_listed(tmp_path):
         problem.grid("paper")
 
 
-def test_result_round_trip_and_csv(tmp_path):
-    from jdt_pin.solver import solve
-
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROBOTS)
-    res = solve(problem, "test")
+def test_result_round_trip_and_csv(tmp_path, coarse_results):
+    res = coarse_results["disturbance"]
     path = res.save(tmp_path / "out.npz")
     back = load_result(path)
     for key in result_module.ARRAY_KEYS:
         np.testing.assert_array_equal(getattr(back, key), getattr(res, key), err_msg=key)
     assert back.joint_names == res.joint_names and back.independent_joints == ("joint3",)
-    assert back.meta == json.loads(json.dumps(res.meta))
-    assert back.meta["status"] == "ok" and back.meta["version"]
+    assert back.meta.to_dict() == json.loads(json.dumps(res.meta.to_dict()))
+    assert back.meta == res.meta and back.meta.robot.urdf_xml == res.meta.robot.urdf_xml
+    assert back.meta.status == "ok" and back.meta.version
     csv = back.to_csv(tmp_path / "out.csv")
     header = csv.read_text().splitlines()[0].split(",")
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
@@ -115,11 +77,8 @@ def test_result_round_trip_and_csv(tmp_path):
     np.testing.assert_allclose(data[:, header.index("P1")], res.P1, rtol=1e-11)
 
 
-def test_interrupted_save_leaves_no_file(tmp_path, monkeypatch):
-    from jdt_pin.solver import solve
-
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROBOTS)
-    res = solve(problem, "test")
+def test_interrupted_save_leaves_no_file(tmp_path, monkeypatch, coarse_results):
+    res = coarse_results["disturbance"]
     target = tmp_path / "keep.npz"
 
     def explode(*args, **kwargs):

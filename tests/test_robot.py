@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from conftest import PLANAR3_URDF
+from conftest import INERTIAL, PLANAR3_URDF, write_urdf
 
 import jdt_pin
 from jdt_pin import (
@@ -18,37 +16,6 @@ from jdt_pin import (
 )
 
 FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
-INERTIAL = (
-    '<inertial><origin xyz="0.1 0 0"/><mass value="{mass}"/>'
-    '<inertia ixx="{i}" ixy="0" ixz="0" iyy="{i}" iyz="0" izz="{i}"/></inertial>'
-)
-
-
-def write_urdf(path: Path, joints, mass=1.0, inertia=0.01, root_joint=None, inertials=None) -> Path:
-    """A serial chain: ``joints`` is a list of (type, axis, origin xyz) tuples; a 'tip' link ends it."""
-    links = ['<link name="base"/>']
-    body = []
-    parent = "base"
-    if root_joint:
-        links.append('<link name="world"/>')
-        body.append(f'<joint name="root" type="{root_joint}"><parent link="world"/><child link="base"/></joint>')
-    for k, (jtype, axis, xyz) in enumerate(joints):
-        inertial = INERTIAL.format(mass=mass, i=inertia)
-        if inertials is not None:
-            inertial = inertials[k]
-        links.append(f'<link name="link{k}">{inertial}</link>')
-        limit = '<limit lower="-0.4" upper="0.6" velocity="1" effort="10"/>' if jtype == "prismatic" else (
-            '<limit lower="-3" upper="3" velocity="5" effort="50"/>' if jtype == "revolute" else ""
-        )
-        body.append(
-            f'<joint name="j{k}" type="{jtype}"><parent link="{parent}"/><child link="link{k}"/>'
-            f'<origin xyz="{xyz}"/><axis xyz="{axis}"/>{limit}</joint>'
-        )
-        parent = f"link{k}"
-    links.append('<link name="tip"/>')
-    body.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="0.2 0 0"/></joint>')
-    path.write_text('<?xml version="1.0"?>\n<robot name="chain">' + "".join(links + body) + "</robot>\n")
-    return path
 
 
 def test_planar3_loads_with_expected_structure(planar3):

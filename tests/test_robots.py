@@ -5,20 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import ROOT
-from test_robot import write_urdf
+from conftest import ROBOTS, write_urdf
 
 import jdt_pin
-from jdt_pin import TaskError
-from jdt_pin.check import check_problem
-from jdt_pin.cli import main
-from jdt_pin.path import CartesianPath
-from jdt_pin.problem import ProblemError
-from jdt_pin.problem_file import load_problem, problem_from_dict, tomllib
-from jdt_pin.solver import solve
-from jdt_pin.task import EndEffectorTask
-
-ROBOTS = ROOT / "robots"
+from jdt_pin import CartesianPath, EndEffectorTask, ProblemError, TaskError, build_problem, load_problem, solve
+from jdt_pin.analysis.check import check_problem
+from jdt_pin.app.cli import main
+from jdt_pin.problem.file import problem_from_dict, tomllib
 
 
 @pytest.mark.parametrize("name", ["planar3", "planar4", "panda", "xarm7"])
@@ -35,7 +28,7 @@ def test_robot_problem_loads_and_checks(name, capsys):
 def test_arm_with_gravity_tracks_the_pose_task_on_one_branch(name):
     problem = load_problem(ROBOTS / f"{name}.toml")
     result = solve(problem, "coarse")
-    assert result.ok, result.meta.get("reason")
+    assert result.ok, result.reason
     robot, task = problem.robot, problem.task
     for t, q in zip(result.t, result.q):
         ref = task.reference(t)
@@ -47,7 +40,7 @@ def test_arm_with_gravity_tracks_the_pose_task_on_one_branch(name):
     assert steps.max() < 0.25, steps.max()
     np.testing.assert_allclose(result.qd[-1], 0.0, atol=1e-9)
     # gravity acts: it is most of the disturbance torque of these slow motions
-    assert result.meta["gravity_share"] > 0.5
+    assert result.meta.gravity_share > 0.5
     assert result.tau_g is not None and np.abs(result.tau_g).max() > 1.0
 
 
@@ -96,20 +89,16 @@ def test_missing_meshes_do_not_stop_a_solve_and_the_viewer_warns(tmp_path):
     robot = jdt_pin.load_robot(urdf, "tip", gravity=False)
     q0 = robot.configuration(np.array([0.0, 0.6, 0.6]))
     start = robot.frame_placement(q0).translation[:2]
-    from jdt_pin.problem import build_problem
-
     task = EndEffectorTask(robot, CartesianPath.line(start, start + [-0.1, 0.1], 1.0))
     grid = {"dt": 0.1, "knot_position_step": 0.1, "knot_dt": 0.1,
             "j2": {"position": [-0.4, 1.6, 0.05], "velocity": [-2.0, 2.0, 0.2], "control": [-20.0, 20.0, 2.0]}}
     problem = build_problem(task, ["j2"], q0, control_type="acceleration", grids={"g": grid})
     result = solve(problem, "g")
     assert result.ok
-    from jdt_pin.viewer import visual_model
+    from jdt_pin.viz.viewer import visual_model, write_html
 
     with pytest.warns(UserWarning, match="cannot load the visual geometry"):
         assert visual_model(robot) is None
-    from jdt_pin.viewer import write_html
-
     with pytest.warns(UserWarning, match="stick figure"):
         html = write_html([result], tmp_path / "anim.html")
     assert "MeshCat.Viewer" in html.read_text()

@@ -6,20 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import ROOT
-from test_solver import coarse_grid, planar3_spec
+from conftest import PLANAR3_TOML, ROBOTS, base_toml, write_toml
 
-from jdt_pin.cli import main
-from jdt_pin.problem_file import problem_from_dict
-from jdt_pin.result import load_result
-from jdt_pin.simulate import ServoGains, simulate
-from jdt_pin.solver import solve
-
-
-@pytest.fixture(scope="module")
-def coarse_results():
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
-    return {c: solve(problem.with_criterion(c), "test") for c in ("disturbance", "torque")}
+from jdt_pin import JdtPinError, load_problem, load_result
+from jdt_pin.analysis.baselines import local_acceleration, run_baseline
+from jdt_pin.analysis.refine import refine
+from jdt_pin.analysis.simulate import ServoGains, simulate
+from jdt_pin.app.cli import main
 
 
 def test_perfect_model_and_zero_gains_reproduce_the_reference(coarse_results):
@@ -63,25 +56,19 @@ def test_compare_prints_every_result_and_tracking_rows(coarse_results, tmp_path,
 
 @pytest.mark.parametrize("method", ["min_velocity", "local_torque", "local_disturbance"])
 def test_local_baselines_track_the_task(method, paper):
-    from jdt_pin.baselines import run_baseline
-    from jdt_pin.problem_file import load_problem
-
-    problem = load_problem(ROOT / "robots" / "planar3.toml")
+    problem = load_problem(PLANAR3_TOML)
     result = run_baseline(problem, method, n_samples=41)
-    assert result.status == "ok", result.meta["reason"]
-    assert result.meta["max_task_error"] < 1e-6
+    assert result.status == "ok", result.reason
+    assert result.meta.max_task_error < 1e-6
     np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
     np.testing.assert_allclose(result.q[0], problem.q0, atol=1e-12)
 
 
 def test_local_minimisers_are_locally_optimal(paper):
     """At each instant, the local scheme's acceleration beats any other one that satisfies the task."""
-    from jdt_pin.baselines import _accel_local
-    from jdt_pin.problem_file import load_problem
-
-    problem = load_problem(ROOT / "robots" / "planar3.toml")
+    problem = load_problem(PLANAR3_TOML)
     robot, rmap = problem.robot, problem.redundancy
-    accel = _accel_local(problem, "disturbance")
+    accel = local_acceleration(problem, "disturbance")
     q = robot.configuration(np.array([0.1, 0.7, 0.4]))
     sol = rmap.solve([0.4], 0.5, q)
     v = rmap.velocity_map(sol.q, 0.5)[0] + rmap.velocity_map(sol.q, 0.5)[1] @ [0.3]
@@ -94,53 +81,47 @@ def test_local_minimisers_are_locally_optimal(paper):
 
 
 @pytest.mark.parametrize("criterion", ["disturbance", "torque"])
-def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_results, criterion):
+def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_problem, coarse_results, criterion):
     """Stated bound: the refined motion's integral of the criterion is at most 1 % above the DP motion's
     (both along the continuous motion), on the paper's problem, for P1 and P2; no torque jump inside (0, T)."""
-    from jdt_pin.refine import refine
-
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots").with_criterion(criterion)
+    problem = coarse_problem.with_criterion(criterion)
     dp = coarse_results[criterion]
     refined = refine(problem, dp, "test")
-    r = refined.meta["refinement"]
-    assert refined.ok and r["optimizer"]["success"]
-    assert r["continuous_after"] <= 1.01 * r["continuous_before"]
-    assert r["jumps_before"]["interior"] > 0.1
-    assert r["jumps_after"]["interior"] < 1e-9
+    r = refined.meta.refinement
+    assert refined.ok and r.optimizer["success"]
+    assert r.continuous_after <= 1.01 * r.continuous_before
+    assert r.jumps_before.interior > 0.1
+    assert r.jumps_after.interior < 1e-9
+    assert dp.meta.refinement is None and dp.meta.continuous is None  # the DP result is left as it was
     np.testing.assert_allclose(refined.x, refined.x_des, atol=1e-6)
     np.testing.assert_allclose(refined.qd[[0, -1]], 0.0, atol=1e-9)
     assert np.all(np.abs(refined.tau[:-1, 2]) <= 10.0 + 1e-3)  # the control bound
 
 
-def test_refinement_with_rest_ends_has_no_torque_step(coarse_results):
-    from jdt_pin.exceptions import JdtPinError
-    from jdt_pin.refine import refine
-
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots").with_criterion("torque")
+def test_refinement_with_rest_ends_has_no_torque_step(coarse_problem, coarse_results):
+    problem = coarse_problem.with_criterion("torque")
     refined = refine(problem, coarse_results["torque"], "test", ends="rest")
-    jumps = refined.meta["torque_jumps"]
+    jumps = refined.meta.torque_jumps
     assert refined.ok
-    assert refined.meta["refinement"]["jumps_before"]["start"] > 1.0  # the DP's step, for contrast
-    assert jumps["start"] < 1e-6 and jumps["end"] < 1e-6
+    assert refined.meta.refinement.jumps_before.start > 1.0  # the DP's step, for contrast
+    assert jumps.start < 1e-6 and jumps.end < 1e-6
     with pytest.raises(JdtPinError, match="'free', 'rest'"):
         refine(problem, coarse_results["torque"], "test", ends="smooth")
 
 
 def test_cli_solve_refine(tmp_path, capsys):
-    from test_problem_and_results import base_toml, write_toml
-
     path = write_toml(tmp_path, base_toml())
     out = tmp_path / "r.npz"
     assert main(["solve", str(path), "--preset", "tiny", "-o", str(out), "--quiet", "--refine"]) == 0
     out_text = capsys.readouterr().out
     assert "refined (ok): objective" in out_text and "largest torque jump inside (0, T)" in out_text
     refined = load_result(tmp_path / "r_refined.npz")
-    assert refined.meta["motion"]["kind"] == "cubic_bspline"
-    assert "torque_jumps" in load_result(out).meta  # the DP file, re-saved with its annotations
+    assert refined.meta.motion.kind == "cubic_bspline"
+    assert load_result(out).meta.torque_jumps is not None  # the DP file, re-saved with its annotations
 
 
 def test_cli_refine_refuses_two_independent_joints_before_solving(tmp_path, capsys):
     out = tmp_path / "never.npz"
-    assert main(["solve", str(ROOT / "robots" / "planar4.toml"), "--refine", "-o", str(out), "--quiet"]) == 2
+    assert main(["solve", str(ROBOTS / "planar4.toml"), "--refine", "-o", str(out), "--quiet"]) == 2
     assert "one independent joint" in capsys.readouterr().err
     assert not out.exists()

@@ -3,33 +3,17 @@
 from __future__ import annotations
 
 import itertools
+
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import PLANAR3_TOML, ROBOTS, coarse_grid, coarse_problem_from, planar3_spec
 
-from jdt_pin import dp_kernels as K
-from jdt_pin.problem import build_problem
-from jdt_pin.problem_file import load_problem, problem_from_dict, tomllib
-from jdt_pin.solver import _discretise, solve
-from jdt_pin.tabulation import DynamicsTable
-
-PLANAR3_TOML = ROOT / "robots" / "planar3.toml"
-
-
-def planar3_spec(**grid):
-    spec = tomllib.loads(PLANAR3_TOML.read_text())
-    spec["grid"] = {"test": grid} if grid else spec["grid"]
-    return spec
-
-
-def coarse_grid(dt=0.0505, dx=0.02, dw=0.1, du=0.5, control=(-10.0, 10.0)):
-    return {"dt": dt, "joint3": {"position": [-1.5707963, 1.5707963, dx], "velocity": [-3.14159, 3.14159, dw],
-                                 "control": [control[0], control[1], du]}}
-
-
-@pytest.fixture(scope="module")
-def coarse_problem():
-    return problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
+from jdt_pin import Status, build_problem, load_problem, solve
+from jdt_pin.analysis.refine import refine
+from jdt_pin.dp import backend_r1 as K
+from jdt_pin.dp.discretisation import discretise
+from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.problem.file import problem_from_dict
 
 
 # ------------------------------------------------------------------ brute force
@@ -50,33 +34,35 @@ def _lattice_problem(paper):
 
 def _brute_force(problem):
     grid = problem.grid("lattice")
-    disc = _discretise(problem, grid)
-    table = DynamicsTable(problem.redundancy, problem.q0, [[disc.x[0], disc.x[-1]]], problem.task.duration,
+    lattice = discretise(problem, grid)
+    (xs,), (ws,), (us,) = lattice.position_axes, lattice.velocity_axes, lattice.control_axes
+    table = DynamicsTable(problem.redundancy, problem.q0, [[xs[0], xs[-1]]], problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
     robot = problem.robot
     lower, upper = robot.position_limits()
     vlim = robot.velocity_limits()
-    times = disc.times
-    dt = disc.dt
+    times = lattice.times
+    dt = lattice.dt
 
     def node_cost(k, x, w, a):
         nd = table.nodes(times[k], np.array([[x]]))
+        poly = nd.poly
         if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
             return None
-        if np.any(np.abs(nd.v0[0] + nd.v1[0, :, 0] * w) > vlim):
+        if np.any(np.abs(poly.v0[0] + poly.v1[0, :, 0] * w) > vlim):
             return None
-        taud = nd.taud0[0] + nd.taud1[0, :, 0] * w + nd.taud2[0, :, 0, 0] * w * w + nd.taud_u[0, :, 0] * a
+        taud = poly.taud0[0] + poly.taud1[0, :, 0] * w + poly.taud2[0, :, 0, 0] * w * w + poly.taud_u[0, :, 0] * a
         return float(np.sum(taud**2)) * dt
 
     def on_grid(v, g):
         return g[0] - 1e-9 <= v <= g[-1] + 1e-9
 
     best, best_seq = np.inf, None
-    for seq in itertools.product(disc.u, repeat=disc.n_steps - 1):
-        x, w, total = disc.x[disc.i0], 0.0, 0.0
-        for k in range(disc.n_steps):
-            a = seq[k] if k < disc.n_steps - 1 else -w / dt
-            if not disc.u[0] - 1e-9 <= a <= disc.u[-1] + 1e-9:
+    for seq in itertools.product(us, repeat=lattice.n_steps - 1):
+        x, w, total = xs[lattice.start], 0.0, 0.0
+        for k in range(lattice.n_steps):
+            a = seq[k] if k < lattice.n_steps - 1 else -w / dt
+            if not us[0] - 1e-9 <= a <= us[-1] + 1e-9:
                 total = np.inf
                 break
             cost = node_cost(k, x, w, a)
@@ -85,7 +71,7 @@ def _brute_force(problem):
                 break
             total += cost
             x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
-            if not (on_grid(x, disc.x) and on_grid(w, disc.w)):
+            if not (on_grid(x, xs) and on_grid(w, ws)):
                 total = np.inf
                 break
         if total < np.inf:
@@ -102,12 +88,12 @@ def test_dp_equals_brute_force_on_a_lattice(paper):
     brute, seq = _brute_force(problem)
     assert np.isfinite(brute)
     result = solve(problem, "lattice")
-    assert result.ok, result.meta["reason"]
-    assert result.meta["objective_dp"] == pytest.approx(brute, rel=1e-9)
+    assert result.ok, result.reason
+    assert result.meta.objective_dp == pytest.approx(brute, rel=1e-9)
     # the forward pass follows the optimal sequence exactly (every state is a node)
     np.testing.assert_allclose(result.qdd[:-2, 2], seq, atol=1e-9)
     # Pinocchio re-evaluation agrees with the (interpolated-dynamics) prediction
-    assert result.objective == pytest.approx(result.meta["objective_dp"], rel=1e-4)
+    assert result.objective == pytest.approx(result.meta.objective_dp, rel=1e-4)
 
 
 def test_fast_kernel_equals_enumeration_on_random_stages():
@@ -125,8 +111,9 @@ def test_fast_kernel_equals_enumeration_on_random_stages():
             p0, p1, p2 = rng.uniform(0, 10, (n_x, n_w)), rng.uniform(-5, 5, (n_x, n_w)), rng.uniform(0, 0.2, (n_x, n_w))
             c_ind = rng.uniform(-3, 3, (n_x, n_w))
             b_ind = rng.choice([-1, 1], n_x) * rng.uniform(0.02, 1.0, n_x)
-            args = (x, w, 0.02 + 0.01 * trial, ok, a_lo, a_hi, p0, p1, p2, torque, c_ind, b_ind,
-                    -10.0 if torque else -60.0, 0.2 if torque else 1.3, 101, V_next, False, np.ones(n_x, bool))
+            args = (K.Axes(x, w, 0.02 + 0.01 * trial),
+                    K.Controls(-10.0 if torque else -60.0, 0.2 if torque else 1.3, 101, torque),
+                    K.Nodes(ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind), V_next, False, np.ones(n_x, bool))
             V_fast, pol_fast, _ = K.backward_stage(*args)
             V_ref, pol_ref = K.backward_stage_reference(*args)
             np.testing.assert_array_equal(np.isfinite(V_fast), np.isfinite(V_ref))
@@ -137,13 +124,13 @@ def test_fast_kernel_equals_enumeration_on_random_stages():
 
 # --------------------------------------------------------------- full solves
 @pytest.fixture(scope="module")
-def coarse_result(coarse_problem):
-    return solve(coarse_problem, "test")
+def coarse_result(coarse_results):
+    return coarse_results["disturbance"]
 
 
 def test_solution_tracks_the_task_and_rests_at_both_ends(coarse_result, coarse_problem):
     r = coarse_result
-    assert r.ok, r.meta["reason"]
+    assert r.ok, r.reason
     np.testing.assert_allclose(r.x, r.x_des, atol=1e-6)
     np.testing.assert_allclose(r.q[0], coarse_problem.q0, atol=1e-9)
     np.testing.assert_allclose(r.qd[0], 0.0, atol=1e-12)
@@ -152,7 +139,7 @@ def test_solution_tracks_the_task_and_rests_at_both_ends(coarse_result, coarse_p
     assert np.all(np.abs(r.tau[:-1, 2]) <= 10.0 + 1e-6)
     # the reported objective is the Pinocchio re-evaluation; the DP's prediction is close
     assert r.objective == pytest.approx(np.sum(r.P1[:-1]) * (r.t[1] - r.t[0]))
-    assert abs(r.objective - r.meta["objective_dp"]) / r.objective < 0.1
+    assert abs(r.objective - r.meta.objective_dp) / r.objective < 0.1
 
 
 def test_disturbance_optimum_beats_holding_joint3_still(coarse_result, paper):
@@ -174,12 +161,10 @@ def test_callable_criterion_matches_builtin(coarse_problem, coarse_result):
     assert result.objective == pytest.approx(coarse_result.objective, rel=1e-9)
 
 
-def test_infeasible_problem_is_a_status(coarse_problem):
-    spec = planar3_spec(**coarse_grid(control=(-0.05, 0.05), du=0.01))
-    problem = problem_from_dict(spec, base_dir=ROOT / "robots")
-    result = solve(problem, "test")
-    assert result.status == "infeasible"
-    assert "no motion reaches rest" in result.meta["reason"]
+def test_infeasible_problem_is_a_status():
+    result = solve(coarse_problem_from(control=(-0.05, 0.05), du=0.01), "test")
+    assert result.status == Status.INFEASIBLE == "infeasible"
+    assert "no motion reaches rest" in result.reason
     assert len(result.t) == 0
 
 
@@ -189,18 +174,17 @@ def test_fixed_terminal_position(coarse_problem, coarse_result):
     spec = planar3_spec(**coarse_grid())
     spec["optimisation"]["terminal_position"] = target
     spec["optimisation"]["terminal_tolerance"] = 0.03
-    result = solve(problem_from_dict(spec, base_dir=ROOT / "robots"), "test")
+    problem = problem_from_dict(spec, base_dir=ROBOTS)
+    result = solve(problem, "test")
     assert result.ok
     assert abs(result.q[-1, 2] - target) <= 0.03 + 1e-6
     assert result.objective >= coarse_result.objective - 1e-9 * coarse_result.objective
-    from jdt_pin.refine import refine
-
-    refined = refine(problem_from_dict(spec, base_dir=ROOT / "robots"), result, "test")
+    refined = refine(problem, result, "test")
     assert refined.ok and abs(refined.q[-1, 2] - target) <= 0.03 + 1e-6
 
 
-def test_torque_criterion_differs(coarse_problem, coarse_result):
-    result = solve(coarse_problem.with_criterion("torque"), "test")
+def test_torque_criterion_differs(coarse_results, coarse_result):
+    result = coarse_results["torque"]
     assert result.ok
     dt = result.t[1] - result.t[0]
     # each solution is best at its own criterion (up to the grid's resolution)
@@ -218,7 +202,7 @@ def test_paper_problem_file_loads():
 
 # ------------------------------------------------------------------- r = 2
 def _planar4_lattice():
-    problem = load_problem(ROOT / "robots" / "planar4.toml")
+    problem = load_problem(ROBOTS / "planar4.toml")
     n_steps, dw = 3, 0.5
     dt = problem.task.duration / n_steps
     da, dx = dw / dt, dw * dt / 2.0
@@ -252,11 +236,12 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
 
     def node_cost(k, x, w, a):
         nd = table.nodes(times[k], x[None])
+        poly = nd.poly
         if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
             return None
-        if np.any(np.abs(nd.v0[0] + nd.v1[0] @ w) > robot.velocity_limits()):
+        if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
             return None
-        taud = nd.taud0[0] + nd.taud1[0] @ w + np.einsum("nrs,r,s->n", nd.taud2[0], w, w) + nd.taud_u[0] @ a
+        taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
         return float(np.sum(taud**2)) * dt
 
     x_start = np.array([a[int(np.argmin(np.abs(a - x)))] for a, x in zip(axes_x, rmap.independent_coordinates(problem.q0))])
@@ -279,15 +264,15 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
         best = min(best, total)
     assert np.isfinite(best)
     result = solve(problem, "lattice")
-    assert result.ok, result.meta.get("reason")
-    assert result.meta["objective_dp"] == pytest.approx(best, rel=1e-9)
+    assert result.ok, result.reason
+    assert result.meta.objective_dp == pytest.approx(best, rel=1e-9)
     np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
     np.testing.assert_allclose(result.qd[-1], 0.0, atol=1e-9)
     assert result.objective == pytest.approx(best, rel=1e-3)
 
 
 def test_r2_coarse_solve_of_planar4():
-    problem = load_problem(ROOT / "robots" / "planar4.toml")
+    problem = load_problem(ROBOTS / "planar4.toml")
     result = solve(problem, "coarse")
     assert result.ok
     np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)

@@ -12,13 +12,9 @@ import time
 import numpy as np
 import pytest
 from browser import chromium, colour_pixels, screenshot
-from conftest import ROOT
-from test_solver import coarse_grid, planar3_spec
 
-from jdt_pin.cli import main
-from jdt_pin.compare import comparison_table, metrics, paper_verdict
-from jdt_pin.problem_file import problem_from_dict
-from jdt_pin.solver import solve
+from jdt_pin.analysis.metrics import comparison_table, metrics, paper_verdict
+from jdt_pin.app.cli import main
 
 LINK1_ORANGE = (217, 84, 26)  # robots/planar3/planar3.urdf link colours
 LINK2_BLUE = (33, 140, 204)
@@ -29,15 +25,9 @@ needs_chromium = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def two_results(tmp_path_factory):
+def two_results(tmp_path_factory, coarse_results):
     folder = tmp_path_factory.mktemp("results")
-    problem = problem_from_dict(planar3_spec(**coarse_grid()), base_dir=ROOT / "robots")
-    out = {}
-    for criterion in ("disturbance", "torque"):
-        res = solve(problem.with_criterion(criterion), "test")
-        assert res.ok
-        out[criterion] = (res, res.save(folder / f"{criterion}.npz"))
-    return out
+    return {criterion: (res, res.save(folder / f"{criterion}.npz")) for criterion, res in coarse_results.items()}
 
 
 def test_comparison_table_and_verdict(two_results):
@@ -45,7 +35,7 @@ def test_comparison_table_and_verdict(two_results):
     table = comparison_table({"P1": dist, "P2": torq})
     assert "| peak P1 [N²m²] |" in table and "excursion joint3" in table
     m = metrics(dist)
-    assert m["integral_P1"] == pytest.approx(dist.meta["integral_P1"])
+    assert m["integral_P1"] == pytest.approx(dist.meta.integral_P1)
     np.testing.assert_allclose(m["excursion"], np.ptp(dist.q, axis=0), rtol=1e-9, atol=1e-9)
     verdict = paper_verdict(dist, torq)
     ratio = metrics(torq)["peak_P1"] / m["peak_P1"]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jdt_pin.tabulation import DynamicsTable
+from jdt_pin.dp.table import DynamicsTable
 
-FIELDS = ("coords", "v0", "v1", "tau0", "tau1", "tau2", "tau_u", "taud0", "taud1", "taud2", "taud_u")
+FIELDS = ("v0", "v1", "a0", "a1", "a2", "a_u", "tau0", "tau1", "tau2", "tau_u", "taud0", "taud1", "taud2", "taud_u")
 
 
 def _max_relative_error(paper, position_step, dt, points):
@@ -20,8 +20,8 @@ def _max_relative_error(paper, position_step, dt, points):
         sol = rmap.solve([x], t, rmap.robot.configuration(nd.coords[0]))
         assert sol.ok
         exact = rmap.dynamics_polynomial(sol.q, t)
-        for name in FIELDS:
-            approx = getattr(nd, name)[0]
+        for name in ("coords", *FIELDS):
+            approx = nd.coords[0] if name == "coords" else getattr(nd.poly, name)[0]
             ref = rmap.robot.coordinates(sol.q) if name == "coords" else getattr(exact, name)
             scale = max(1.0, float(np.max(np.abs(ref))))
             worst = max(worst, float(np.max(np.abs(approx - ref))) / scale)

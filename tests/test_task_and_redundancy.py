@@ -8,10 +8,7 @@ import pytest
 from conftest import ROOT
 
 import jdt_pin
-from jdt_pin import JointNotFoundError, RedundancyError, TaskError
-from jdt_pin.path import CartesianPath
-from jdt_pin.redundancy import RedundancyMap
-from jdt_pin.task import EndEffectorTask
+from jdt_pin import CartesianPath, EndEffectorTask, JointNotFoundError, RedundancyError, RedundancyMap, TaskError
 
 FINGERS = ["panda_finger_joint1", "panda_finger_joint2"]
 PANDA_Q = np.array([0.1, -0.4, 0.2, -2.0, 0.1, 1.7, 0.6])

@@ -1,0 +1,1 @@
+"""The applications: the ``jdt`` command line and the per-robot study."""

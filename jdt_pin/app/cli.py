@@ -1,0 +1,404 @@
+"""The ``jdt`` command line.
+
+Subcommands:
+
+* ``jdt robot SOURCE --ee FRAME``: load a URDF or example-robot-data robot,
+  list its joints and frames, and print its constant inertia D-hat.
+* ``jdt solve PROBLEM [--criterion C] [--preset P] [-o OUT.npz] [--quiet]``:
+  solve a problem file (or a shipped problem by name, e.g. ``planar3``) with
+  the global DP and save the result.
+* ``jdt info OUT.npz``: print a saved result's summary.
+* ``jdt export OUT.npz --csv [FILE.csv]``: write a result's time series as CSV.
+* ``jdt plot OUT.npz [OTHER.npz ...] [--out DIR]``: the paper's figures for saved results.
+* ``jdt animate OUT.npz [OTHER.npz] [--html FILE.html]``: play results in the browser
+  (MeshCat, live), or write a standalone offline HTML animation.
+* ``jdt study PROBLEM [--preset P] [--out DIR] [--docs DIR]``: a robot's study:
+  both criteria, one table, figures, an offline animation.
+* ``jdt paper [--preset default|paper]``: the paper's study end to end (with
+  the verdict on its claims).
+* ``jdt check PROBLEM [--preset P]``: look a problem over before solving it.
+* ``jdt simulate OUT.npz [--wn W] [--zeta Z]``: independent-joint-control simulation.
+* ``jdt compare A.npz B.npz ...``: one table of several results, and an overlay figure.
+
+``main(argv=None)`` returns the exit status, so tests call it in-process:
+0 done; 1 the problem is infeasible (the reason is printed; a result file
+is still written) or ``jdt check`` found problems; 2 bad input, reported on
+one line before any long work; 3 an internal error (a bug: the traceback is
+printed); 130 interrupted (Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import (
+    EXIT_BAD_INPUT,
+    EXIT_INFEASIBLE,
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    ArgumentError,
+    InternalError,
+    JdtPinError,
+    ResultError,
+)
+
+
+def get_argument_parser() -> argparse.ArgumentParser:
+    """The ``jdt`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="jdt",
+        description="Redundancy resolution by global minimisation of joint disturbance torque.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    robot = sub.add_parser("robot", help="load a robot and print its joints, frames and constant inertia")
+    robot.add_argument("source", help="URDF path or example-robot-data name (e.g. panda)")
+    robot.add_argument("--ee", required=True, help="end-effector frame")
+    robot.add_argument("--lock", nargs="*", default=[], metavar="JOINT[=VALUE]", help="joints to lock [rad or m]")
+    robot.add_argument("--no-gravity", action="store_true", help="disable gravity")
+    robot.add_argument("--package-dir", action="append", default=None, help="directory resolving package:// URIs")
+    robot.set_defaults(handler=_cmd_robot)
+
+    solve = sub.add_parser("solve", help="solve a problem file with the global DP")
+    solve.add_argument("problem", help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
+    solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
+                       help="override the file's criterion")
+    solve.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
+    solve.add_argument("-o", "--output", default=None,
+                       help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
+    solve.add_argument("--quiet", action="store_true", help="no progress bars")
+    solve.add_argument("--refine", action="store_true",
+                       help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
+    solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
+                       help="refinement: independent acceleration at t = 0 and T free (as the DP) or zero "
+                            "(no torque step at the ends) [default: free]")
+    solve.set_defaults(handler=_cmd_solve)
+
+    info = sub.add_parser("info", help="print a saved result's summary")
+    info.add_argument("result", help="results file (.npz)")
+    info.set_defaults(handler=_cmd_info)
+
+    export = sub.add_parser("export", help="export a saved result")
+    export.add_argument("result", help="results file (.npz)")
+    export.add_argument("--csv", nargs="?", const="", default=None, metavar="FILE",
+                        help="write CSV (default: the result's name with .csv)")
+    export.set_defaults(handler=_cmd_export)
+
+    plot = sub.add_parser("plot", help="write the paper's figures for saved results")
+    plot.add_argument("results", nargs="+", help="results files (.npz)")
+    plot.add_argument("--out", default=None, help="output folder (default: next to the first result)")
+    plot.set_defaults(handler=_cmd_plot)
+
+    animate = sub.add_parser("animate", help="play results in the browser with MeshCat")
+    animate.add_argument("results", nargs="+", help="one or two results files (.npz)")
+    animate.add_argument("--html", default=None, metavar="FILE", help="write a standalone offline HTML file instead")
+    animate.add_argument("--loops", type=int, default=None, help="stop after this many loops (default: until Ctrl-C)")
+    animate.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1: real time)")
+    animate.set_defaults(handler=_cmd_animate)
+
+    study = sub.add_parser("study", help="a robot's study: both criteria, table, figures, animation")
+    study.add_argument("problem", help="problem file (TOML) or a shipped problem's name")
+    _study_options(study, out_help="output folder (default: results/<problem name>)")
+    study.set_defaults(handler=_cmd_study, paper=False)
+
+    paper = sub.add_parser("paper", help="the paper's study: both criteria, table, claims, figures, animation")
+    _study_options(paper, out_help="output folder (default: results/planar3)")
+    paper.set_defaults(handler=_cmd_study, paper=True, problem="planar3")
+
+    check = sub.add_parser("check", help="look a problem file over before solving it")
+    check.add_argument("problem", help="problem file (TOML) or a shipped problem's name")
+    check.add_argument("--preset", default=None, help="grid preset to size (default: every preset)")
+    check.set_defaults(handler=_cmd_check)
+
+    sim = sub.add_parser("simulate", help="simulate independent joint control of a saved motion")
+    sim.add_argument("result", help="results file (.npz)")
+    sim.add_argument("--wn", type=float, nargs="+", default=[20.0], help="servo bandwidth [rad/s], one or per joint")
+    sim.add_argument("--zeta", type=float, nargs="+", default=[1.0], help="damping ratio, one or per joint")
+    sim.add_argument("--ki", type=float, default=0.0, help="integral gain [1/s^3] (default 0)")
+    sim.add_argument("--saturate", action="store_true", help="clip torques at the URDF effort limits")
+    sim.add_argument("--dt", type=float, default=1e-3, help="largest integration step [s] (default 1 ms)")
+    sim.add_argument("-o", "--output", default=None, help="simulation file (default NAME.sim.npz beside the result)")
+    sim.set_defaults(handler=_cmd_simulate)
+
+    comp = sub.add_parser("compare", help="compare saved results in one table")
+    comp.add_argument("results", nargs="+", help="results files (.npz)")
+    comp.add_argument("--figure", default=None, help="overlay figure path (default: compare_P1.png beside the first)")
+    comp.set_defaults(handler=_cmd_compare)
+    return parser
+
+
+def _study_options(parser: argparse.ArgumentParser, out_help: str) -> None:
+    parser.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
+    parser.add_argument("--out", default=None, help=out_help)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--no-html", action="store_true", help="skip the HTML animation")
+    parser.add_argument("--docs", default=None, metavar="DIR",
+                        help="also copy the README's figures and the table into DIR (e.g. docs)")
+
+
+def _parse_locks(items: Sequence[str]) -> dict[str, float]:
+    locks = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            locks[name] = float(value) if value else 0.0
+        except ValueError:
+            raise ArgumentError(f"--lock {item!r}: the value after '=' must be a number [rad or m]") from None
+    return locks
+
+
+def _cmd_robot(args) -> int:
+    from ..model.robot import load_robot
+
+    robot = load_robot(
+        args.source,
+        args.ee,
+        locked_joints=_parse_locks(args.lock),
+        gravity=not args.no_gravity,
+        package_dirs=args.package_dir,
+    )
+    print(f"robot {robot.model.name!r} from {robot.urdf_path or robot.source}")
+    print(f"  nq = {robot.nq}, nv = {robot.nv}, gravity = {robot.gravity.tolist()} m/s^2")
+    if robot.locked_joints:
+        print(f"  locked: {robot.locked_joints}")
+    lower, upper = robot.position_limits()
+    d_hat = robot.constant_inertia()
+    print(f"  {'joint':<24} {'kind':<11} {'lower':>9} {'upper':>9} {'vel.lim':>8} {'effort':>8} {'D-hat':>12}")
+    for i, (name, kind) in enumerate(zip(robot.joint_names, robot.joint_kinds)):
+        print(
+            f"  {name:<24} {kind:<11} {lower[i]:>9.4g} {upper[i]:>9.4g} {robot.velocity_limits()[i]:>8.4g} "
+            f"{robot.effort_limits()[i]:>8.4g} {d_hat[i]:>12.6g}"
+        )
+    print("  units: rad, rad/s, N·m, kg·m^2 (prismatic joints: m, m/s, N, kg)")
+    frames = [f.name for f in robot.model.frames]
+    print(f"  frames ({len(frames)}): {', '.join(frames)}")
+    print(f"  end-effector frame: {robot.ee_frame!r}")
+    return 0
+
+
+def _cmd_solve(args) -> int:
+    from ..dp.driver import solve
+    from ..problem.file import load_problem
+
+    problem = load_problem(args.problem)
+    if args.criterion is not None:
+        problem = problem.with_criterion(args.criterion)
+    problem.grid(args.preset)  # unknown preset: clear error before any work
+    if args.refine and problem.redundancy.r != 1:
+        raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
+                            f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
+    output = Path(args.output) if args.output else Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
+    if not args.quiet:
+        print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
+    result = solve(problem, args.preset, progress=not args.quiet)
+    path = result.save(output)
+    print(result.summary())
+    print(f"saved: {path}")
+    if not result.ok:
+        print(f"jdt solve: {result.status}: {result.reason}", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    if args.refine:
+        from ..analysis.motion import annotate
+        from ..analysis.refine import refine
+
+        result = annotate(problem, result)
+        result.save(path)  # now with its continuous integral and torque jumps
+        refined = refine(problem, result, args.preset, ends=args.refine_ends, progress=not args.quiet)
+        r = refined.meta.refinement
+        refined_path = refined.save(path.with_name(path.stem + "_refined.npz"))
+        before, after = r.jumps_before, r.jumps_after
+        print(f"refined ({refined.status}): objective {r.objective_before:.6g} -> {r.objective_after:.6g} "
+              f"(left rectangles), {r.continuous_before:.6g} -> {r.continuous_after:.6g} (along the "
+              f"continuous motion); largest torque jump inside (0, T) {before.interior:.4g} -> "
+              f"{after.interior:.4g} N m, steps at start/end {before.start:.4g}/{before.end:.4g} -> "
+              f"{after.start:.4g}/{after.end:.4g} N m; saved: {refined_path}")
+        if not r.optimizer["success"]:
+            print(f"refine: the optimiser stopped early: {r.optimizer['message']} "
+                  f"(after {r.optimizer['iterations']} iterations)", file=sys.stderr)
+        if not refined.ok:
+            print(f"jdt solve --refine: {refined.status}: {refined.reason}", file=sys.stderr)
+            return EXIT_INFEASIBLE
+    return EXIT_OK
+
+
+def _cmd_info(args) -> int:
+    from ..results.result import load_result
+
+    result = load_result(args.result)
+    print(f"{args.result}: {len(result.t)} samples, joints {', '.join(result.joint_names)}, "
+          f"independent {', '.join(result.independent_joints)}")
+    print(result.summary())
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from ..results.result import load_result
+
+    if args.csv is None:
+        raise ArgumentError("choose an export format: --csv [FILE]")
+    result = load_result(args.result)
+    target = Path(args.csv) if args.csv else Path(args.result).with_suffix(".csv")
+    print(f"wrote {result.to_csv(target)}")
+    return 0
+
+
+def _load_results(paths):
+    from ..results.result import load_result
+
+    return [load_result(p) for p in paths]
+
+
+def _cmd_plot(args) -> int:
+    from ..viz.plots import write_figures
+
+    results = _load_results(args.results)
+    out = Path(args.out) if args.out else Path(args.results[0]).parent / (Path(args.results[0]).stem + "_figures")
+    for path in write_figures(results, out):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    from ..viz import viewer
+
+    if len(args.results) > 2:
+        raise ArgumentError(f"give one or two results to animate, got {len(args.results)}")
+    results = _load_results(args.results)
+    if args.html:
+        print(f"wrote {viewer.write_html(results, args.html)}")
+        return 0
+
+    def ready(url, pid):
+        print(f"MeshCat viewer: {url}  (meshcat server pid {pid}; Ctrl-C to stop)", flush=True)
+
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    # Ctrl-C (even where the parent ignored SIGINT) and SIGTERM stop playback and the server.
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+
+    viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready)
+    print("viewer stopped; meshcat server ended", flush=True)
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from ..analysis.check import check_problem
+    from ..problem.file import load_problem
+
+    problem = load_problem(args.problem)
+    if args.preset:
+        problem.grid(args.preset)
+    lines, good = check_problem(problem, args.preset)
+    print("\n".join(lines))
+    return EXIT_OK if good else EXIT_INFEASIBLE
+
+
+def _cmd_simulate(args) -> int:
+    from ..analysis.simulate import ServoGains, simulate, simulation_path
+    from ..results.result import load_result
+    from ..viz.plots import tracking_figure
+
+    result = load_result(args.result)
+    if not result.ok:
+        raise ResultError(f"{args.result} holds no motion to simulate (status {result.status})")
+    nv = len(result.joint_names)
+    for name, values in (("--wn", args.wn), ("--zeta", args.zeta)):
+        if len(values) not in (1, nv):
+            raise ArgumentError(f"{name} takes one value or {nv} (one per joint: {', '.join(result.joint_names)})")
+    if min(args.wn) < 0 or min(args.zeta) < 0 or not args.dt > 0:
+        raise ArgumentError("--wn and --zeta must be non-negative and --dt positive")
+    gains = ServoGains(np.array(args.wn), np.array(args.zeta), args.ki, args.saturate)
+    sim = simulate(result, gains, dt=args.dt)
+    out = Path(args.output or simulation_path(args.result))
+    print(sim.summary())
+    print(f"saved: {sim.save(out)}")
+    label = result.meta.criterion.name if result.meta.criterion else ""
+    print(f"wrote {tracking_figure(sim, out.with_name(out.name.replace('.npz', '') + '_tracking.png'), label)}")
+    return EXIT_OK
+
+
+def _cmd_compare(args) -> int:
+    from ..analysis.metrics import comparison_table
+    from ..viz.plots import p1_overlay_figure
+
+    results = {}
+    for path in args.results:
+        (res,) = _load_results([path])
+        label = f"{Path(path).stem}"
+        results[label] = res
+    print(comparison_table(results, simulations={k: p for k, p in zip(results, args.results)}))
+    figure = Path(args.figure) if args.figure else Path(args.results[0]).with_name("compare_P1.png")
+    print(f"wrote {p1_overlay_figure({k: r for k, r in results.items() if len(r.t)}, figure)}")
+    return 0
+
+
+def _cmd_study(args) -> int:
+    from .study import run_study, write_docs
+
+    study = run_study(args.problem, args.preset, args.out, args.quiet, html=not args.no_html, verdict=args.paper)
+    for line in study.failures:
+        print(f"jdt {args.command}: {line}", file=sys.stderr)
+    if study.failures:
+        return EXIT_INFEASIBLE
+    if args.docs:
+        written = write_docs(study, args.out or Path("results") / study.name, args.docs)
+        print("copied into the docs: " + ", ".join(str(p) for p in written))
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``jdt`` command line; returns the exit status (see the module docstring)."""
+    parser = get_argument_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
+    np.set_printoptions(precision=6, suppress=True)
+    try:
+        return int(args.handler(args) or EXIT_OK)
+    except KeyboardInterrupt:
+        print(f"jdt {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except InternalError:
+        return _internal_error(args)
+    except JdtPinError as exc:
+        print(f"jdt {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # a bug: show where (unless Ctrl-C surfaced through a compiled kernel)
+        if _interrupted(exc):
+            print(f"jdt {args.command}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return _internal_error(args)
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """True when ``exc`` wraps a KeyboardInterrupt (numba reports one raised inside a kernel as SystemError)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _internal_error(args) -> int:
+    traceback.print_exc()
+    print(f"jdt {args.command}: internal error (a bug in jdt_pin, not in your input); please report it with the "
+          "traceback above", file=sys.stderr)
+    return EXIT_INTERNAL_ERROR
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,290 @@
+r"""The r >= 2 backend of the DP: multilinear interpolation, every control combination enumerated.
+
+Same discretisation as :mod:`jdt_pin.dp.backend_r1` (constant acceleration per
+step, stage cost P dt, rest reached exactly on the last step), in 2r state
+dimensions: the cost-to-go at a landing state is the multilinear
+interpolation of the next stage's values over the 2^(2r) surrounding nodes
+(infinite if a corner of non-zero weight is infeasible), and every
+combination of the r control grids is enumerated. The work grows as
+(nodes × controls × 2^(2r)), so this is meant for coarse grids.
+
+State nodes are flattened as ``pos_index * n_vel + vel_index`` with
+C-ordered multi-indices over the r position axes and the r velocity axes.
+The kernel takes four small structs: :class:`Lattice`, :class:`Controls`,
+:class:`Nodes` (from :meth:`NDBackend.prepare`) and :class:`Effort`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+from scipy.optimize import minimize
+
+from ..problem.problem import Problem
+from .discretisation import StateGrid
+from .lattice import NONE, STOP, cell
+from .stage import StageArrays
+
+
+class Lattice(NamedTuple):
+    """The state grid: position nodes (n_pos, r), velocity nodes (n_vel, r), step ``dt`` [s], and the
+    2r axes' ``origins``, ``steps``, ``counts`` and flat ``strides``."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    dt: float
+    origins: np.ndarray
+    steps: np.ndarray
+    counts: np.ndarray
+    strides: np.ndarray
+
+
+class Controls(NamedTuple):
+    """Control combinations ``points`` (n_c, r) and the grid's ``lower``/``upper`` bounds (r,)."""
+
+    points: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    torque: bool
+
+
+class Nodes(NamedTuple):
+    """One stage's node arrays, n = n_pos × n_vel nodes flattened.
+
+    ``ok`` (n,); P(a) = ``p0`` (n,) + ``p1`` (n, r)·a + aᵀ ``p2`` (n, r, r) a;
+    the independent torques are ``c_ind`` (n, r) + ``B`` (n_pos, r, r) a
+    (``B_inv`` its inverse); every joint's torque is ``tc`` (n, nv) +
+    ``tu`` (n_pos, nv, r) a.
+    """
+
+    ok: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    c_ind: np.ndarray
+    B_inv: np.ndarray
+    B: np.ndarray
+    tc: np.ndarray
+    tu: np.ndarray
+
+
+class Effort(NamedTuple):
+    """Effort ``limits`` (nv,) [N·m or N], checked when ``enabled``."""
+
+    limits: np.ndarray
+    enabled: bool
+
+
+@njit(cache=True)
+def _interpolate(V, state, origins, steps, counts, strides):
+    """Multilinear value of the flattened ``V`` at ``state`` (2r,); inf if outside or a used corner is inf."""
+    D = state.shape[0]
+    idx = np.empty(D, dtype=np.int64)
+    frac = np.empty(D)
+    for d in range(D):
+        i, f = cell(state[d], origins[d], steps[d], counts[d])
+        if i < 0:
+            return np.inf
+        idx[d] = i
+        frac[d] = f
+    total = 0.0
+    for corner in range(1 << D):
+        weight = 1.0
+        flat = 0
+        for d in range(D):
+            bit = (corner >> d) & 1
+            wd = frac[d] if bit else 1.0 - frac[d]
+            if wd == 0.0:
+                weight = 0.0
+                break
+            weight *= wd
+            flat += (idx[d] + bit) * strides[d]
+        if weight == 0.0:
+            continue
+        v = V[flat]
+        if v == np.inf:
+            return np.inf
+        total += weight * v
+    return total
+
+
+@njit(cache=True, parallel=True)
+def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last):
+    """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
+
+    When ``last``, ``V_next`` holds the terminal values (0 where the arm may
+    rest at T, inf elsewhere).
+    """
+    positions, velocities, dt, origins, steps, counts, strides = lattice
+    controls, u_lo, u_hi, torque_control = controls_grid
+    ok, p0, p1, p2, c_ind, B_inv, B, tc, tu = nodes
+    effort, use_effort = effort_limits
+    n_pos, r = positions.shape
+    n_vel = velocities.shape[0]
+    n = n_pos * n_vel
+    n_c = controls.shape[0]
+    nv = tc.shape[1]
+    V = np.full(n, np.inf)
+    policy = np.full(n, NONE, dtype=np.uint16)
+    evaluated = np.zeros(n, dtype=np.int64)
+    for node in prange(n):
+        if not ok[node]:
+            continue
+        evaluated[node] = 1 if last else n_c
+        p = node // n_vel
+        v = node % n_vel
+        state = np.empty(2 * r)
+        a = np.empty(r)
+        best = np.inf
+        best_c = -1
+        for c in range(1 if last else n_c):
+            # acceleration of this control
+            if last:
+                for d in range(r):
+                    a[d] = -velocities[v, d] / dt
+            elif torque_control:
+                for d in range(r):
+                    acc = 0.0
+                    for e in range(r):
+                        acc += B_inv[p, d, e] * (controls[c, e] - c_ind[node, e])
+                    a[d] = acc
+            else:
+                for d in range(r):
+                    a[d] = controls[c, d]
+            feasible = True
+            if last:  # the stop must respect the control bounds
+                for d in range(r):
+                    u = a[d]
+                    if torque_control:
+                        u = c_ind[node, d]
+                        for e in range(r):
+                            u += B[p, d, e] * a[e]
+                    if u < u_lo[d] - 1e-9 or u > u_hi[d] + 1e-9:
+                        feasible = False
+            if feasible and use_effort:
+                for l in range(nv):
+                    tau = tc[node, l]
+                    for d in range(r):
+                        tau += tu[p, l, d] * a[d]
+                    if abs(tau) > effort[l]:
+                        feasible = False
+                        break
+            if not feasible:
+                continue
+            cost = p0[node]
+            for d in range(r):
+                cost += p1[node, d] * a[d]
+                for e in range(r):
+                    cost += p2[node, d, e] * a[d] * a[e]
+            cost *= dt
+            for d in range(r):
+                w = velocities[v, d]
+                state[d] = positions[p, d] + w * dt + 0.5 * a[d] * dt * dt
+                state[r + d] = w + a[d] * dt
+            if last:  # at rest exactly: only the position corners of V_next (the terminal values) matter
+                for d in range(r):
+                    state[r + d] = 0.0
+            value = _interpolate(V_next, state, origins, steps, counts, strides)
+            if value == np.inf:
+                continue
+            value += cost
+            if value < best:
+                best = value
+                best_c = c
+        if best_c >= 0:
+            V[node] = best
+            policy[node] = STOP if last else best_c
+    return V, policy, evaluated.sum()
+
+
+class NDBackend:
+    """The DP backend for r >= 2 independent joints (kernel above); see :mod:`jdt_pin.dp.driver`."""
+
+    def __init__(self, problem: Problem, grid: StateGrid):
+        axes = grid.axes
+        counts = np.array([len(a) for a in axes], dtype=np.int64)
+        strides = np.ones(len(axes), dtype=np.int64)
+        for d in range(len(axes) - 2, -1, -1):
+            strides[d] = strides[d + 1] * counts[d + 1]
+        self.lattice = Lattice(grid.positions, grid.velocities, float(grid.dt), np.array([a[0] for a in axes]),
+                               np.array([a[1] - a[0] for a in axes]), counts, strides)
+        self.controls = Controls(grid.controls, np.array([a[0] for a in grid.control_axes]),
+                                 np.array([a[-1] for a in grid.control_axes]), problem.control_type == "torque")
+        self.effort = Effort(problem.robot.effort_limits(), bool(problem.effort_limits))
+        self.independent = problem.redundancy.independent_index
+        self.rest = grid.rest
+        self.w_bounds = (np.array([a[0] for a in grid.velocity_axes]), np.array([a[-1] for a in grid.velocity_axes]))
+
+    def prepare(self, stage: StageArrays) -> Nodes:
+        """The kernel's :class:`Nodes` of a stage."""
+        poly, ind, W = stage.poly, self.independent, stage.velocities
+        n_pos, n_vel = stage.ok.shape
+        r = W.shape[1]
+        tc = stage.poly.on_velocity_grid("tau", W)
+        B = np.ascontiguousarray(poly.tau_u[:, ind, :])
+        regular = np.abs(np.linalg.det(B)) > 1e-12
+        B_inv = np.zeros_like(B)
+        B_inv[regular] = np.linalg.inv(B[regular])
+        ok = stage.ok & regular[:, None] if self.controls.torque else stage.ok
+        n = n_pos * n_vel
+        return Nodes(ok.reshape(n), stage.p0.reshape(n), stage.p1.reshape(n, r), stage.p2.reshape(n, r, r),
+                     np.ascontiguousarray(tc[..., ind]).reshape(n, r), B_inv, B, tc.reshape(n, -1),
+                     np.ascontiguousarray(poly.tau_u))
+
+    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
+        """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage."""
+        shape = V_next.shape
+        if last:
+            V_next = np.full(shape, np.inf)
+            V_next[land, self.rest] = 0.0
+        V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort,
+                                                 V_next.reshape(-1), last)
+        return V.reshape(shape), policy.reshape(shape), evaluated
+
+    def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
+        """The acceleration (r,) of control ``code`` at local node (i, j) of ``nodes``."""
+        u = self.controls.points[code]
+        if not self.controls.torque:
+            return u
+        n_vel = nodes.ok.shape[0] // nodes.B.shape[0]
+        return nodes.B_inv[i] @ (u - nodes.c_ind[i * n_vel + j])
+
+    def clip(self, nodes: Nodes, a: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``a`` moved into the bounds at local node (0, 0) (the actual state, velocity ``w``).
+
+        Box bounds (the velocity grid; acceleration control's bounds) are
+        clipped; where torque control's bounds or the effort limits are then
+        broken, ``a`` is projected onto that polytope (nearest point).
+        """
+        dt = self.lattice.dt
+        a = np.clip(a, (self.w_bounds[0] - w) / dt, (self.w_bounds[1] - w) / dt)
+        if not self.controls.torque:
+            a = np.clip(a, self.controls.lower, self.controls.upper)
+        G, h = self._polytope(nodes, w)
+        if G is None or np.all(G @ a <= h + 1e-12):
+            return a
+        solution = minimize(lambda z: 0.5 * np.sum((z - a) ** 2), a, jac=lambda z: z - a, method="SLSQP",
+                            constraints=[{"type": "ineq", "fun": lambda z: h - G @ z, "jac": lambda z: -G}])
+        return solution.x if solution.success and np.all(G @ solution.x <= h + 1e-9) else a
+
+    def _polytope(self, nodes: Nodes, w: np.ndarray):
+        """Rows G a <= h of the bounds at local node (0, 0) that are not boxes in a: torque control, effort."""
+        dt, (w_lo, w_hi) = self.lattice.dt, self.w_bounds
+        r = len(w)
+        rows, rhs = [np.eye(r), -np.eye(r)], [(w_hi - w) / dt, (w - w_lo) / dt]
+        polytope = False
+        if self.controls.torque:  # lower <= c + B a <= upper
+            B, c = nodes.B[0], nodes.c_ind[0]
+            rows += [B, -B]
+            rhs += [self.controls.upper - c, c - self.controls.lower]
+            polytope = True
+        if self.effort.enabled:  # |tc + tu a| <= effort
+            tu, tc = nodes.tu[0], nodes.tc[0]
+            rows += [tu, -tu]
+            rhs += [self.effort.limits - tc, self.effort.limits + tc]
+            polytope = True
+        if not polytope:
+            return None, None
+        return np.vstack(rows), np.concatenate(rhs)

@@ -1,0 +1,122 @@
+"""The DP's lattice: independent positions and velocities, controls and stages of one grid preset.
+
+State nodes are the C-ordered combinations of the r position axes and of
+the r velocity axes (flat index ``position * n_velocities + velocity``);
+every position axis is aligned so that the initial coordinate is a node,
+every velocity axis so that zero is one (the arm starts and ends at rest).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from ..errors import ProblemError
+from ..problem.grid import Grid
+from ..problem.problem import Problem
+from .lattice import MAX_CONTROLS, cell
+
+
+def product_points(axes) -> np.ndarray:
+    """All combinations (C order) of the points of ``axes``: shape (prod len, len(axes))."""
+    return np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(axes))
+
+
+@dataclass(frozen=True)
+class StateGrid:
+    """The lattice of one problem and grid preset (see the module docstring).
+
+    Attributes:
+        position_axes, velocity_axes, control_axes: One array per independent
+            joint [rad or m; rad/s or m/s; rad/s^2 or N·m].
+        n_steps: Number of stages N (T / dt rounded); dt: the step T / N [s].
+        start: Flat index of the initial position node.
+        rest: Flat index of the zero-velocity node.
+    """
+
+    position_axes: tuple
+    velocity_axes: tuple
+    control_axes: tuple
+    n_steps: int
+    dt: float
+    start: int
+    rest: int
+
+    @property
+    def r(self) -> int:
+        """Number of independent joints."""
+        return len(self.position_axes)
+
+    @property
+    def times(self) -> np.ndarray:
+        """Stage times (N + 1,) [s]."""
+        return self.dt * np.arange(self.n_steps + 1)
+
+    @cached_property
+    def positions(self) -> np.ndarray:
+        """Position nodes (n_positions, r)."""
+        return product_points(self.position_axes)
+
+    @cached_property
+    def velocities(self) -> np.ndarray:
+        """Velocity nodes (n_velocities, r)."""
+        return product_points(self.velocity_axes)
+
+    @cached_property
+    def controls(self) -> np.ndarray:
+        """Control combinations (n_controls, r), in policy-code order."""
+        return product_points(self.control_axes)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(n_positions, n_velocities): nodes per stage."""
+        return math.prod(len(a) for a in self.position_axes), math.prod(len(a) for a in self.velocity_axes)
+
+    @property
+    def n_controls(self) -> int:
+        """Control combinations per node."""
+        return math.prod(len(a) for a in self.control_axes)
+
+    @property
+    def axes(self) -> tuple:
+        """The 2r state axes: positions, then velocities."""
+        return (*self.position_axes, *self.velocity_axes)
+
+    def locate(self, x: np.ndarray, w: np.ndarray) -> list[tuple[int, float]]:
+        """(index, fraction) of the state (x, w) on each of the 2r axes; index -1 when outside."""
+        return [tuple(cell.py_func(float(s), a[0], a[1] - a[0], len(a))) for s, a in zip((*x, *w), self.axes)]
+
+    def flat(self, indices, axes) -> int:
+        """Flat node index of per-axis ``indices`` on ``axes`` (C order)."""
+        return int(np.ravel_multi_index(tuple(int(i) for i in indices), [len(a) for a in axes]))
+
+
+def discretise(problem: Problem, grid: Grid) -> StateGrid:
+    """The :class:`StateGrid` of ``problem`` on ``grid``.
+
+    Raises:
+        ProblemError: An axis with fewer than 2 points, or more control
+            combinations per node than a ``uint16`` policy can code.
+    """
+    rmap = problem.redundancy
+    x0 = rmap.independent_coordinates(problem.q0)
+    joints = [grid.joints[name] for name in rmap.independent_joints]
+    position_axes = tuple(g.position.aligned(anchor=x) for g, x in zip(joints, x0))
+    velocity_axes = tuple(g.velocity.aligned(anchor=0.0) for g in joints)
+    control_axes = tuple(g.control.points() for g in joints)
+    if any(len(a) < 2 for a in position_axes + velocity_axes):
+        raise ProblemError("the position and velocity grids need at least 2 points per independent joint")
+    n_controls = math.prod(len(a) for a in control_axes)
+    if n_controls > MAX_CONTROLS:
+        raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
+                           "use a larger control step")
+    n_steps, dt = grid.stages(problem.task.duration)
+    start = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a - x))) for a, x in zip(position_axes, x0)),
+                                 [len(a) for a in position_axes])
+    rest = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a))) for a in velocity_axes),
+                                [len(a) for a in velocity_axes])
+    return StateGrid(position_axes, velocity_axes, control_axes, n_steps, dt, int(start), int(rest))

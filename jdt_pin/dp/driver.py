@@ -1,0 +1,203 @@
+r"""Global dynamic programming over the independent joints (paper section III, generalised).
+
+:func:`solve` takes a :class:`~jdt_pin.problem.Problem` and a grid preset and
+returns a :class:`~jdt_pin.results.Result`. Four phases, the same for every
+number r of independent joints:
+
+1. **precompute** — inverse kinematics and the exact node dynamics on knots
+   (:class:`~jdt_pin.dp.table.DynamicsTable`), interpolated to each stage's
+   position nodes (:func:`~jdt_pin.dp.stage.build_stage`);
+2. **backward** — for stages N-1 … 0 the cost-to-go of every node: the
+   minimum over the controls of the stage cost P dt plus the interpolated
+   cost-to-go of the landing state. Only two stages of values are kept; per
+   node the policy is one ``uint16`` control code (the paper keeps 2 bytes
+   per node too);
+3. **forward** — from the initial state, at each stage the acceleration is
+   the multilinear interpolation of the optimal accelerations of the
+   surrounding nodes (an acceleration carries over between neighbouring
+   states; a torque does not), moved into the bounds at the actual state;
+   the last step brings the independent velocity exactly to zero;
+4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
+   (IK, RNEA, :func:`~jdt_pin.results.evaluate_motion`): τ, τd, P1, P2 and the
+   objective Σ P dt are *not* read off the grid. The DP's own prediction is
+   reported beside it.
+
+Rest at T is reached exactly: the last step's acceleration is a = -w/dt,
+checked against every bound, instead of a terminal penalty interpolated
+between grid nodes (which would make almost every path look infeasible).
+
+The minimisation over the controls is a *backend*'s job
+(:class:`~jdt_pin.dp.backend_r1.R1Backend` for r = 1: exact and fast;
+:class:`~jdt_pin.dp.backend_nd.NDBackend` for r >= 2: enumeration with
+multilinear interpolation). A backend has four methods: ``prepare(stage)``
+(kernel arrays of a stage), ``backward(nodes, V_next, last, land) -> (V,
+policy, transitions)``, ``acceleration(nodes, code, i, j)`` (the
+acceleration a policy code stands for at a local node) and ``clip(nodes, a,
+w)`` (into the bounds at the actual state).
+"""
+
+from __future__ import annotations
+
+import itertools
+import resource
+import time
+
+import numpy as np
+
+from ..errors import InternalError
+from ..problem.grid import Grid
+from ..problem.problem import Problem
+from ..progress import progress_bar
+from ..results.evaluate import empty_result, evaluate_motion, problem_meta
+from ..results.meta import Discretisation, Status
+from ..results.result import Result
+from .backend_nd import NDBackend
+from .backend_r1 import R1Backend
+from .discretisation import StateGrid, discretise
+from .lattice import STOP
+from .stage import build_stage
+from .table import DynamicsTable
+
+
+def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False) -> Result:
+    """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
+
+    Never raises for an infeasible problem: the result's status says why.
+
+    Raises:
+        ProblemError: Unknown preset or a malformed grid (checked before any long work).
+    """
+    grid = problem.grid(preset)
+    preset_name = preset if isinstance(preset, str) else "custom"
+    lattice = discretise(problem, grid)
+    backend = (R1Backend if lattice.r == 1 else NDBackend)(problem, lattice)
+    timings: dict[str, float] = {}
+    N, dt, times = lattice.n_steps, lattice.dt, lattice.times
+
+    # 1. precompute -------------------------------------------------------
+    start = time.perf_counter()
+    bar = progress_bar(progress, 1, "IK/dynamics knots")
+    done = [0]
+
+    def report(n_done, total):
+        bar.total = total
+        bar.update(n_done - done[0])
+        done[0] = n_done
+
+    table = DynamicsTable(problem.redundancy, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes],
+                          problem.task.duration, grid.knot_position_step, grid.knot_dt, report)
+    bar.close()
+    timings["precompute"] = time.perf_counter() - start
+
+    # 2. backward ----------------------------------------------------------
+    start = time.perf_counter()
+    positions, velocities = lattice.positions, lattice.velocities
+    land = _landing_positions(problem, grid, lattice, backend, table)
+    policy = np.empty((N, *lattice.shape), dtype=np.uint16)
+    V_next = np.zeros(lattice.shape)
+    bar = progress_bar(progress, N, "backward pass")
+    infeasible_stage = None
+    transitions = 0
+    for k in range(N - 1, -1, -1):
+        nodes = backend.prepare(build_stage(problem, table.nodes(times[k], positions), velocities))
+        V_next, policy[k], covered = backend.backward(nodes, V_next, k == N - 1, land)
+        transitions += int(covered)
+        if infeasible_stage is None and not np.isfinite(V_next).any():
+            infeasible_stage = k
+        bar.update(1)
+    bar.close()
+    timings["backward"] = time.perf_counter() - start
+    objective_dp = float(V_next[lattice.start, lattice.rest])
+    n_pos, n_vel = lattice.shape
+    meta = problem_meta(
+        problem, preset_name,
+        grid=grid.to_dict(),
+        discretisation=Discretisation(
+            n_steps=N, dt=dt, n_positions=n_pos, n_velocities=n_vel, n_controls=lattice.n_controls,
+            nodes=int(N + 1) * n_pos * n_vel, transitions=transitions, knots=table.knot_count,
+            feasible_knots=int(table.ok.sum()),
+        ),
+        objective_dp=objective_dp,
+        policy_bytes=int(policy.nbytes),
+    )
+    if not np.isfinite(objective_dp):
+        where = (f"no feasible node at stage {infeasible_stage} (t = {times[infeasible_stage]:.4g} s)"
+                 if infeasible_stage is not None else "the initial state has no feasible path")
+        reason = (f"no motion reaches rest at T = {problem.task.duration:g} s within the bounds: {where}; "
+                  "widen the grid bounds or the control range, or check the joint limits")
+        return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=reason)), timings)
+
+    # 3. forward -------------------------------------------------------------
+    start = time.perf_counter()
+    xs, ws, accels = _forward(problem, table, lattice, policy, backend)
+    del policy
+    timings["forward"] = time.perf_counter() - start
+
+    # 4. evaluate ------------------------------------------------------------
+    start = time.perf_counter()
+    result = evaluate_motion(problem, times, xs, ws, accels, meta)
+    timings["evaluate"] = time.perf_counter() - start
+    return _finish(result, timings)
+
+
+def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):
+    """Position nodes (n_pos,) where the arm may come to rest at T: feasible at rest, near a fixed end."""
+    T = lattice.times[-1]
+    final = backend.prepare(build_stage(problem, table.nodes(T, lattice.positions), lattice.velocities))
+    land = np.asarray(final.ok).reshape(lattice.shape)[:, lattice.rest].copy()
+    if problem.terminal_position is not None:
+        rmap = problem.redundancy
+        tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+        land &= np.all(np.abs(lattice.positions - problem.terminal_position) <= tol + 1e-12, axis=1)
+    return land
+
+
+def _finish(result: Result, timings: dict) -> Result:
+    return result.with_meta(timings={k: float(v) for k, v in timings.items()},
+                            peak_rss_bytes=int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024)
+
+
+def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: np.ndarray, backend):
+    """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy."""
+    N, dt, r = lattice.n_steps, lattice.dt, lattice.r
+    times = lattice.times
+    xs = np.empty((N + 1, r))
+    ws = np.empty((N + 1, r))
+    accels = np.zeros((N + 1, r))
+    x, w = lattice.positions[lattice.start].copy(), np.zeros(r)
+    corners = list(itertools.product((0, 1), repeat=2 * r))  # position bits, then velocity bits
+    for k in range(N):
+        xs[k], ws[k] = x, w
+        if k == N - 1:
+            a = -w / dt
+        else:
+            located = lattice.locate(x, w)
+            if any(i < 0 for i, _ in located):
+                raise InternalError(f"the forward pass left the grid at stage {k} (x = {x}, w = {w})")
+            # local nodes: the actual state first, then the cell's corner positions and velocities
+            index = [i for i, _ in located]
+            ends = [[a[i], a[min(i + 1, len(a) - 1)]] for a, i in zip(lattice.axes, index)]
+            local_x = np.array([x, *itertools.product(*ends[:r])])
+            local_w = np.array([w, *itertools.product(*ends[r:])])
+            nodes = backend.prepare(build_stage(problem, table.nodes(times[k], local_x), local_w))
+            total, weight = np.zeros(r), 0.0
+            for bits in corners:
+                wt = np.prod([f if b else 1.0 - f for (_, f), b in zip(located, bits)])
+                if wt == 0.0:
+                    continue
+                node = [i + b for (i, _), b in zip(located, bits)]
+                code = policy[k, lattice.flat(node[:r], lattice.position_axes),
+                              lattice.flat(node[r:], lattice.velocity_axes)]
+                if code >= STOP:
+                    continue
+                i = 1 + int(np.ravel_multi_index(bits[:r], (2,) * r))
+                j = 1 + int(np.ravel_multi_index(bits[r:], (2,) * r))
+                total += wt * backend.acceleration(nodes, int(code), i, j)
+                weight += wt
+            if weight == 0.0:
+                raise InternalError(f"no feasible neighbour in the forward pass at stage {k}")
+            a = backend.clip(nodes, total / weight, w)
+        accels[k] = a
+        x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+    xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)
+    return xs, ws, accels

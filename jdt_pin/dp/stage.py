@@ -1,0 +1,73 @@
+"""One stage's node arrays, built from the problem, the tabulated node polynomials and the stage time.
+
+At stage k the DP needs, at every node (position × velocity): whether the
+node is feasible (inverse kinematics on the initial branch, every joint's
+position and speed limits), the stage cost P as a quadratic in the
+independent acceleration (supplied by the criterion) and the torque
+polynomials (for torque control and effort limits). :class:`StageArrays`
+holds them; each backend derives the arrays its kernel takes.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from ..problem.problem import Problem
+from ..redundancy.polynomial import NodePolynomial
+from .table import NodeData
+
+
+class StageArrays(NamedTuple):
+    """Node arrays of one stage: n_pos position nodes × n_vel velocity nodes (r independent joints).
+
+    Attributes:
+        velocities: The velocity nodes (n_vel, r) [rad/s or m/s].
+        ok: (n_pos, n_vel) node feasible: IK, joint position limits, joint speed limits.
+        p0, p1, p2: Stage cost P(a) = p0 + p1·a + aᵀ p2 a at each node, shapes
+            (n_pos, n_vel), (n_pos, n_vel, r), (n_pos, n_vel, r, r).
+        poly: The position nodes' :class:`~jdt_pin.redundancy.NodePolynomial` (leading axis n_pos).
+    """
+
+    velocities: np.ndarray
+    ok: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    poly: NodePolynomial
+
+
+def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray) -> StageArrays:
+    """The :class:`StageArrays` at the position nodes of ``nodes`` and every velocity of ``velocities`` (n_vel, r)."""
+    robot = problem.robot
+    lower, upper = robot.position_limits()
+    x_ok = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
+    W = np.ascontiguousarray(velocities, dtype=float)
+    poly = nodes.poly
+    ok = _speed_ok(W, x_ok, np.ascontiguousarray(poly.v0), np.ascontiguousarray(poly.v1), robot.velocity_limits())
+    p0, p1, p2 = problem.criterion.quadratic(poly, W)
+    return StageArrays(W, ok, p0, p1, p2, poly)
+
+
+@njit(cache=True, parallel=True)
+def _speed_ok(W, x_ok, v0, v1, v_limit):
+    """Nodes (n_pos, n_vel) whose every joint speed |v0 + v1 w| is within its limit (and x_ok)."""
+    n_x, nv = v0.shape
+    n_w, r = W.shape
+    ok = np.zeros((n_x, n_w), dtype=np.bool_)
+    for i in prange(n_x):
+        if not x_ok[i]:
+            continue
+        for j in range(n_w):
+            good = True
+            for k in range(nv):
+                v = v0[i, k]
+                for d in range(r):
+                    v += v1[i, k, d] * W[j, d]
+                if abs(v) > v_limit[k]:
+                    good = False
+                    break
+            ok[i, j] = good
+    return ok

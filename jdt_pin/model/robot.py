@@ -1,0 +1,502 @@
+r"""Robot model: a URDF (or an example-robot-data name) loaded into Pinocchio.
+
+:func:`load_robot` validates the description, builds a fixed-base Pinocchio
+model (optionally with joints locked), and returns a :class:`Robot` that
+carries the model, its data, the end-effector frame and the dynamics split of
+:mod:`jdt_pin.model.dynamics`. :func:`load_robot_from_urdf_string` does the
+same from the URDF's text (how a saved result rebuilds its robot anywhere).
+
+Conventions
+-----------
+* ``q`` is Pinocchio's configuration vector (length ``nq``); ``v`` and ``a``
+  are joint velocities and accelerations (length ``nv``). Every supported
+  joint has one degree of freedom, so ``nv`` is the number of joints.
+  A continuous joint has ``nq = 2`` (its cosine and sine); revolute and
+  prismatic joints have ``nq = 1``.
+* *Joint coordinates* (length ``nv``) are the joint angles [rad] and
+  displacements [m]; :meth:`Robot.configuration` and :meth:`Robot.coordinates`
+  convert. A continuous joint's coordinate is wrapped to (-pi, pi].
+* Units are SI: m, rad, kg, s, N, N·m.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from functools import cached_property
+from pathlib import Path
+from typing import Union
+from xml.etree import ElementTree
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import (
+    ArgumentError,
+    FrameNotFoundError,
+    InertiaError,
+    JointNotFoundError,
+    RobotFileError,
+    RobotOptionError,
+    UnsupportedJointError,
+    format_choices,
+)
+from . import dynamics
+from .joints import SUPPORTED_JOINTS, joint_kind
+
+logger = logging.getLogger(__name__)
+
+GravityLike = Union[bool, Sequence[float], np.ndarray]
+
+#: Standard gravity [m/s^2], along -z of the world frame.
+STANDARD_GRAVITY = np.array([0.0, 0.0, -9.81])
+
+
+class Robot:
+    """A fixed-base arm: Pinocchio model and data plus an end-effector frame.
+
+    Build one with :func:`load_robot`. Attributes:
+
+    Attributes:
+        model: Pinocchio model (gravity as requested, locked joints removed).
+        data: Pinocchio data of ``model``, reused by the methods (not thread safe).
+        ee_frame: Name of the end-effector frame.
+        ee_frame_id: Index of that frame in ``model.frames``.
+        joint_names: Names of the moving joints, in velocity order.
+        joint_kinds: ``"revolute"``, ``"continuous"`` or ``"prismatic"`` per joint.
+        urdf_path: Path of the URDF the model was built from (None when built from text alone).
+        urdf_xml: The URDF's text, exactly as the model was built from it.
+        package_dirs: Directories used to resolve ``package://`` URIs (meshes).
+        locked_joints: Locked joint names and the coordinate they are locked at.
+        source: What the user passed to :func:`load_robot`: a URDF path or an
+            example-robot-data name.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        ee_frame: str,
+        urdf_path: Path | None,
+        urdf_xml: str,
+        package_dirs: tuple[str, ...] = (),
+        locked_joints: Mapping[str, float] | None = None,
+        source: str = "",
+    ) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.urdf_path = None if urdf_path is None else Path(urdf_path)
+        self.urdf_xml = urdf_xml
+        self.package_dirs = tuple(package_dirs)
+        self.locked_joints = dict(locked_joints or {})
+        self.source = source or str(urdf_path)
+        self.joint_names: tuple[str, ...] = tuple(model.names[1:])
+        self.joint_kinds: tuple[str, ...] = tuple(joint_kind(model, j) for j in range(1, model.njoints))
+        self.ee_frame = ee_frame
+        self.ee_frame_id = frame_id(model, ee_frame)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def nq(self) -> int:
+        """Size of the configuration vector ``q``."""
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        """Number of degrees of freedom (= number of joints)."""
+        return self.model.nv
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """Gravity acceleration in the world frame [m/s^2], shape (3,)."""
+        return np.array(self.model.gravity.linear)
+
+    def __repr__(self) -> str:
+        return (
+            f"Robot({self.model.name!r}, nv={self.nv}, ee_frame={self.ee_frame!r}, "
+            f"gravity={self.gravity.tolist()})"
+        )
+
+    # ----------------------------------------------------------- joint access
+    def joint_index(self, name: str) -> int:
+        """Velocity index (0-based, in ``v``) of the joint called ``name``."""
+        if name not in self.joint_names:
+            hint = ""
+            if name in self.locked_joints:
+                hint = " (it is locked)"
+            raise JointNotFoundError(
+                f"unknown joint {name!r}{hint}; the moving joints are: "
+                f"{format_choices(self.joint_names)}"
+            )
+        return self.model.joints[self.model.getJointId(name)].idx_v
+
+    def configuration(self, coordinates: np.ndarray) -> np.ndarray:
+        """Configuration ``q`` (nq,) from joint coordinates (nv,) [rad or m].
+
+        Also accepts a batch of shape (N, nv) and returns (N, nq).
+        """
+        coords = np.asarray(coordinates, dtype=float)
+        if coords.shape[-1] != self.nv:
+            raise ArgumentError(f"expected {self.nv} joint coordinates, got shape {coords.shape}")
+        if coords.ndim == 2:
+            return np.array([self.configuration(c) for c in coords])
+        return pin.integrate(self.model, pin.neutral(self.model), coords)
+
+    def coordinates(self, q: np.ndarray) -> np.ndarray:
+        """Joint coordinates (nv,) [rad or m] of a configuration ``q`` (nq,).
+
+        Also accepts a batch of shape (N, nq). Continuous joints are wrapped to
+        (-pi, pi].
+        """
+        q = np.asarray(q, dtype=float)
+        if q.ndim == 2:
+            return np.array([self.coordinates(x) for x in q])
+        return pin.difference(self.model, pin.neutral(self.model), q)
+
+    def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper joint coordinate limits (nv,) [rad or m]; ±inf if unlimited."""
+        lower = np.full(self.nv, -np.inf)
+        upper = np.full(self.nv, np.inf)
+        for j in range(1, self.model.njoints):
+            jm = self.model.joints[j]
+            if joint_kind(self.model, j) == "continuous":
+                continue
+            lower[jm.idx_v] = self.model.lowerPositionLimit[jm.idx_q]
+            upper[jm.idx_v] = self.model.upperPositionLimit[jm.idx_q]
+        return lower, upper
+
+    def velocity_limits(self) -> np.ndarray:
+        """Joint speed limits (nv,) [rad/s or m/s] from the URDF; inf where the URDF gives none (0)."""
+        limits = np.array(self.model.velocityLimit, dtype=float)
+        return np.where(limits > 0.0, limits, np.inf)
+
+    def effort_limits(self) -> np.ndarray:
+        """Joint effort limits (nv,) [N·m or N] from the URDF."""
+        return np.array(self.model.effortLimit, dtype=float)
+
+    # ------------------------------------------------------------- kinematics
+    def frame_placement(self, q: np.ndarray, frame: str | None = None) -> pin.SE3:
+        """World placement of ``frame`` (default: the end-effector frame) at ``q``."""
+        fid = self.ee_frame_id if frame is None else frame_id(self.model, frame)
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return pin.SE3(self.data.oMf[fid])
+
+    def joint_points(self, q: np.ndarray) -> np.ndarray:
+        """World positions (N, njoints + 1, 3) [m] of the base, every joint and the end-effector frame.
+
+        ``q`` is one configuration (nq,) or a batch (N, nq).
+        """
+        q = np.atleast_2d(q)
+        model, data = self.model, self.data
+        out = np.empty((len(q), model.njoints + 1, 3))
+        for k, qk in enumerate(q):
+            pin.framesForwardKinematics(model, data, qk)
+            out[k, 0] = 0.0
+            for j in range(1, model.njoints):
+                out[k, j] = data.oMi[j].translation
+            out[k, -1] = data.oMf[self.ee_frame_id].translation
+        return out
+
+    # --------------------------------------------------------------- dynamics
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        """Joint-space inertia matrix D(q) (nv, nv) [kg·m^2, kg·m, kg] from CRBA."""
+        return dynamics.inertia_matrix(self.model, self.data, q)
+
+    @cached_property
+    def disturbance_model(self) -> dynamics.DisturbanceModel:
+        """The :class:`~jdt_pin.dynamics.DisturbanceModel` of this robot (built on first use)."""
+        return dynamics.DisturbanceModel(self.model)
+
+    def constant_inertia(self) -> np.ndarray:
+        r"""Constant diagonal inertia :math:`\hat D` (nv,), paper eq. (3).
+
+        See :func:`jdt_pin.dynamics.constant_inertia` for its exact definition.
+        """
+        return self.disturbance_model.constant_inertia.copy()
+
+    def inverse_dynamics(self, q, v, a) -> np.ndarray:
+        r"""Joint torques :math:`\tau = D(q)a + C(q,v)v + g(q)` from RNEA.
+
+        Arguments are single states (q: (nq,), v, a: (nv,)) or batches of
+        shape (N, nq), (N, nv), (N, nv); the result is (nv,) or (N, nv) [N·m or N].
+        """
+        return self.disturbance_model.terms(q, v, a).torque
+
+    def disturbance_torque(self, q, v, a) -> np.ndarray:
+        r"""Joint disturbance torque :math:`\tau_d = \tau - \hat D \odot a` (paper eq. 4).
+
+        Same shapes as :meth:`inverse_dynamics`; gravity is included when the
+        model has gravity.
+        """
+        return self.disturbance_model.terms(q, v, a).disturbance
+
+    def disturbance_terms(self, q, v, a) -> dynamics.DisturbanceTerms:
+        """All pieces of the torque split, for plotting: see :class:`~jdt_pin.dynamics.DisturbanceTerms`."""
+        return self.disturbance_model.terms(q, v, a)
+
+
+# ---------------------------------------------------------------------------
+def frame_id(model: pin.Model, name: str) -> int:
+    """Index of the frame called ``name`` in ``model``; a clear error if absent."""
+    names = [f.name for f in model.frames]
+    if name not in names:
+        raise FrameNotFoundError(
+            f"unknown frame {name!r} in model {model.name!r}; its frames are: "
+            f"{format_choices(names)}"
+        )
+    return names.index(name)
+
+
+def load_robot(
+    source: str | Path,
+    ee_frame: str,
+    locked_joints: Iterable[str] | Mapping[str, float] = (),
+    gravity: GravityLike = True,
+    package_dirs: Sequence[str | Path] | str | Path | None = None,
+) -> Robot:
+    r"""Load a fixed-base arm from a URDF file or an example-robot-data name.
+
+    Args:
+        source: Path to a ``.urdf`` file, or the name of an example-robot-data
+            robot (e.g. ``"panda"``, ``"ur5"``, ``"xarm7"``).
+        ee_frame: Name of the end-effector frame (a URDF link or joint name).
+        locked_joints: Joints to remove from the model, each frozen at a
+            coordinate [rad or m]: a mapping ``{name: value}``, or a sequence of
+            names locked at 0. Uses Pinocchio's ``buildReducedModel``.
+        gravity: ``True`` for standard gravity (0, 0, -9.81) m/s^2 in the world
+            frame, ``False`` for none, or a 3-vector [m/s^2].
+        package_dirs: Directories that resolve ``package://`` URIs. Needed only
+            for meshes (the viewer); dynamics use inertials alone. Defaults to
+            the URDF's folder and its parents (example-robot-data: its model dir).
+
+    Returns:
+        The validated :class:`Robot`.
+
+    Raises:
+        RobotFileError: The file does not exist, is not XML or not a URDF, or
+            the example-robot-data name is unknown.
+        UnsupportedJointError: A floating or planar root joint, or any joint
+            that is not revolute, continuous or prismatic.
+        InertiaError: A moving body with zero or missing mass or inertia.
+        JointNotFoundError: A locked joint that the model does not have.
+        FrameNotFoundError: ``ee_frame`` is not a frame of the model.
+    """
+    urdf_path, default_dirs = _resolve_source(source)
+    try:
+        xml = urdf_path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RobotFileError(f"cannot read robot file {str(urdf_path)!r}: {exc}") from exc
+    return _build(xml, str(urdf_path), ee_frame, locked_joints, gravity,
+                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source))
+
+
+def load_robot_from_urdf_string(
+    urdf_xml: str,
+    ee_frame: str,
+    locked_joints: Iterable[str] | Mapping[str, float] = (),
+    gravity: GravityLike = True,
+    package_dirs: Sequence[str | Path] = (),
+    urdf_path: str | Path | None = None,
+    source: str = "",
+) -> Robot:
+    """:func:`load_robot` from the URDF's text; the same validation and the same errors.
+
+    ``urdf_path`` (where the text came from, if known) and ``package_dirs``
+    only serve to find meshes for the viewer; ``source`` labels the robot.
+    """
+    return _build(urdf_xml, "the URDF text" if urdf_path is None else str(urdf_path), ee_frame, locked_joints,
+                  gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source)
+
+
+def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source) -> Robot:
+    links_without_inertial = _check_urdf_text(xml, where)
+    try:
+        full = pin.buildModelFromXML(xml)
+    except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
+        raise RobotFileError(f"Pinocchio could not build a model from {where}: {exc}") from exc
+    _check_joint_types(full)
+    gravity_vector = _gravity_vector(gravity)
+    locks = _locked_joint_values(locked_joints)
+    model = _lock_joints(full, locks)
+    model.gravity = pin.Motion(gravity_vector, np.zeros(3))
+    _check_inertias(model, links_without_inertial)
+    frame_id(model, ee_frame)  # clear error before anything else uses it
+    robot = Robot(model, ee_frame, urdf_path, xml, dirs, locks, source=source or where)
+    logger.debug("loaded %r", robot)
+    return robot
+
+
+# ---------------------------------------------------------------- internals
+def _resolve_source(source: str | Path) -> tuple[Path, tuple[str, ...]]:
+    """URDF path and default package dirs for a path or an example-robot-data name."""
+    path = Path(source).expanduser()
+    if path.suffix.lower() in (".urdf", ".xml") or path.exists() or "/" in str(source):
+        if not path.is_file():
+            raise RobotFileError(f"robot file {str(path)!r} does not exist")
+        path = path.resolve()
+        return path, tuple(str(p) for p in [path.parent, *path.parents][:6])
+    return _example_robot_data_urdf(str(source))
+
+
+def _example_robot_data_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
+    from example_robot_data.robots_loader import ROBOTS
+
+    if name not in ROBOTS:
+        raise RobotFileError(
+            f"{name!r} is neither an existing URDF file nor an example-robot-data "
+            f"robot; the example-robot-data robots are: {format_choices(sorted(ROBOTS))}"
+        )
+    loader_cls = ROBOTS[name]
+    from example_robot_data.utils import getModelPath
+
+    subpath = Path(loader_cls.path) / loader_cls.urdf_subpath / loader_cls.urdf_filename
+    model_dir = Path(getModelPath(str(subpath)))
+    return (model_dir / subpath).resolve(), (str(model_dir), str(model_dir.parent), str(model_dir.parent.parent))
+
+
+def default_package_dirs(source: str | Path) -> tuple[str, ...]:
+    """Folders that resolve ``package://`` URIs for ``source`` on this machine (empty if none exist).
+
+    For an example-robot-data name: that package's model folders; for a URDF
+    path: its folder and parents, if the file still exists.
+    """
+    try:
+        return _resolve_source(source)[1]
+    except RobotFileError:
+        return ()
+
+
+def _package_dirs(given, default: tuple[str, ...]) -> tuple[str, ...]:
+    if given is None:
+        return default
+    if isinstance(given, (str, Path)):
+        given = [given]
+    return tuple(str(Path(p).expanduser()) for p in given)
+
+
+def _check_urdf_text(xml: str, where: str) -> set[str]:
+    """Reject text that is not URDF (yourdfpy parses the structure).
+
+    Returns the names of the links that have no ``<inertial>`` element.
+    """
+    try:
+        root = ElementTree.fromstring(xml)
+    except ElementTree.ParseError as exc:
+        raise RobotFileError(f"{where} is not a URDF file: it is not valid XML ({exc})") from exc
+    if root.tag != "robot":
+        raise RobotFileError(
+            f"{where} is not a URDF file: its root element is <{root.tag}>, expected <robot>"
+        )
+    import yourdfpy
+
+    try:
+        urdf = yourdfpy.URDF.load(io.BytesIO(xml.encode()), build_scene_graph=False, load_meshes=False)
+    except Exception as exc:
+        raise RobotFileError(f"{where} is not a valid URDF: {exc}") from exc
+    return {link.name for link in urdf.robot.links if link.inertial is None}
+
+
+def _check_joint_types(model: pin.Model) -> None:
+    for j in range(1, model.njoints):
+        shortname = model.joints[j].shortname()
+        if shortname in SUPPORTED_JOINTS:
+            continue
+        name = model.names[j]
+        if model.parents[j] == 0 and shortname in ("JointModelFreeFlyer", "JointModelPlanar"):
+            kind = "floating" if shortname == "JointModelFreeFlyer" else "planar"
+            raise UnsupportedJointError(
+                f"joint {name!r} is a {kind} root joint: jdt_pin handles fixed-base arms "
+                "only; make it a fixed joint in the URDF"
+            )
+        raise UnsupportedJointError(
+            f"joint {name!r} has Pinocchio type {shortname}, which jdt_pin does not "
+            "support; supported joint types: revolute, continuous, prismatic (and fixed)"
+        )
+
+
+def _locked_joint_values(locked) -> dict[str, float]:
+    if isinstance(locked, Mapping):
+        values = {}
+        for name, value in locked.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise RobotOptionError(f"locked joint {name!r}: the value must be a number [rad or m], got {value!r}")
+            values[str(name)] = float(value)
+        return values
+    if isinstance(locked, str):
+        return {locked: 0.0}
+    return {str(name): 0.0 for name in locked}
+
+
+def lock_configuration(model: pin.Model, locks: Mapping[str, float]) -> tuple[list[int], np.ndarray]:
+    """Joint ids to lock and the reference configuration holding them at their values."""
+    moving = list(model.names[1:])
+    q_ref = pin.neutral(model)
+    ids = []
+    for name, value in locks.items():
+        if name not in moving:
+            raise JointNotFoundError(
+                f"cannot lock unknown joint {name!r}; the model's joints are: "
+                f"{format_choices(moving)}"
+            )
+        jid = model.getJointId(name)
+        joint = model.joints[jid]
+        if joint_kind(model, jid) == "continuous":
+            q_ref[joint.idx_q : joint.idx_q + 2] = (np.cos(value), np.sin(value))
+        else:
+            q_ref[joint.idx_q] = value
+        ids.append(jid)
+    return sorted(ids), q_ref
+
+
+def _lock_joints(model: pin.Model, locks: Mapping[str, float]) -> pin.Model:
+    if not locks:
+        return model
+    ids, q_ref = lock_configuration(model, locks)
+    reduced = pin.buildReducedModel(model, ids, q_ref)
+    if reduced.nv == 0:
+        raise JointNotFoundError("every joint is locked: nothing is left to move")
+    return reduced
+
+
+def _gravity_vector(gravity: GravityLike) -> np.ndarray:
+    if gravity is True:
+        return STANDARD_GRAVITY.copy()
+    if gravity is False or gravity is None:
+        return np.zeros(3)
+    try:
+        vec = np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        vec = None
+    if isinstance(gravity, str) or vec is None or vec.shape != (3,) or not np.all(np.isfinite(vec)):
+        raise RobotOptionError(f"gravity must be True, False or a finite 3-vector [m/s^2], got {gravity!r}")
+    return vec
+
+
+def _body_links(model: pin.Model, joint: int) -> list[str]:
+    return [f.name for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint == joint]
+
+
+def _check_inertias(model: pin.Model, links_without_inertial: set[str]) -> None:
+    """Every body a joint moves must have a positive mass and a non-zero inertia tensor."""
+    for j in range(1, model.njoints):
+        body = model.inertias[j]
+        links = _body_links(model, j)
+        where = f"the body moved by joint {model.names[j]!r} (links: {', '.join(links) or '?'})"
+        absent = sorted(set(links) & links_without_inertial)
+        note = f"; links without an <inertial> element: {', '.join(absent)}" if absent else ""
+        if not body.mass > 0.0:
+            raise InertiaError(
+                f"{where} has mass {body.mass:g} kg: every moving link needs an <inertial> "
+                f"with positive <mass>, or its dynamics would silently be wrong{note}"
+            )
+        if not np.any(np.abs(body.inertia) > 0.0):
+            raise InertiaError(
+                f"{where} has a zero rotational inertia tensor: give its <inertial> a "
+                f"physical <inertia> (ixx, iyy, izz > 0){note}"
+            )
+    D = dynamics.inertia_matrix(model, model.createData(), pin.neutral(model))
+    if np.linalg.eigvalsh(D)[0] <= 0.0:
+        raise InertiaError(
+            "the joint-space inertia matrix is singular at the neutral configuration: "
+            "some joint moves no mass; check the links' <inertial> elements"
+        )

@@ -1,0 +1,143 @@
+"""Discretisation of a problem: per independent joint, ranges of position, velocity and control; a time step.
+
+A :class:`Grid` is what a preset of a problem file (``[grid.NAME]``) holds:
+per independent joint a :class:`JointGrid` of three :class:`Range` axes, the
+time step and the spacing of the knots on which the dynamics are tabulated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ProblemError, format_choices
+
+
+@dataclass(frozen=True)
+class Range:
+    """A grid axis: ``lower`` to ``upper`` in steps of ``step`` (same units as the quantity)."""
+
+    lower: float
+    upper: float
+    step: float
+
+    @classmethod
+    def parse(cls, value, what: str) -> "Range":
+        """From a (lower, upper, step) triple; ``what`` names it in errors."""
+        if isinstance(value, Range):
+            return value
+        try:
+            lower, upper, step = (float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ProblemError(f"{what} must be [lower, upper, step], got {value!r}") from None
+        if not all(math.isfinite(v) for v in (lower, upper, step)):
+            raise ProblemError(f"{what} must be finite numbers, got {value!r}")
+        if not upper > lower:
+            raise ProblemError(f"{what}: lower ({lower:g}) must be below upper ({upper:g})")
+        if not step > 0.0:
+            raise ProblemError(f"{what}: step must be positive, got {step:g}")
+        if step > upper - lower:
+            raise ProblemError(f"{what}: step {step:g} is larger than the range [{lower:g}, {upper:g}]")
+        return cls(lower, upper, step)
+
+    def aligned(self, anchor: float = 0.0) -> np.ndarray:
+        """Grid points ``anchor + k step`` inside [lower, upper] (``anchor`` is a point when inside)."""
+        lo = math.ceil((self.lower - anchor) / self.step - 1e-9)
+        hi = math.floor((self.upper - anchor) / self.step + 1e-9)
+        return anchor + self.step * np.arange(lo, hi + 1)
+
+    def points(self) -> np.ndarray:
+        """``lower, lower + step, ...`` up to ``upper`` (control grids)."""
+        n = int(math.floor((self.upper - self.lower) / self.step + 1e-9))
+        return self.lower + self.step * np.arange(n + 1)
+
+
+@dataclass(frozen=True)
+class JointGrid:
+    """Discretisation of one independent joint.
+
+    Attributes:
+        position: Range of the joint coordinate [rad or m].
+        velocity: Range of its velocity [rad/s or m/s].
+        control: Range of its control: acceleration [rad/s^2] or torque [N·m].
+    """
+
+    position: Range
+    velocity: Range
+    control: Range
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A full discretisation: one :class:`JointGrid` per independent joint and a time step.
+
+    Attributes:
+        joints: Grids per independent joint name.
+        dt: Requested time step [s]; the solver uses T / round(T / dt).
+        knot_position_step: Spacing [rad or m] of the inverse-kinematics /
+            dynamics knots in each independent coordinate (dynamics between
+            knots by local cubic interpolation).
+        knot_dt: Spacing [s] of those knots in time.
+    """
+
+    joints: Mapping[str, JointGrid]
+    dt: float
+    knot_position_step: float = 0.04
+    knot_dt: float = 0.02
+
+    def stages(self, duration: float) -> tuple[int, float]:
+        """Number of steps N and the adjusted step T / N [s]."""
+        n = max(1, int(round(duration / self.dt)))
+        return n, duration / n
+
+    def to_dict(self) -> dict:
+        """Plain-data form (for result metadata)."""
+        return {
+            "dt": self.dt,
+            "knot_position_step": self.knot_position_step,
+            "knot_dt": self.knot_dt,
+            "joints": {
+                name: {k: [getattr(g, k).lower, getattr(g, k).upper, getattr(g, k).step] for k in ("position", "velocity", "control")}
+                for name, g in self.joints.items()
+            },
+        }
+
+
+def parse_grid(spec: Mapping, independent: Sequence[str], where: str = "grid") -> Grid:
+    """A :class:`Grid` from plain data: ``{"dt": .., joint: {"position": [..], ...}}``."""
+    if not isinstance(spec, Mapping):
+        raise ProblemError(f"{where} must be a table, got {spec!r}")
+    if "dt" not in spec:
+        raise ProblemError(f"{where}: missing key 'dt' (time step [s])")
+    dt = spec["dt"]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or not dt > 0.0:
+        raise ProblemError(f"{where}.dt must be a positive number [s], got {dt!r}")
+    dt = float(dt)
+    known = {"dt", "knot_position_step", "knot_dt", *independent}
+    unknown = sorted(set(spec) - known)
+    if unknown:
+        raise ProblemError(f"{where}: unknown key(s) {unknown}; valid keys: {format_choices(sorted(known))}")
+    joints = {}
+    for name in independent:
+        if name not in spec:
+            raise ProblemError(f"{where}: missing the grid of independent joint {name!r}")
+        table = spec[name]
+        if not isinstance(table, Mapping):
+            raise ProblemError(f"{where}.{name} must be a table {{position = [..], velocity = [..], control = [..]}}")
+        missing = [k for k in ("position", "velocity", "control") if k not in table]
+        if missing:
+            raise ProblemError(f"{where}.{name}: missing key(s) {missing} ([lower, upper, step] each)")
+        joints[name] = JointGrid(
+            *(Range.parse(table[k], f"{where}.{name}.{k}") for k in ("position", "velocity", "control"))
+        )
+    extra = {}
+    for key in ("knot_position_step", "knot_dt"):
+        if key in spec:
+            value = spec[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0.0:
+                raise ProblemError(f"{where}.{key} must be a positive number, got {value!r}")
+            extra[key] = float(value)
+    return Grid(joints, dt, **extra)

@@ -1,0 +1,144 @@
+r"""The optimal-control problem the DP solves, built before anything is solved.
+
+State: the independent joints' coordinates and velocities z = (q_ind, q̇_ind);
+control: either their accelerations q̈_ind (``"acceleration"``) or their torques
+τ_ind (``"torque"``, as in the paper: the dependent joints' torques then follow
+from the task). Minimise J = ∫₀ᵀ P dt with P a :mod:`criterion <jdt_pin.criteria>`,
+from the initial configuration at rest to rest at T.
+
+A :class:`~jdt_pin.problem.grid.Grid` discretises it: per independent joint
+a range (lower, upper, step) for position, velocity and control, and a time step.
+:func:`build_problem` validates everything — before any long computation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import ProblemError, format_choices
+from ..redundancy.map import RedundancyMap
+from ..task.end_effector import EndEffectorTask
+from .criteria import Criterion, get_criterion
+from .grid import Grid, parse_grid
+
+#: Control types.
+CONTROL_TYPES = ("torque", "acceleration")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A redundancy-resolution problem, ready for :func:`jdt_pin.solve`.
+
+    Build it with :func:`build_problem` (or :func:`jdt_pin.load_problem`).
+
+    Attributes:
+        redundancy: Task + independent joints.
+        q0: Initial configuration (nq,), on the task path at t = 0, at rest.
+        criterion: What P is.
+        control_type: ``"torque"`` or ``"acceleration"``.
+        grids: Named grid presets (e.g. ``"default"``, ``"paper"``).
+        terminal_position: Independent coordinates (r,) required at T, or None (free).
+        terminal_tolerance: Allowed distance [rad or m] from ``terminal_position``.
+        effort_limits: Enforce the URDF effort limits on every joint torque.
+        name: Problem name; source: the file it came from, if any.
+    """
+
+    redundancy: RedundancyMap
+    q0: np.ndarray
+    criterion: Criterion
+    control_type: str = "torque"
+    grids: dict[str, Grid] = field(default_factory=dict)
+    terminal_position: np.ndarray | None = None
+    terminal_tolerance: float | None = None
+    effort_limits: bool = False
+    name: str = "problem"
+    source: str = ""
+
+    @property
+    def task(self) -> EndEffectorTask:
+        """The end-effector task."""
+        return self.redundancy.task
+
+    @property
+    def robot(self):
+        """The robot."""
+        return self.redundancy.robot
+
+    def grid(self, preset: str | Grid) -> Grid:
+        """The grid called ``preset`` (or ``preset`` itself)."""
+        if isinstance(preset, Grid):
+            return preset
+        if preset not in self.grids:
+            raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.grids)}")
+        return self.grids[preset]
+
+    def with_criterion(self, criterion) -> "Problem":
+        """A copy of the problem with another criterion."""
+        return replace(self, criterion=get_criterion(criterion, self.robot.nv))
+
+
+def build_problem(
+    task: EndEffectorTask,
+    independent_joints: Sequence[str],
+    q0: np.ndarray,
+    criterion="disturbance",
+    control_type: str = "torque",
+    grids: Mapping[str, Grid | Mapping] | None = None,
+    terminal_position=None,
+    terminal_tolerance: float | None = None,
+    effort_limits: bool = False,
+    name: str = "problem",
+    source: str = "",
+    start_tolerance: float = 1e-6,
+) -> Problem:
+    """Validate and assemble a :class:`Problem`.
+
+    Raises:
+        ProblemError: Unknown control type, an initial configuration off the
+            task path (by more than ``start_tolerance`` [m; rad]) or outside
+            the joint limits, a grid that does not contain the initial state.
+    """
+    robot = task.robot
+    rmap = RedundancyMap(task, independent_joints)
+    if control_type not in CONTROL_TYPES:
+        raise ProblemError(f"unknown control type {control_type!r}; valid choices: {format_choices(CONTROL_TYPES)}")
+    crit = get_criterion(criterion, robot.nv)
+    q0 = np.asarray(q0, dtype=float)
+    if q0.shape != (robot.nq,):
+        raise ProblemError(f"initial configuration must have {robot.nq} entries, got {q0.shape}")
+    err, _ = task.residual(q0, 0.0)
+    if np.linalg.norm(err) > start_tolerance:
+        raise ProblemError(
+            f"the initial configuration is off the task path at t = 0 by {np.linalg.norm(err):.3g} "
+            f"(m; rad): its {task.frame!r} frame is at {task.measure(q0).round(6).tolist()}, the path "
+            f"starts at {task.desired(0.0).round(6).tolist()}; move the path's start or the configuration"
+        )
+    lower, upper = robot.position_limits()
+    coords = robot.coordinates(q0)
+    outside = [n for n, c, lo, hi in zip(robot.joint_names, coords, lower, upper) if not lo <= c <= hi]
+    if outside:
+        raise ProblemError(f"the initial configuration is outside the joint limits of {outside}")
+    parsed = {}
+    for key, spec in (grids or {}).items():
+        grid = spec if isinstance(spec, Grid) else parse_grid(spec, rmap.independent_joints, f"grid.{key}")
+        for name_j, x in zip(rmap.independent_joints, rmap.independent_coordinates(q0)):
+            g = grid.joints[name_j]
+            if not g.position.lower <= x <= g.position.upper:
+                raise ProblemError(
+                    f"grid.{key}.{name_j}.position [{g.position.lower:g}, {g.position.upper:g}] does not "
+                    f"contain the initial coordinate {x:g}"
+                )
+            if not g.velocity.lower <= 0.0 <= g.velocity.upper:
+                raise ProblemError(f"grid.{key}.{name_j}.velocity must contain 0 (the arm starts and ends at rest)")
+        parsed[key] = grid
+    term = None
+    if terminal_position is not None:
+        term = np.atleast_1d(np.asarray(terminal_position, dtype=float))
+        if term.shape != (rmap.r,):
+            raise ProblemError(f"terminal_position needs {rmap.r} value(s), got {terminal_position!r}")
+    return Problem(
+        rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source
+    )

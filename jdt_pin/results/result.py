@@ -1,0 +1,219 @@
+"""Solution results: a documented ``.npz`` file a user can reload.
+
+File format (``numpy.savez_compressed``; every array in SI units):
+
+==================== ============ ==============================================
+key                  shape        content
+==================== ============ ==============================================
+``t``                (N,)         time [s]
+``q``                (N, nq)      Pinocchio configuration
+``qd``, ``qdd``      (N, nv)      joint velocity [rad/s, m/s], acceleration
+``tau``              (N, nv)      joint torque τ [N·m, N] (RNEA)
+``tau_d``            (N, nv)      disturbance torque τd = τ − D̂ ⊙ q̈
+``tau_g``            (N, nv)      its gravity part g(q) (optional: absent in
+                                  files without it; zero without gravity)
+``P1``, ``P2``       (N,)         ‖τd‖², ‖τ‖² [N²·m²]
+``x_des``, ``x``     (N, m)       desired and achieved task coordinates [m; rad]
+``joint_names``      (nv,)        joint names, velocity order
+``independent_joints`` (r,)       independent joint names
+``meta``             ()           JSON string: the metadata, every key documented
+                                  in :mod:`jdt_pin.results.meta`
+``urdf_xml``         ()           the robot's URDF text (optional: absent in
+                                  files written before version 0.2.0)
+==================== ============ ==============================================
+
+Row k holds the state at t_k and the acceleration applied on [t_k, t_k+1)
+(the last row: the arm at rest at T). A smoothly refined result moves along
+the cubic B-spline in ``meta.motion`` instead (:mod:`jdt_pin.analysis.motion`).
+The objective is the left-rectangle sum of P over the rows but the last,
+evaluated with Pinocchio along the stored motion. An infeasible result has
+N = 0 rows and its status and reason in the metadata.
+
+Results are immutable: operations (refinement, annotation) return new ones.
+Files are written atomically (:func:`jdt_pin.files.atomic_write`), so an
+interrupted run never leaves a truncated file under the name.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ResultFileError
+from ..files import atomic_write
+from .meta import ResultMeta, Status
+
+ARRAY_KEYS = ("t", "q", "qd", "qdd", "tau", "tau_d", "P1", "P2", "x_des", "x")
+
+
+@dataclass(frozen=True)
+class Result:
+    """A solved (or infeasible) problem; see the module docstring for the fields."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    tau_d: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    x_des: np.ndarray
+    x: np.ndarray
+    joint_names: tuple[str, ...]
+    independent_joints: tuple[str, ...]
+    meta: ResultMeta = field(default_factory=ResultMeta)
+    tau_g: np.ndarray | None = None
+
+    @property
+    def status(self) -> Status:
+        """:attr:`Status.OK <jdt_pin.results.meta.Status.OK>` or why not."""
+        return self.meta.status
+
+    @property
+    def ok(self) -> bool:
+        """True when the solve succeeded."""
+        return self.status == Status.OK
+
+    @property
+    def reason(self) -> str:
+        """Why the status is not ok ("" when it is)."""
+        return self.meta.reason
+
+    @property
+    def objective(self) -> float:
+        """Criterion integral re-evaluated with Pinocchio along the motion."""
+        return float(self.meta.objective)
+
+    def with_meta(self, **changes) -> Result:
+        """A copy of the result with metadata fields changed."""
+        return replace(self, meta=self.meta.updated(**changes))
+
+    # ------------------------------------------------------------ the robot
+    @cached_property
+    def robot(self):
+        """The :class:`~jdt_pin.model.Robot` the result was computed for, rebuilt from its metadata.
+
+        See :class:`~jdt_pin.results.meta.RobotInfo` for where it comes from.
+        """
+        from .robot import robot_of
+
+        return robot_of(self.meta)
+
+    def joint_coordinates(self) -> np.ndarray:
+        """Joint angles/displacements (N, nv) [rad or m] along the result; continuous joints unwrapped."""
+        if self.q.shape[1] == self.qd.shape[1]:
+            return self.q
+        return np.unwrap(self.robot.coordinates(self.q), axis=0)
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        m = self.meta
+        criterion = m.criterion.name if m.criterion else "?"
+        lines = [
+            f"status: {self.status}" + (f" ({m.reason})" if m.reason else ""),
+            f"problem: {m.problem or '?'}  criterion: {criterion}  "
+            f"control: {m.control_type or '?'}  preset: {m.preset or '?'}",
+        ]
+        if self.ok and len(self.t):
+            dp = m.objective_dp if m.objective_dp is not None else float("nan")
+            task_error = m.max_task_error if m.max_task_error is not None else float("nan")
+            lines += [
+                f"objective (Pinocchio re-evaluation): {m.objective:.6g}   DP prediction: {dp:.6g}",
+                f"integral P1 = {m.integral_P1:.6g} N^2 m^2 s, integral P2 = {m.integral_P2:.6g} N^2 m^2 s",
+                f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
+                f"max task error: {task_error:.3g} (m; rad)",
+            ]
+            if m.gravity_share:
+                lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
+        if m.timings:
+            lines.append("wall time: " + ", ".join(f"{k} {v:.3g} s" for k, v in m.timings.items()))
+        if m.peak_rss_bytes is not None:
+            lines.append(f"peak memory: {m.peak_rss_bytes / 2**20:.0f} MiB, policy {(m.policy_bytes or 0) / 2**20:.1f} MiB")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ I/O
+    def save(self, path: str | Path) -> Path:
+        """Write the ``.npz`` atomically (``.npz`` is appended if missing); returns the path."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {k: np.asarray(getattr(self, k)) for k in ARRAY_KEYS}
+        arrays["joint_names"] = np.array(self.joint_names, dtype=str)
+        arrays["independent_joints"] = np.array(self.independent_joints, dtype=str)
+        arrays["meta"] = np.array(json.dumps(self.meta.to_dict(), default=_json_default))
+        if self.meta.robot is not None and self.meta.robot.urdf_xml:
+            arrays["urdf_xml"] = np.array(self.meta.robot.urdf_xml)
+        if self.tau_g is not None:
+            arrays["tau_g"] = np.asarray(self.tau_g)
+        with atomic_write(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        return path
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the time series as CSV (one row per sample, one column per scalar), atomically."""
+        path = Path(path)
+        cols, names = [self.t[:, None]], ["t"]
+        for key, labels in (
+            ("q", [f"q[{i}]" for i in range(self.q.shape[1])]),
+            ("qd", [f"qd_{n}" for n in self.joint_names]),
+            ("qdd", [f"qdd_{n}" for n in self.joint_names]),
+            ("tau", [f"tau_{n}" for n in self.joint_names]),
+            ("tau_d", [f"tau_d_{n}" for n in self.joint_names]),
+            *([("tau_g", [f"tau_g_{n}" for n in self.joint_names])] if self.tau_g is not None else []),
+            ("P1", ["P1"]),
+            ("P2", ["P2"]),
+            ("x_des", [f"x_des[{i}]" for i in range(self.x_des.shape[1])]),
+            ("x", [f"x[{i}]" for i in range(self.x.shape[1])]),
+        ):
+            arr = np.asarray(getattr(self, key)).reshape(len(self.t), -1)
+            cols.append(arr)
+            names += labels
+        table = np.hstack(cols) if len(self.t) else np.zeros((0, len(names)))
+        with atomic_write(path, "w") as fh:
+            np.savetxt(fh, table, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+        return path
+
+
+def load_result(path: str | Path) -> Result:
+    """Read a results ``.npz`` written by :meth:`Result.save` (this version or an earlier one).
+
+    Raises:
+        ResultFileError: The file does not exist or is not a readable jdt_pin results file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ResultFileError(f"results file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in (*ARRAY_KEYS, "joint_names", "independent_joints", "meta") if k not in data]
+            if missing:
+                raise ResultFileError(f"{path} is not a jdt_pin results file: missing {missing}")
+            arrays = {k: np.asarray(data[k], dtype=float) for k in ARRAY_KEYS}
+            names = tuple(str(n) for n in data["joint_names"])
+            independent = tuple(str(n) for n in data["independent_joints"])
+            meta = ResultMeta.from_dict(json.loads(str(data["meta"])))
+            if "urdf_xml" in data and meta.robot is not None:
+                meta = meta.updated(robot=replace(meta.robot, urdf_xml=str(data["urdf_xml"])))
+            tau_g = np.asarray(data["tau_g"], dtype=float) if "tau_g" in data else None
+    except ResultFileError:
+        raise
+    except (OSError, ValueError, TypeError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise ResultFileError(f"cannot read results file {path}: {exc}") from exc
+    return Result(**arrays, joint_names=names, independent_joints=independent, meta=meta, tau_g=tau_g)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -1,0 +1,249 @@
+"""Results in the browser with MeshCat: live playback and standalone offline HTML.
+
+* :func:`play` starts a local meshcat server (loopback only), draws one or two
+  results side by side with their desired end-effector paths, and plays the
+  motion in real time, looping, until interrupted (or ``loops`` times). The
+  server process it started is ended on exit, Ctrl-C included.
+* :func:`write_html` records the same scene as a meshcat ``Animation`` and
+  writes ``static_html()`` — the viewer's JavaScript inlined — to a file that
+  opens from ``file://`` with no network. Opening it with ``#t=0.5`` in the
+  URL pauses the animation at t = 0.5 s.
+
+Pinocchio's ``MeshcatVisualizer`` places the robot's visual geometry;
+``display(q)`` is pointed at each animation frame in turn to record it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from collections.abc import Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from ..files import atomic_write
+from ..model.robot import lock_configuration
+from ..results.result import Result
+
+logger = logging.getLogger(__name__)
+
+#: RGBA colours of the desired-path line of each result.
+PATH_COLOURS = (0xD62728, 0x1F77B4, 0x2CA02C, 0x9467BD)
+
+_SEEK_SCRIPT = """
+<script>
+(function () {
+  function seekFromHash() {
+    var m = /[#&]t=([0-9.eE+-]+)/.exec(window.location.hash);
+    if (!m) { return; }
+    var animator = viewer.animator;
+    if (!animator || animator.actions.length === 0) { setTimeout(seekFromHash, 50); return; }
+    animator.pause();
+    animator.seek(parseFloat(m[1]));
+  }
+  window.addEventListener("load", function () { setTimeout(seekFromHash, 50); });
+  window.addEventListener("hashchange", seekFromHash);
+})();
+</script>
+"""
+
+
+def _import_meshcat():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # pyzmq's, on import
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+    return meshcat
+
+
+def visual_model(robot) -> pin.GeometryModel | None:
+    """The robot's visual geometry (locked joints removed), or None with a warning if it cannot be loaded.
+
+    The geometry is read from the robot's URDF file when it is still there and
+    unchanged (meshes given relative to it resolve), else from the URDF text
+    the robot was built from, with meshes looked for in its package folders.
+    """
+    path = robot.urdf_path
+    try:
+        full = pin.buildModelFromXML(robot.urdf_xml)
+        if path is not None and path.is_file() and path.read_text() == robot.urdf_xml:
+            geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL, package_dirs=list(robot.package_dirs))
+        else:
+            geom = pin.buildGeomFromUrdfString(full, robot.urdf_xml, pin.GeometryType.VISUAL,
+                                               package_dirs=list(robot.package_dirs))
+    except Exception as exc:  # missing meshes, unresolvable package://
+        warnings.warn(f"cannot load the visual geometry of {robot.source}: {exc}; drawing the robot as a stick figure",
+                      stacklevel=2)
+        return None
+    if robot.locked_joints:
+        ids, q_ref = lock_configuration(full, robot.locked_joints)
+        _, geom = pin.buildReducedModel(full, geom, ids, q_ref)
+    return geom
+
+
+class _Scene:
+    """One or two results drawn side by side in a meshcat visualizer."""
+
+    def __init__(self, vis, results: Sequence[Result], labels: Sequence[str]):
+        meshcat = _import_meshcat()
+        from pinocchio.visualize import MeshcatVisualizer
+
+        self.vis = vis
+        self.results = list(results)
+        self.drawers = []
+        first = results[0].robot
+        sweep = first.joint_points(results[0].q[:: max(1, len(results[0].q) // 40)])
+        spacing = 1.3 * max(float(np.ptp(sweep[..., 1])), 0.5)  # side by side along world y
+        # Centre the whole scene on the world origin, where meshcat's camera looks.
+        lo, hi = sweep.reshape(-1, 3).min(axis=0), sweep.reshape(-1, 3).max(axis=0)
+        centre = 0.5 * (lo + hi) + np.array([0.0, 0.5 * spacing * (len(results) - 1), 0.0])
+        centre[2] = 0.0
+        self.extent = float(max(hi[0] - lo[0], hi[1] - lo[1] + spacing * (len(results) - 1)))
+        for k, (res, label) in enumerate(zip(results, labels)):
+            robot = first if k == 0 else res.robot
+            offset = np.array([0.0, spacing * k, 0.0]) - centre
+            root = f"jdt/{label}"
+            geom = visual_model(robot)
+            drawer = None
+            if geom is not None:
+                drawer = MeshcatVisualizer(robot.model, geom, geom)
+                drawer.initViewer(viewer=vis)
+                drawer.loadViewerModel(rootNodeName=root)
+                drawer.displayCollisions(False)
+            else:  # what can be drawn without meshes: a sphere at every joint and at the end effector
+                for j in range(robot.model.njoints + 1):
+                    vis[f"{root}/joints/{j}"].set_object(
+                        meshcat.geometry.Sphere(0.035 if j < robot.model.njoints else 0.025),
+                        meshcat.geometry.MeshLambertMaterial(color=0xE07020 if j < robot.model.njoints else 0x30A030),
+                    )
+            vis[root].set_transform(_translation(offset))
+            path = np.asarray(res.x_des[:, :3] if res.x_des.shape[1] >= 3 else
+                              np.column_stack([res.x_des[:, :2], np.zeros(len(res.x_des))]), dtype=np.float64)
+            ee_z = float(robot.joint_points(res.q[:1])[0, -1, 2])
+            if res.x_des.shape[1] == 2:
+                path[:, 2] = ee_z
+            line = meshcat.geometry.Line(
+                meshcat.geometry.PointsGeometry((path + offset).T.astype(np.float64)),
+                meshcat.geometry.LineBasicMaterial(color=PATH_COLOURS[k % len(PATH_COLOURS)], linewidth=3),
+            )
+            vis[f"jdt/path_{label}"].set_object(line)
+            self.drawers.append((drawer, robot, root, offset))
+        self._camera()
+
+    def _camera(self):
+        """Planar tasks: look straight down on the (centred) scene; others: an oblique view.
+
+        meshcat's camera frame is y-up, positions are (x, z, -y) in world terms.
+        """
+        planar = all(r.meta.task is not None and r.meta.task.kind == "planar" for r in self.results)
+        e = self.extent
+        position = [0.0, 1.1 * e + 0.8, -0.01] if planar else [1.1 * e + 0.6, 0.7 * e + 0.5, 0.9 * e + 0.4]
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", position)
+
+    def duration(self) -> float:
+        return max(float(r.t[-1]) for r in self.results)
+
+    def show(self, t: float, viewer=None) -> None:
+        """Place every robot at time ``t`` [s] (on ``viewer``, default the live visualizer)."""
+        for res, (drawer, robot, root, offset) in zip(self.results, self.drawers):
+            k = int(np.clip(np.searchsorted(res.t, t), 0, len(res.t) - 1))
+            if drawer is None:
+                target = self.vis if viewer is None else viewer
+                for j, point in enumerate(robot.joint_points(res.q[k])[0]):
+                    target[f"{root}/joints/{j}"].set_transform(_translation(point))
+                continue
+            if viewer is not None:
+                drawer.viewer = viewer
+            drawer.display(res.q[k])
+            drawer.viewer = self.vis
+
+
+def _translation(offset) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = np.asarray(offset, dtype=np.float64)
+    return T
+
+
+def _labels(results: Sequence[Result], labels: Sequence[str] | None) -> list[str]:
+    if labels:
+        return list(labels)
+    out = []
+    for r in results:
+        name = r.meta.criterion.name if r.meta.criterion else "result"
+        while name in out:
+            name += "_2"
+        out.append(name)
+    return out
+
+
+@contextmanager
+def meshcat_server():
+    """A meshcat visualizer on a server started here (loopback), ended on exit."""
+    import contextlib
+    import io
+
+    meshcat = _import_meshcat()
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL; callers report it
+        vis = meshcat.Visualizer()
+    proc = getattr(vis.window, "server_proc", None)
+    try:
+        yield vis, proc
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str] | None = None, fps: float = 30.0) -> Path:
+    """Write a standalone offline HTML animation of ``results`` (one or two); returns its path."""
+    meshcat = _import_meshcat()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with meshcat_server() as (vis, _):
+        scene = _Scene(vis, results, _labels(results, labels))
+        anim = meshcat.animation.Animation(default_framerate=fps)
+        n_frames = int(np.ceil(scene.duration() * fps)) + 1
+        for frame_index in range(n_frames):
+            with anim.at_frame(vis, frame_index) as frame:
+                scene.show(frame_index / fps, viewer=frame)
+        vis.set_animation(anim, play=True, repetitions=1000)
+        html = vis.static_html()
+    html = html.replace("</body>", _SEEK_SCRIPT + "</body>", 1)
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write(html)
+    return path
+
+
+def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: int | None = None,
+         speed: float = 1.0, on_ready=None) -> None:
+    """Play ``results`` live in the browser, looping (``loops`` times, or until Ctrl-C).
+
+    ``on_ready(url, server_pid)`` is called once the scene is drawn.
+    """
+    with meshcat_server() as (vis, proc):
+        scene = _Scene(vis, results, _labels(results, labels))
+        scene.show(0.0)
+        if on_ready is not None:
+            on_ready(vis.url(), None if proc is None else proc.pid)
+        duration = scene.duration()
+        frame_dt = 1.0 / 30.0
+        count = 0
+        try:
+            while loops is None or count < loops:
+                start = time.perf_counter()
+                while True:
+                    t = (time.perf_counter() - start) * speed
+                    if t > duration:
+                        break
+                    scene.show(t)
+                    time.sleep(frame_dt)
+                scene.show(duration)
+                time.sleep(0.5)
+                count += 1
+        except KeyboardInterrupt:
+            logger.info("stopped by the user")
