@@ -17,7 +17,7 @@ $(VENV)/.stamp-test: $(VENV)/.stamp-base
 	touch $@
 
 demo: $(VENV)/.stamp-base
-	$(PY) scripts/planar3_paper.py --preset default --out results/planar3
+	$(VENV)/bin/jdt paper --preset default --out results/planar3
 
 test: $(VENV)/.stamp-test
 	$(PY) -m pytest -q

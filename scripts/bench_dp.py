@@ -1,6 +1,6 @@
 """Benchmark the DP solver on a problem file and grid preset.
 
-    python scripts/bench_dp.py robots/planar3.toml --preset default --criterion disturbance
+    python scripts/bench_dp.py planar3 --preset default --criterion disturbance
 
 Prints the grid size (nodes, controls per node), transitions covered per
 second by the backward pass, the wall time of each phase (IK/dynamics
@@ -16,15 +16,10 @@ import argparse
 import os
 import platform
 import resource
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from jdt_pin.problem import Grid, JointGrid, Range  # noqa: E402
-from jdt_pin.problem_file import load_problem  # noqa: E402
-from jdt_pin.solver import solve  # noqa: E402
+from jdt_pin import Grid, load_problem, solve
+from jdt_pin.problem.grid import JointGrid, Range
 
 
 def warm_up(problem) -> None:
@@ -42,7 +37,7 @@ def warm_up(problem) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("problem")
+    parser.add_argument("problem", help="problem file or shipped problem name")
     parser.add_argument("--preset", default="default")
     parser.add_argument("--criterion", default=None, choices=("disturbance", "torque"))
     args = parser.parse_args(argv)
@@ -54,20 +49,19 @@ def main(argv=None) -> int:
     result = solve(problem, args.preset)
     wall = time.perf_counter() - start
     m = result.meta
-    d = m["discretisation"]
-    t = m["timings"]
+    d = m.discretisation
+    t = m.timings
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
-    print(f"problem {m['problem']}  preset {args.preset}  criterion {problem.criterion.name}  control {m['control_type']}")
-    print(f"status: {result.status} {m.get('reason', '')}")
-    print(f"nodes: {d['nodes']:.4g} ({d['n_steps'] + 1} stages x {d['n_positions']} positions x {d['n_velocities']} velocities)")
-    print(f"controls per node: {d['n_controls']}")
-    if "transitions" in d:
-        print(f"transitions covered: {d['transitions']:.4g}  ({d['transitions'] / t['backward']:.3g} /s in the backward pass)")
+    print(f"problem {m.problem}  preset {args.preset}  criterion {problem.criterion.name}  control {m.control_type}")
+    print(f"status: {result.status} {m.reason}")
+    print(f"nodes: {d.nodes:.4g} ({d.n_steps + 1} stages x {d.n_positions} positions x {d.n_velocities} velocities)")
+    print(f"controls per node: {d.n_controls}")
+    print(f"transitions covered: {d.transitions:.4g}  ({d.transitions / t['backward']:.3g} /s in the backward pass)")
     print("wall time [s]: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()) + f", total {wall:.2f}")
-    print(f"peak RSS: {rss / 2**20:.0f} MiB   policy: {m['policy_bytes'] / 2**20:.1f} MiB")
-    print(f"objective: {m['objective']:.6g}   DP prediction: {m['objective_dp']:.6g}   "
-          f"(relative difference {abs(m['objective'] - m['objective_dp']) / abs(m['objective']):.2%})")
+    print(f"peak RSS: {rss / 2**20:.0f} MiB   policy: {m.policy_bytes / 2**20:.1f} MiB")
+    print(f"objective: {m.objective:.6g}   DP prediction: {m.objective_dp:.6g}   "
+          f"(relative difference {abs(m.objective - m.objective_dp) / abs(m.objective):.2%})")
     return 0 if result.ok else 1
 
 

@@ -10,17 +10,11 @@ Refines one grid step at a time from the ``default`` preset of
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from jdt_pin.problem import JointGrid  # noqa: E402
-from jdt_pin.problem_file import load_problem  # noqa: E402
-from jdt_pin.solver import solve  # noqa: E402
+from jdt_pin import load_problem, solve
+from jdt_pin.problem.grid import JointGrid
 
 
 def variant(grid, dx=1.0, dw=1.0, du=1.0, dt=1.0):
@@ -39,7 +33,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--criterion", default="disturbance", choices=("disturbance", "torque"))
     args = parser.parse_args(argv)
-    problem = load_problem(ROOT / "robots" / "planar3.toml").with_criterion(args.criterion)
+    problem = load_problem("planar3").with_criterion(args.criterion)
     base = problem.grid("default")
     rows = [
         ("default", {}),
@@ -62,7 +56,7 @@ def main(argv=None) -> int:
         result = solve(problem, grid)
         elapsed = time.perf_counter() - start
         print(f"| {label} | {g.position.step:.4g} | {g.velocity.step:.4g} | {g.control.step:.4g} | "
-              f"{grid.dt:.4g} | {result.objective:.2f} | {result.meta['objective_dp']:.2f} | {elapsed:.1f} |")
+              f"{grid.dt:.4g} | {result.objective:.2f} | {result.meta.objective_dp:.2f} | {elapsed:.1f} |")
     return 0
 
 

@@ -12,19 +12,20 @@ all are compared in one table (criteria, peaks, excursions, tracking errors).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from jdt_pin.baselines import METHODS, run_baseline  # noqa: E402
-from jdt_pin.compare import comparison_table  # noqa: E402
-from jdt_pin.plots import p1_overlay_figure  # noqa: E402
-from jdt_pin.problem_file import load_problem  # noqa: E402
-from jdt_pin.refine import refine  # noqa: E402
-from jdt_pin.simulate import ServoGains, simulate, simulation_path  # noqa: E402
-from jdt_pin.solver import solve  # noqa: E402
+from jdt_pin import load_problem, solve
+from jdt_pin.analysis import (
+    METHODS,
+    ServoGains,
+    annotate,
+    comparison_table,
+    refine,
+    run_baseline,
+    simulate,
+    simulation_path,
+)
+from jdt_pin.viz.plots import p1_overlay_figure
 
 
 def main(argv=None) -> int:
@@ -36,14 +37,16 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = load_problem(ROOT / "robots" / "planar3.toml")
+    base = load_problem("planar3")
     results = {}
     for criterion in ("disturbance", "torque"):
         print(f"DP, minimise {criterion} ...", flush=True)
         results[f"DP-{'P1' if criterion == 'disturbance' else 'P2'}"] = solve(base.with_criterion(criterion), args.preset)
     for label, criterion in (("DP-P1", "disturbance"), ("DP-P2", "torque")):
         print(f"refining {label} ...", flush=True)
-        results[f"{label} refined"] = refine(base.with_criterion(criterion), results[label], args.preset)
+        problem = base.with_criterion(criterion)
+        results[label] = annotate(problem, results[label])  # integrals and torque jumps along its motion
+        results[f"{label} refined"] = refine(problem, results[label], args.preset)
     for method in METHODS:
         print(f"local baseline {method} ...", flush=True)
         results[method] = run_baseline(base, method)  # sampled RK4 motions: no continuous form to annotate
@@ -55,7 +58,7 @@ def main(argv=None) -> int:
             simulate(res, ServoGains(wn=args.wn)).save(simulation_path(path))
     table = comparison_table(results, simulations=paths)
     print(table)
-    note = " ".join(_refinement_note(label, results[f"{label} refined"].meta["refinement"])
+    note = " ".join(_refinement_note(label, results[f"{label} refined"].meta.refinement)
                     for label in ("DP-P1", "DP-P2"))
     print(note)
     print(f"wrote {p1_overlay_figure({k: v for k, v in results.items() if len(v.t) > 1}, out / 'P1_overlay.png')}")
@@ -66,14 +69,14 @@ def main(argv=None) -> int:
     return 0
 
 
-def _refinement_note(label: str, r: dict) -> str:
-    before, after = r["jumps_before"], r["jumps_after"]
-    return (f"Refinement of {label} (ends {r['ends']}): objective {r['objective_before']:.5g} -> "
-            f"{r['objective_after']:.5g} (left rectangles at the samples), {r['continuous_before']:.5g} -> "
-            f"{r['continuous_after']:.5g} ({100 * (r['continuous_after'] / r['continuous_before'] - 1):+.2f} %, "
-            f"along the continuous motion); largest torque jump inside (0, T) {before['interior']:.3g} -> "
-            f"{after['interior']:.3g} N m; steps at t = 0 / T {before['start']:.3g} / {before['end']:.3g} -> "
-            f"{after['start']:.3g} / {after['end']:.3g} N m.")
+def _refinement_note(label: str, r) -> str:
+    before, after = r.jumps_before, r.jumps_after
+    return (f"Refinement of {label} (ends {r.ends}): objective {r.objective_before:.5g} -> "
+            f"{r.objective_after:.5g} (left rectangles at the samples), {r.continuous_before:.5g} -> "
+            f"{r.continuous_after:.5g} ({100 * (r.continuous_after / r.continuous_before - 1):+.2f} %, "
+            f"along the continuous motion); largest torque jump inside (0, T) {before.interior:.3g} -> "
+            f"{after.interior:.3g} N m; steps at t = 0 / T {before.start:.3g} / {before.end:.3g} -> "
+            f"{after.start:.3g} / {after.end:.3g} N m.")
 
 
 if __name__ == "__main__":

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jdt_pin.paper import LINK_LENGTHS, LINK_MASSES, paper_robot, paper_task
-from jdt_pin.redundancy import RedundancyMap
+from jdt_pin.problem.paper import LINK_LENGTHS, LINK_MASSES, paper_robot, paper_task
+from jdt_pin import RedundancyMap
 
 
 def paper_constant_inertia() -> np.ndarray:

@@ -1,10 +1,22 @@
-"""The ``jdt`` command line, called in-process."""
+"""The ``jdt`` command line: in-process and as a process; every exit code."""
 
 from __future__ import annotations
 
-from conftest import PLANAR3_URDF
+import subprocess
+import sys
+
+import pytest
+from conftest import PLANAR3_URDF, base_toml, write_toml
 
 from jdt_pin.app.cli import main
+from jdt_pin.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_INFEASIBLE,
+    EXIT_INTERNAL_ERROR,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    InternalError,
+)
 
 
 def test_robot_command_lists_joints_and_constant_inertia(capsys):
@@ -24,3 +36,95 @@ def test_robot_command_reports_bad_frame(capsys):
 def test_robot_command_lock_value_must_be_a_number(capsys):
     assert main(["robot", str(PLANAR3_URDF), "--ee", "tool", "--lock", "joint2=abc"]) == 2
     assert "must be a number" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------- exit codes
+def _jdt(*args, cwd=None):
+    """Run ``python -m jdt_pin ARGS`` in a subprocess: (exit code, stdout, stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "jdt_pin", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=600)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_exit_0_done_and_1_infeasible(tmp_path):
+    ok = write_toml(tmp_path, base_toml(), "ok.toml")
+    code, out, _ = _jdt("solve", ok, "--preset", "tiny", "-o", tmp_path / "ok.npz", "--quiet")
+    assert code == EXIT_OK and "status: ok" in out
+    line = "joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-0.05, 0.05, 0.01] }"
+    bad = write_toml(tmp_path, base_toml(line), "infeasible.toml")
+    code, _, err = _jdt("solve", bad, "--preset", "tiny", "-o", tmp_path / "x.npz", "--quiet")
+    assert code == EXIT_INFEASIBLE
+    assert "infeasible: no motion reaches rest" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("gravity", ["[0.0, 0.0]", '"down"', "[0.0, 0.0, 1e400]"])
+def test_exit_2_bad_input_is_one_line_before_any_work(tmp_path, gravity):
+    path = write_toml(tmp_path, base_toml().replace("gravity = false", f"gravity = {gravity}"))
+    code, out, err = _jdt("solve", path, "--preset", "tiny", "-o", tmp_path / "never.npz")
+    assert code == EXIT_BAD_INPUT
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "[robot].gravity must be true, false or [gx, gy, gz]" in err or "gravity must be" in err
+    assert "solving" not in err and not (tmp_path / "never.npz").exists()
+
+
+def test_exit_3_internal_error_shows_the_traceback(monkeypatch, capsys, tmp_path):
+    import jdt_pin.dp.driver as driver
+
+    def broken(*args, **kwargs):
+        raise IndexError("planted bug")
+
+    monkeypatch.setattr(driver, "discretise", broken)
+    path = write_toml(tmp_path, base_toml())
+    assert main(["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]) == EXIT_INTERNAL_ERROR
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "planted bug" in err and "internal error" in err
+    monkeypatch.setattr(driver, "discretise", lambda *a, **k: (_ for _ in ()).throw(InternalError("inconsistent")))
+    assert main(["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]) == EXIT_INTERNAL_ERROR
+
+
+def test_exit_130_when_interrupted(monkeypatch, capsys, tmp_path):
+    import jdt_pin.dp.driver as driver
+
+    def interrupted(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:  # as numba reports Ctrl-C inside a kernel
+            raise SystemError("CPUDispatcher returned a result with an exception set") from exc
+
+    monkeypatch.setattr(driver, "discretise", interrupted)
+    path = write_toml(tmp_path, base_toml())
+    assert main(["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]) == EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err
+
+
+# ---------------------------------------------------- shipped problems, study
+def test_shipped_problem_by_name(capsys):
+    from jdt_pin import load_problem
+    from jdt_pin.problem import shipped_problems
+
+    assert set(shipped_problems()) == {"planar3", "planar4", "panda", "xarm7"}
+    problem = load_problem("planar3")
+    assert problem.name == "planar3" and problem.source.endswith("planar3.toml")
+    assert main(["check", "nonesuch", "--preset", "default"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert "not a shipped problem" in err and "'planar3'" in err
+
+
+def test_study_command_writes_table_figures_and_results(tmp_path, capsys):
+    path = write_toml(tmp_path, base_toml())
+    out = tmp_path / "study"
+    assert main(["study", str(path), "--preset", "tiny", "--out", str(out), "--quiet", "--no-html",
+                 "--docs", str(tmp_path / "docs")]) == EXIT_OK
+    text = capsys.readouterr().out
+    assert "| ∫P1 dt [N²m²s] |" in text and "min P2 (torque)" in text
+    assert {"disturbance_tiny.npz", "torque_tiny.npz", "P1_overlay.png", "joints.png"} <= {p.name for p in out.iterdir()}
+    assert (tmp_path / "docs" / "t_table.md").read_text().startswith("| |")
+
+
+def test_study_of_an_infeasible_problem_exits_1(tmp_path, capsys):
+    line = "joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-0.05, 0.05, 0.01] }"
+    path = write_toml(tmp_path, base_toml(line))
+    assert main(["study", str(path), "--preset", "tiny", "--out", str(tmp_path / "s"), "--quiet"]) == EXIT_INFEASIBLE
+    assert "disturbance: infeasible" in capsys.readouterr().err
+    assert (tmp_path / "s" / "disturbance_tiny.npz").exists()  # the result is saved with its status

@@ -3,14 +3,28 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import base_toml, write_toml
+from conftest import PLANAR3_URDF, ROOT, base_toml, write_toml
 
 import jdt_pin.results.result as result_module
-from jdt_pin import CriterionError, JointNotFoundError, ProblemError, ResultFileError, load_problem, load_result
+from jdt_pin import (
+    CriterionError,
+    JointNotFoundError,
+    ProblemError,
+    ResultFileError,
+    Status,
+    load_problem,
+    load_result,
+    solve,
+)
+from jdt_pin.analysis.metrics import comparison_table
 from jdt_pin.app.cli import main
+
+DATA = ROOT / "tests" / "data"
 
 
 def test_malformed_toml_names_the_problem(tmp_path):
@@ -123,3 +137,58 @@ def test_cli_bad_preset_is_reported_before_work(tmp_path, capsys):
     path = write_toml(tmp_path, base_toml())
     assert main(["solve", str(path), "--preset", "huge", "--quiet"]) == 2
     assert "unknown grid preset 'huge'" in capsys.readouterr().err
+
+
+# ------------------------------------------------- files of earlier versions
+LEGACY = {kind: DATA / f"legacy_0.1.0_{kind}.npz" for kind in ("dp", "refined", "baseline")}
+
+
+def test_result_files_written_by_version_0_1_0_still_load(capsys):
+    """Files saved by the previous version (untyped metadata, no URDF text) load with every section typed."""
+    dp, refined, baseline = (load_result(LEGACY[k]) for k in ("dp", "refined", "baseline"))
+    for result in (dp, refined, baseline):
+        assert result.status == Status.OK and result.ok
+        assert result.meta.robot.source.endswith("planar3.urdf") and result.meta.robot.urdf_xml is None
+        assert result.meta.integral_P1 == pytest.approx(float(np.sum(result.P1[:-1]) * (result.t[1] - result.t[0])))
+    assert dp.meta.version == refined.meta.version == "0.1.0"  # the baselines recorded none
+    assert dp.meta.discretisation.n_steps == len(dp.t) - 1 and dp.meta.objective_dp > 0
+    assert dp.meta.torque_jumps.interior > 0  # the old refine annotated the DP result in place
+    assert refined.meta.motion.kind == "cubic_bspline" and len(refined.meta.motion.coefficients) > 4
+    assert refined.meta.refinement.jumps_after.interior < 1e-9
+    assert baseline.meta.method == "min_velocity" and baseline.meta.discretisation is None
+    table = comparison_table({"dp": dp, "refined": refined, "baseline": baseline})
+    assert "∫P1 dt along the continuous motion" in table
+    assert main(["info", str(LEGACY["dp"])]) == 0
+    assert "objective (Pinocchio re-evaluation)" in capsys.readouterr().out
+
+
+def test_unknown_metadata_keys_survive_a_round_trip(tmp_path, coarse_results):
+    res = coarse_results["torque"]
+    newer = res.with_meta(extra={"written_by_a_newer_version": {"x": 1}})
+    back = load_result(newer.save(tmp_path / "n.npz"))
+    assert back.meta.extra == {"written_by_a_newer_version": {"x": 1}}
+    assert back.meta.to_dict()["written_by_a_newer_version"] == {"x": 1}
+
+
+def test_a_result_file_is_self_contained(tmp_path, monkeypatch):
+    """Solved with a URDF that is then deleted, the copied result still plots, simulates and animates."""
+    folder = tmp_path / "arm"
+    folder.mkdir()
+    shutil.copy(PLANAR3_URDF, folder / "arm.urdf")
+    problem_file = write_toml(folder, base_toml().replace(str(PLANAR3_URDF), "arm.urdf"))
+    result = solve(load_problem(problem_file), "tiny")
+    assert result.meta.robot.urdf_xml == PLANAR3_URDF.read_text()
+    saved = result.save(tmp_path / "r.npz")
+    shutil.rmtree(folder)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    copy = Path(shutil.copy(saved, elsewhere / "copied.npz"))
+    back = load_result(copy)
+    robot = back.robot
+    assert robot.joint_names == ("joint1", "joint2", "joint3") and not Path(back.meta.robot.urdf).exists()
+    np.testing.assert_allclose(robot.constant_inertia(), result.robot.constant_inertia(), rtol=1e-12)
+    monkeypatch.chdir(elsewhere)
+    assert main(["plot", str(copy), "--out", "figures"]) == 0
+    assert (elsewhere / "figures" / "disturbance_motion.png").exists()
+    assert main(["simulate", str(copy)]) == 0
+    assert main(["animate", str(copy), "--html", "a.html"]) == 0
