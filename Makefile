@@ -20,6 +20,7 @@ demo: $(VENV)/.stamp-base
 	$(VENV)/bin/jdt paper --preset default --out results/planar3
 
 test: $(VENV)/.stamp-test
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 clean:

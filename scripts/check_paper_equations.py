@@ -51,7 +51,8 @@ PRINTED = {  # coefficient of each joint acceleration, and the velocity terms, p
          third * m2 * l2**2 + m3 * l2**2 + third * m3 * l3**2 + half * m2 * l1 * l2 * C2 + m3 * l1 * l2 * C2
          + m3 * l2 * l3 * C3 + half * m3 * l1 * l3 * C23,
          third * m3 * l3**2 + half * m3 * l2 * l3 * C3 + half * m3 * l1 * l3 * C23],
-        -m3 * l3 * d1 * d3 * B - m3 * l3 * d2 * d3 * B - half * m3 * l3 * d3**2 * B - d1 * d2 * l1 * A - half * d2**2 * l1 * A,
+        -m3 * l3 * d1 * d3 * B - m3 * l3 * d2 * d3 * B - half * m3 * l3 * d3**2 * B
+        - d1 * d2 * l1 * A - half * d2**2 * l1 * A,
     ),
     "(10) tau_d2": (
         [third * m2 * l2**2 + m3 * l2**2 + third * m3 * l3**2 + half * m2 * l1 * l2 * C2 + m3 * l1 * l2 * C2

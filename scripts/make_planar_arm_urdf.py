@@ -17,7 +17,8 @@ COLOURS = ["0.85 0.33 0.10 1", "0.13 0.55 0.80 1", "0.30 0.69 0.29 1", "0.58 0.4
 RADIUS = 0.02  # [m]
 
 
-def planar_arm_urdf(name: str, lengths, masses, limit: float = 3.14159265, velocity: float = 10.0, effort: float = 500.0) -> str:
+def planar_arm_urdf(name: str, lengths, masses, limit: float = 3.14159265, velocity: float = 10.0,
+                    effort: float = 500.0) -> str:
     """URDF text of the arm."""
     out = [
         '<?xml version="1.0"?>',

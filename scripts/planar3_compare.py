@@ -41,7 +41,8 @@ def main(argv=None) -> int:
     results = {}
     for criterion in ("disturbance", "torque"):
         print(f"DP, minimise {criterion} ...", flush=True)
-        results[f"DP-{'P1' if criterion == 'disturbance' else 'P2'}"] = solve(base.with_criterion(criterion), args.preset)
+        label = f"DP-{'P1' if criterion == 'disturbance' else 'P2'}"
+        results[label] = solve(base.with_criterion(criterion), args.preset)
     for label, criterion in (("DP-P1", "disturbance"), ("DP-P2", "torque")):
         print(f"refining {label} ...", flush=True)
         problem = base.with_criterion(criterion)

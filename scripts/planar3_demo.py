@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jdt_pin.problem.paper import LINK_LENGTHS, LINK_MASSES, paper_robot, paper_task
 from jdt_pin import RedundancyMap
+from jdt_pin.problem.paper import LINK_LENGTHS, LINK_MASSES, paper_robot, paper_task
 
 
 def paper_constant_inertia() -> np.ndarray:
@@ -64,7 +64,8 @@ def main() -> None:
             + " ".join(f"{x:8.3f}" for x in terms.disturbance[k])
             + f" | {P1[k]:8.2f} {P2[k]:8.2f}"
         )
-    print(f"\nintegral of P1 = {np.trapezoid(P1, times):.4f} N^2 m^2 s, integral of P2 = {np.trapezoid(P2, times):.4f} N^2 m^2 s")
+    print(f"\nintegral of P1 = {np.trapezoid(P1, times):.4f} N^2 m^2 s, "
+          f"integral of P2 = {np.trapezoid(P2, times):.4f} N^2 m^2 s")
     print(f"peak P1 = {P1.max():.3f}, peak P2 = {P2.max():.3f} [N^2 m^2]")
 
 

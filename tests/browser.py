@@ -27,7 +27,8 @@ def chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def screenshot(url: str, out: Path, workdir: Path, size=(800, 600), budget_ms: int | None = 4000, timeout=90) -> np.ndarray:
+def screenshot(url: str, out: Path, workdir: Path, size=(800, 600), budget_ms: int | None = 4000,
+               timeout=90) -> np.ndarray:
     """Load ``url`` in a fresh headless Chromium profile and return the screenshot as (H, W, 3) uint8."""
     from PIL import Image
 

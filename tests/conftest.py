@@ -48,8 +48,10 @@ def write_toml(tmp_path, text, name="p.toml"):
     return path
 
 
-def base_toml(grid_line="joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-10.0, 10.0, 0.5] }",
-              extra=""):
+TINY_GRID = "joint3 = { position = [-1.5, 1.5, 0.02], velocity = [-3.0, 3.0, 0.1], control = [-10.0, 10.0, 0.5] }"
+
+
+def base_toml(grid_line=TINY_GRID, extra=""):
     """A small problem file of the paper's arm with one preset ``tiny``."""
     return f"""
 name = "t"
@@ -100,7 +102,8 @@ def write_urdf(path: Path, joints, mass=1.0, inertia=0.01, root_joint=None, iner
         )
         parent = f"link{k}"
     links.append('<link name="tip"/>')
-    body.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="0.2 0 0"/></joint>')
+    body.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>'
+                '<origin xyz="0.2 0 0"/></joint>')
     path.write_text('<?xml version="1.0"?>\n<robot name="chain">' + "".join(links + body) + "</robot>\n")
     return path
 

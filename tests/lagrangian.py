@@ -6,13 +6,13 @@ split. Nothing here uses Pinocchio or jdt_pin.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import sympy as sp
 
 
-@lru_cache(maxsize=None)
+@cache
 def planar_rod_arm(lengths: tuple[float, ...], masses: tuple[float, ...], gravity_xy: tuple[float, float]):
     """Return numeric functions M(q), tau(q, v, a) and the constant part of diag(M).
 

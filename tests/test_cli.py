@@ -75,11 +75,12 @@ def test_exit_3_internal_error_shows_the_traceback(monkeypatch, capsys, tmp_path
 
     monkeypatch.setattr(driver, "discretise", broken)
     path = write_toml(tmp_path, base_toml())
-    assert main(["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]) == EXIT_INTERNAL_ERROR
+    args = ["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]
+    assert main(args) == EXIT_INTERNAL_ERROR
     err = capsys.readouterr().err
     assert "Traceback" in err and "planted bug" in err and "internal error" in err
     monkeypatch.setattr(driver, "discretise", lambda *a, **k: (_ for _ in ()).throw(InternalError("inconsistent")))
-    assert main(["solve", str(path), "--preset", "tiny", "--quiet", "-o", str(tmp_path / "x.npz")]) == EXIT_INTERNAL_ERROR
+    assert main(args) == EXIT_INTERNAL_ERROR
 
 
 def test_exit_130_when_interrupted(monkeypatch, capsys, tmp_path):
@@ -118,7 +119,8 @@ def test_study_command_writes_table_figures_and_results(tmp_path, capsys):
                  "--docs", str(tmp_path / "docs")]) == EXIT_OK
     text = capsys.readouterr().out
     assert "| ∫P1 dt [N²m²s] |" in text and "min P2 (torque)" in text
-    assert {"disturbance_tiny.npz", "torque_tiny.npz", "P1_overlay.png", "joints.png"} <= {p.name for p in out.iterdir()}
+    written = {p.name for p in out.iterdir()}
+    assert {"disturbance_tiny.npz", "torque_tiny.npz", "P1_overlay.png", "joints.png"} <= written
     assert (tmp_path / "docs" / "t_table.md").read_text().startswith("| |")
 
 

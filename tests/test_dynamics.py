@@ -97,7 +97,8 @@ def test_terms_add_up_and_batch_equals_single(rng):
         single = robot.disturbance_terms(q[k], v[k], a[k])
         for name in single._fields:
             np.testing.assert_allclose(getattr(batch, name)[k], getattr(single, name), atol=1e-10, err_msg=name)
-        np.testing.assert_allclose(single.torque, pin.rnea(robot.model, robot.model.createData(), q[k], v[k], a[k]), atol=1e-10)
+        rnea = pin.rnea(robot.model, robot.model.createData(), q[k], v[k], a[k])
+        np.testing.assert_allclose(single.torque, rnea, atol=1e-10)
         M = robot.inertia(q[k])
         np.testing.assert_allclose(single.inertia_variation, M @ a[k] - d_hat * a[k], atol=1e-10)
         np.testing.assert_allclose(

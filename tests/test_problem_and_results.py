@@ -66,7 +66,8 @@ def test_unknown_choices_are_listed(tmp_path):
     with pytest.raises(ProblemError, match="unknown control type 'velocity'.*'torque', 'acceleration'"):
         load_problem(write_toml(tmp_path, base_toml(extra='[optimisation]\ncontrol = "velocity"')))
     with pytest.raises(JointNotFoundError, match="unknown joint 'joint9'"):
-        load_problem(write_toml(tmp_path, base_toml().replace('independent_joints = ["joint3"]', 'independent_joints = ["joint9"]')))
+        text = base_toml().replace('independent_joints = ["joint3"]', 'independent_joints = ["joint9"]')
+        load_problem(write_toml(tmp_path, text))
     with pytest.raises(ProblemError, match=r"\[task\]: unknown key\(s\) \['speed'\]"):
         load_problem(write_toml(tmp_path, base_toml().replace("duration = 1.01", "duration = 1.01\nspeed = 2")))
     problem = load_problem(write_toml(tmp_path, base_toml()))
@@ -116,7 +117,8 @@ def test_load_result_errors(tmp_path):
 def test_cli_solve_info_export(tmp_path, capsys):
     problem_path = write_toml(tmp_path, base_toml())
     out = tmp_path / "res.npz"
-    assert main(["solve", str(problem_path), "--preset", "tiny", "--criterion", "torque", "-o", str(out), "--quiet"]) == 0
+    args = ["solve", str(problem_path), "--preset", "tiny", "--criterion", "torque", "-o", str(out), "--quiet"]
+    assert main(args) == 0
     text = capsys.readouterr().out
     assert "status: ok" in text and "criterion: torque" in text and str(out) in text
     assert main(["info", str(out)]) == 0

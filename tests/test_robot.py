@@ -66,7 +66,8 @@ def test_continuous_and_prismatic_joints(tmp_path):
     np.testing.assert_allclose(robot.coordinates(q), coords)
     lo, hi = robot.position_limits()
     assert lo[0] == -np.inf and hi[0] == np.inf and (lo[1], hi[1]) == (-0.4, 0.6)
-    np.testing.assert_allclose(robot.frame_placement(q).translation, [(0.5 + 0.3 + 0.2) * np.cos(2.5), (1.0) * np.sin(2.5), 0], atol=1e-12)
+    expected = [(0.5 + 0.3 + 0.2) * np.cos(2.5), (1.0) * np.sin(2.5), 0]
+    np.testing.assert_allclose(robot.frame_placement(q).translation, expected, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -82,8 +82,10 @@ def test_local_minimisers_are_locally_optimal(paper):
 
 @pytest.mark.parametrize("criterion", ["disturbance", "torque"])
 def test_refinement_smooths_without_raising_the_objective_beyond_its_bound(coarse_problem, coarse_results, criterion):
-    """Stated bound: the refined motion's integral of the criterion is at most 1 % above the DP motion's
-    (both along the continuous motion), on the paper's problem, for P1 and P2; no torque jump inside (0, T)."""
+    """Stated bound: the refined motion's ∫P is at most 1 % above the DP motion's; no torque jump inside (0, T).
+
+    Both integrals are taken along the continuous motion, on the paper's problem, for P1 and P2.
+    """
     problem = coarse_problem.with_criterion(criterion)
     dp = coarse_results[criterion]
     refined = refine(problem, dp, "test")

@@ -221,7 +221,8 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
     grid = problem.grid("lattice")
     rmap = problem.redundancy
     names = rmap.independent_joints
-    axes_x = [grid.joints[n].position.aligned(anchor=x) for n, x in zip(names, rmap.independent_coordinates(problem.q0))]
+    x0 = rmap.independent_coordinates(problem.q0)
+    axes_x = [grid.joints[n].position.aligned(anchor=x) for n, x in zip(names, x0)]
     axes_w = [grid.joints[n].velocity.aligned(anchor=0.0) for n in names]
     controls = list(itertools.product(*[grid.joints[n].control.points() for n in names]))
     n_steps, dt = grid.stages(problem.task.duration)
@@ -244,7 +245,7 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
         taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
         return float(np.sum(taud**2)) * dt
 
-    x_start = np.array([a[int(np.argmin(np.abs(a - x)))] for a, x in zip(axes_x, rmap.independent_coordinates(problem.q0))])
+    x_start = np.array([a[int(np.argmin(np.abs(a - x)))] for a, x in zip(axes_x, x0)])
     best = np.inf
     for seq in itertools.product(controls, repeat=n_steps - 1):
         x, w, total = x_start.copy(), np.zeros(2), 0.0

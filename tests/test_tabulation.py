@@ -31,7 +31,8 @@ def _max_relative_error(paper, position_step, dt, points):
 @pytest.fixture(scope="module")
 def points():
     rng = np.random.default_rng(3)
-    return [(float(t), float(x)) for t, x in zip(np.concatenate([[0.0, 0.003, 1.0, 1.01], rng.uniform(0.0, 1.01, 21)]), rng.uniform(-0.8, 0.8, 25))]
+    times = np.concatenate([[0.0, 0.003, 1.0, 1.01], rng.uniform(0.0, 1.01, 21)])
+    return [(float(t), float(x)) for t, x in zip(times, rng.uniform(-0.8, 0.8, 25))]
 
 
 def test_interpolated_dynamics_are_accurate_and_converge(paper, points):

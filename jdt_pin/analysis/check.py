@@ -64,7 +64,8 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     """Report lines, and whether the problem looks solvable (every check passed)."""
     robot, task, rmap = problem.robot, problem.task, problem.redundancy
     lines = [f"problem {problem.name!r} ({problem.source or 'in memory'})",
-             f"robot {robot.model.name!r} from {robot.source}: {robot.nv} joints, gravity {robot.gravity.tolist()} m/s^2"]
+             f"robot {robot.model.name!r} from {robot.source}: {robot.nv} joints, "
+             f"gravity {robot.gravity.tolist()} m/s^2"]
     lower, upper = robot.position_limits()
     for i, (name, kind) in enumerate(zip(robot.joint_names, robot.joint_kinds)):
         role = "independent" if name in rmap.independent_joints else "dependent"

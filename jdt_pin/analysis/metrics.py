@@ -65,10 +65,13 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
         sims = {k: simulation_path(p) for k, p in simulations.items()}
         sims = {k: load_simulation(p).metrics for k, p in sims.items() if p.exists()}
         if sims:
+            def row(value):
+                return [value(sims[k]) if k in sims else "—" for k in labels]
+
             for i, n in enumerate(names):
-                rows.append((f"tracking error RMS {n} [rad]", [f"{sims[k]['rms_error'][i]:.3g}" if k in sims else "—" for k in labels]))
-            rows.append(("end effector off path RMS [mm]", [f"{sims[k]['ee_rms'] * 1e3:.3g}" if k in sims else "—" for k in labels]))
-            rows.append(("end effector off path max [mm]", [f"{sims[k]['ee_max'] * 1e3:.3g}" if k in sims else "—" for k in labels]))
+                rows.append((f"tracking error RMS {n} [rad]", row(lambda s, i=i: f"{s['rms_error'][i]:.3g}")))
+            rows.append(("end effector off path RMS [mm]", row(lambda s: f"{s['ee_rms'] * 1e3:.3g}")))
+            rows.append(("end effector off path max [mm]", row(lambda s: f"{s['ee_max'] * 1e3:.3g}")))
     lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
     lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
     return "\n".join(lines)

@@ -158,4 +158,5 @@ def annotate(problem: Problem, result: Result) -> Result:
     """
     if len(result.t) < 2:
         return result
-    return result.with_meta(continuous=continuous_integrals(problem, result), torque_jumps=torque_jumps(problem, result))
+    return result.with_meta(continuous=continuous_integrals(problem, result),
+                            torque_jumps=torque_jumps(problem, result))

@@ -92,7 +92,8 @@ class Simulation:
     def summary(self) -> str:
         """Per-joint RMS and max tracking error, and the end-effector deviation from the path."""
         m = self.metrics
-        lines = [f"independent joint control, omega_n = {m['wn']} rad/s, zeta = {m['zeta']}, step {m['dt'] * 1e3:.3g} ms (RK4)"]
+        lines = [f"independent joint control, omega_n = {m['wn']} rad/s, zeta = {m['zeta']}, "
+                 f"step {m['dt'] * 1e3:.3g} ms (RK4)"]
         for name, rms, mx in zip(m["joint_names"], m["rms_error"], m["max_error"]):
             lines.append(f"  {name:<20} tracking error RMS {rms:.4g}  max {mx:.4g} (rad or m)")
         lines.append(f"  end effector off the path: RMS {m['ee_rms']:.4g} m, max {m['ee_max']:.4g} m "
@@ -191,7 +192,7 @@ def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, 
             break
         # RK4 on (x, v); with ``hold`` the torque is held over the step; the stage times are
         # nudged inside the step, as the reference's acceleration jumps at sample times
-        state = rk4_step(lambda ts, y: np.concatenate([y[nv:], accel(ts, y[:nv], y[nv:], tau)]), t,
+        state = rk4_step(lambda ts, y, tau=tau: np.concatenate([y[nv:], accel(ts, y[:nv], y[nv:], tau)]), t,
                          np.concatenate([x, v]), dt, nudge=1e-9)
         integral += e * dt
         x, v = state[:nv], state[nv:]

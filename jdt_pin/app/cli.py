@@ -69,7 +69,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     robot.set_defaults(handler=_cmd_robot)
 
     solve = sub.add_parser("solve", help="solve a problem file with the global DP")
-    solve.add_argument("problem", help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
+    solve.add_argument("problem",
+                       help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
     solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
                        help="override the file's criterion")
     solve.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
@@ -196,7 +197,8 @@ def _cmd_solve(args) -> int:
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
-    output = Path(args.output) if args.output else Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
+    default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
+    output = Path(args.output) if args.output else default_output
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     result = solve(problem, args.preset, progress=not args.quiet)

@@ -72,7 +72,8 @@ def run_study(problem_file: str | Path, preset: str = "default", out_dir: str | 
     if study.failures:
         return study
     results = study.results
-    study.table = comparison_table({"min P1 (disturbance)": results["disturbance"], "min P2 (torque)": results["torque"]})
+    study.table = comparison_table({"min P1 (disturbance)": results["disturbance"],
+                                    "min P2 (torque)": results["torque"]})
     print(study.table)
     from ..viz.plots import write_figures
 

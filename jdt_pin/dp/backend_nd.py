@@ -29,8 +29,11 @@ from .stage import StageArrays
 
 
 class Lattice(NamedTuple):
-    """The state grid: position nodes (n_pos, r), velocity nodes (n_vel, r), step ``dt`` [s], and the
-    2r axes' ``origins``, ``steps``, ``counts`` and flat ``strides``."""
+    """The state grid: position nodes, velocity nodes, time step and the 2r axes.
+
+    ``positions`` (n_pos, r), ``velocities`` (n_vel, r), ``dt`` [s], and the
+    2r axes' ``origins``, ``steps``, ``counts`` and flat ``strides``.
+    """
 
     positions: np.ndarray
     velocities: np.ndarray
@@ -164,11 +167,11 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                     if u < u_lo[d] - 1e-9 or u > u_hi[d] + 1e-9:
                         feasible = False
             if feasible and use_effort:
-                for l in range(nv):
-                    tau = tc[node, l]
+                for joint in range(nv):
+                    tau = tc[node, joint]
                     for d in range(r):
-                        tau += tu[p, l, d] * a[d]
-                    if abs(tau) > effort[l]:
+                        tau += tu[p, joint, d] * a[d]
+                    if abs(tau) > effort[joint]:
                         feasible = False
                         break
             if not feasible:

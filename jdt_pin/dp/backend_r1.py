@@ -199,10 +199,13 @@ def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, 
 
 
 @njit(cache=True, inline="always")
-def _last_incell(f0, slope, c, inv_slope):
-    """Largest c' >= c with floor(f0 + slope c'') equal to floor(f0 + slope c) and a non-zero fraction
-    for every c'' in (c, c']: the end of the piece on which the interpolation cell is fixed.
-    ``inv_slope`` is 1 / slope (0 when slope is 0)."""
+def _last_in_cell(f0, slope, c, inv_slope):
+    """The end of the piece of controls on which the interpolation cell is fixed.
+
+    That is the largest c' >= c with floor(f0 + slope c'') equal to
+    floor(f0 + slope c) and a non-zero fraction for every c'' in (c, c'].
+    ``inv_slope`` is 1 / slope (0 when slope is 0).
+    """
     f = f0 + slope * c
     i = math.floor(f)
     if slope > 0.0:
@@ -218,8 +221,9 @@ def _last_incell(f0, slope, c, inv_slope):
 
 @njit(cache=True, parallel=True)
 def backward_stage(axes, controls, nodes, V_next, last, land_ok):
-    """One backward step: values (n_x, n_w), policy codes (n_x, n_w) of stage k, and
-    the number of (node, control) transitions it covered.
+    """One backward step: values, policy codes (n_x, n_w) of stage k, and the transitions covered.
+
+    "Transitions covered" counts the (node, control) pairs in range.
 
     Same result as :func:`backward_stage_reference` (every control evaluated),
     found faster: the landing states of consecutive controls move along a line,
@@ -287,7 +291,7 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
             best_c = -1
             c = first
             while c <= final:
-                end = min(final, _last_incell(fx0, fx1, c, inv_fx1), _last_incell(fw0, fw1, c, inv_fw1))
+                end = min(final, _last_in_cell(fx0, fx1, c, inv_fx1), _last_in_cell(fw0, fw1, c, inv_fw1))
                 # Is control c itself strictly inside the stretch's cell? Then the
                 # quadratic covers [c, end]; otherwise c is evaluated on its own.
                 fxc = fx0 + fx1 * c
@@ -298,13 +302,15 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
                 gw = fwc - wj
                 start = c
                 if not (end > c and gx > SNAP and gx < 1.0 - SNAP and gw > SNAP and gw < 1.0 - SNAP):
-                    value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                    value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                                              P0, P1, P2)
                     if value < best:
                         best = value
                         best_c = c
                     if end <= c + 1:
                         if end == c + 1:
-                            value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                            value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w,
+                                                      V_next, P0, P1, P2)
                             if value < best:
                                 best = value
                                 best_c = end
@@ -318,7 +324,8 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
                 # [start, end]: one cell, all fractions non-zero -> total cost quadratic in c
                 if xi < 0 or wj < 0 or xi + 1 > n_x - 1 or wj + 1 > n_w - 1:
                     for cc in range(start, end + 1):  # partly outside the grid: plain evaluation
-                        value = _transition_value(cc, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, P0, P1, P2)
+                        value = _transition_value(cc, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                                                  P0, P1, P2)
                         if value < best:
                             best = value
                             best_c = cc
@@ -336,8 +343,10 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
                 cross = v00 - v10 - v01 + v11
                 # total(cc) = q0 + q1 cc + q2 cc^2 on the stretch
                 q2 = cross * fx1 * fw1 + P2 * beta * beta * dt
-                q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + (P1 * beta + 2.0 * P2 * alpha * beta) * dt
-                q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + (P0 + P1 * alpha + P2 * alpha * alpha) * dt
+                q1 = ((v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0)
+                      + (P1 * beta + 2.0 * P2 * alpha * beta) * dt)
+                q0 = (v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0
+                      + (P0 + P1 * alpha + P2 * alpha * alpha) * dt)
                 lo_c = start
                 hi_c = end
                 if q2 > 0.0:

@@ -151,7 +151,8 @@ class DynamicsTable:
                 grandparent = self._parent(parent, seed) if parent is not None else None
                 if grandparent is not None and grandparent in solutions:
                     # linear predictor along the sweep direction
-                    warm = pin.integrate(rmap.robot.model, warm, pin.difference(rmap.robot.model, solutions[grandparent], warm))
+                    model = rmap.robot.model
+                    warm = pin.integrate(model, warm, pin.difference(model, solutions[grandparent], warm))
                 x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
                 sol = rmap.solve(x, t, warm, max_jump=max_jump, branch=branch)
                 self.iterations += sol.iterations

@@ -26,7 +26,6 @@ import logging
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
-from typing import Union
 from xml.etree import ElementTree
 
 import numpy as np
@@ -47,7 +46,7 @@ from .joints import SUPPORTED_JOINTS, joint_kind
 
 logger = logging.getLogger(__name__)
 
-GravityLike = Union[bool, Sequence[float], np.ndarray]
+GravityLike = bool | Sequence[float] | np.ndarray
 
 #: Standard gravity [m/s^2], along -z of the world frame.
 STANDARD_GRAVITY = np.array([0.0, 0.0, -9.81])

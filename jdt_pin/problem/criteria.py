@@ -85,7 +85,8 @@ class Criterion:
         for d in range(r):
             for e in range(d + 1, r):
                 both = sample(eye[d] + eye[e])
-                p2[..., d, e] = p2[..., e, d] = 0.5 * (both - p0 - p1[..., d] - p1[..., e] - p2[..., d, d] - p2[..., e, e])
+                rest = both - p0 - p1[..., d] - p1[..., e] - p2[..., d, d] - p2[..., e, e]
+                p2[..., d, e] = p2[..., e, d] = 0.5 * rest
         return p0, p1, p2
 
     def to_dict(self) -> dict:
@@ -104,7 +105,8 @@ def get_criterion(spec, nv: int, weights: Sequence[float] | None = None) -> Crit
     if callable(spec):
         return Criterion(getattr(spec, "__name__", "custom"), None, spec)
     if not isinstance(spec, str) or spec not in BUILTIN_CRITERIA:
-        raise CriterionError(f"unknown criterion {spec!r}; valid choices: {format_choices(BUILTIN_CRITERIA)} or a callable")
+        raise CriterionError(f"unknown criterion {spec!r}; valid choices: {format_choices(BUILTIN_CRITERIA)} "
+                             "or a callable")
     try:
         w = np.ones(nv) if weights is None else np.asarray(weights, dtype=float)
     except (TypeError, ValueError):

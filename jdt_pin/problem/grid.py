@@ -25,7 +25,7 @@ class Range:
     step: float
 
     @classmethod
-    def parse(cls, value, what: str) -> "Range":
+    def parse(cls, value, what: str) -> Range:
         """From a (lower, upper, step) triple; ``what`` names it in errors."""
         if isinstance(value, Range):
             return value
@@ -100,7 +100,8 @@ class Grid:
             "knot_position_step": self.knot_position_step,
             "knot_dt": self.knot_dt,
             "joints": {
-                name: {k: [getattr(g, k).lower, getattr(g, k).upper, getattr(g, k).step] for k in ("position", "velocity", "control")}
+                name: {k: [getattr(g, k).lower, getattr(g, k).upper, getattr(g, k).step]
+                       for k in ("position", "velocity", "control")}
                 for name, g in self.joints.items()
             },
         }

@@ -75,7 +75,7 @@ class Problem:
             raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.grids)}")
         return self.grids[preset]
 
-    def with_criterion(self, criterion) -> "Problem":
+    def with_criterion(self, criterion) -> Problem:
         """A copy of the problem with another criterion."""
         return replace(self, criterion=get_criterion(criterion, self.robot.nv))
 

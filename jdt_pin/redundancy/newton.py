@@ -1,4 +1,7 @@
-"""Damped Newton steps for inverse kinematics, compiled with numba (numpy's per-call overhead dominates at this size)."""
+"""Damped Newton steps for inverse kinematics, compiled with numba.
+
+numpy's per-call overhead would dominate at this size.
+"""
 
 from __future__ import annotations
 

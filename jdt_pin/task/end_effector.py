@@ -19,8 +19,8 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import TaskError, format_choices
-from .path import CartesianPath, TaskReference, task_coordinates
 from ..model.robot import Robot, frame_id
+from .path import CartesianPath, TaskReference, task_coordinates
 
 #: Task kinds and their dimension m.
 TASK_KINDS: dict[str, int] = {"planar": 2, "position": 3, "pose": 6}

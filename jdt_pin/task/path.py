@@ -114,7 +114,7 @@ class CartesianPath:
         self._duration_list = [float(x) for x in self.segment_durations]
 
     @classmethod
-    def line(cls, start, end, duration: float, scaling: str | TimeScaling = "quintic") -> "CartesianPath":
+    def line(cls, start, end, duration: float, scaling: str | TimeScaling = "quintic") -> CartesianPath:
         """Straight line from ``start`` to ``end`` (points or poses) in ``duration`` [s]."""
         return cls([start, end], duration, scaling)
 

@@ -48,6 +48,7 @@ class QuinticScaling(TimeScaling):
     name = "quintic"
 
     def normalized(self, tau):
+        """``s``, ``ds/dtau``, ``d2s/dtau2`` of the quintic."""
         s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
         ds = 30.0 * tau**2 * (1.0 - tau) ** 2
         dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
@@ -60,6 +61,7 @@ class CubicScaling(TimeScaling):
     name = "cubic"
 
     def normalized(self, tau):
+        """``s``, ``ds/dtau``, ``d2s/dtau2`` of the cubic."""
         return tau**2 * (3.0 - 2.0 * tau), 6.0 * tau * (1.0 - tau), 6.0 - 12.0 * tau
 
 
@@ -79,6 +81,7 @@ class TrapezoidalScaling(TimeScaling):
         self.accel_fraction = float(accel_fraction)
 
     def normalized(self, tau):
+        """``s``, ``ds/dtau``, ``d2s/dtau2`` of the trapezoidal velocity profile."""
         f = self.accel_fraction
         vmax = 1.0 / (1.0 - f)  # peak ds/dtau
         acc = vmax / f

@@ -72,7 +72,8 @@ def visual_model(robot) -> pin.GeometryModel | None:
     try:
         full = pin.buildModelFromXML(robot.urdf_xml)
         if path is not None and path.is_file() and path.read_text() == robot.urdf_xml:
-            geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL, package_dirs=list(robot.package_dirs))
+            geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL,
+                                         package_dirs=list(robot.package_dirs))
         else:
             geom = pin.buildGeomFromUrdfString(full, robot.urdf_xml, pin.GeometryType.VISUAL,
                                                package_dirs=list(robot.package_dirs))
@@ -150,7 +151,7 @@ class _Scene:
 
     def show(self, t: float, viewer=None) -> None:
         """Place every robot at time ``t`` [s] (on ``viewer``, default the live visualizer)."""
-        for res, (drawer, robot, root, offset) in zip(self.results, self.drawers):
+        for res, (drawer, robot, root, _offset) in zip(self.results, self.drawers):
             k = int(np.clip(np.searchsorted(res.t, t), 0, len(res.t) - 1))
             if drawer is None:
                 target = self.vis if viewer is None else viewer
@@ -199,7 +200,8 @@ def meshcat_server():
             proc.wait()
 
 
-def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str] | None = None, fps: float = 30.0) -> Path:
+def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str] | None = None,
+               fps: float = 30.0) -> Path:
     """Write a standalone offline HTML animation of ``results`` (one or two); returns its path."""
     meshcat = _import_meshcat()
     path = Path(path)
