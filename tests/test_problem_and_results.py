@@ -194,3 +194,23 @@ def test_a_result_file_is_self_contained(tmp_path, monkeypatch):
     assert (elsewhere / "figures" / "disturbance_motion.png").exists()
     assert main(["simulate", str(copy)]) == 0
     assert main(["animate", str(copy), "--html", "a.html"]) == 0
+
+
+def test_atomic_write_cleans_up_and_follows_the_umask(tmp_path):
+    import os
+
+    from jdt_pin.files import atomic_write
+
+    target = tmp_path / "keep.csv"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_write(target, "w") as fh:
+        fh.write("half")
+        raise RuntimeError("interrupted")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["keep.csv"]
+    umask = os.umask(0o022)
+    try:
+        with atomic_write(tmp_path / "new.csv", "w") as fh:
+            fh.write("x")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "new.csv").stat().st_mode & 0o777 == 0o644

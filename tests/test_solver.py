@@ -278,3 +278,69 @@ def test_r2_coarse_solve_of_planar4():
     assert result.ok
     np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
     assert result.independent_joints == ("joint3", "joint4")
+
+
+def test_callable_criterion_fit_is_exact_for_any_r(rng):
+    """The sampled quadratic of a callable equals the built-in's exact coefficients (r = 1 and r = 2)."""
+    from jdt_pin.problem.criteria import get_criterion
+    from jdt_pin.redundancy.polynomial import NodePolynomial
+
+    for r in (1, 2):
+        nv, n, n_vel = 4, 5, 3
+        fields = {name: rng.normal(size=(n, *shape)) for name, shape in NodePolynomial.layout(nv, r)}
+        for name in ("tau2", "taud2", "a2"):
+            fields[name] = 0.5 * (fields[name] + np.swapaxes(fields[name], -1, -2))
+        poly = NodePolynomial(**fields)
+        W = rng.normal(size=(n_vel, r))
+        weights = rng.uniform(0.5, 2.0, nv)
+        builtin = get_criterion("disturbance", nv, weights)
+        sampled = get_criterion(lambda tau, tau_d, wts=weights: np.sum(wts * tau_d**2, axis=-1), nv)
+        for exact, fitted in zip(builtin.quadratic(poly, W), sampled.quadratic(poly, W)):
+            np.testing.assert_allclose(fitted, exact, rtol=1e-9, atol=1e-9, err_msg=f"r = {r}")
+        # and the coefficients are P itself: compare with P at an arbitrary acceleration
+        u = rng.normal(size=r)
+        p0, p1, p2 = builtin.quadratic(poly, W)
+        direct = np.sum(weights * poly.on_velocity_grid("tau_d", W, u) ** 2, axis=-1)
+        np.testing.assert_allclose(p0 + p1 @ u + np.einsum("pvde,d,e->pv", p2, u, u), direct, rtol=1e-10)
+
+
+def test_r2_callable_criterion_matches_builtin():
+    problem = _planar4_lattice()
+    builtin = solve(problem, "lattice")
+    custom = solve(problem.with_criterion(lambda tau, tau_d: np.sum(tau_d**2, axis=-1)), "lattice")
+    assert builtin.ok and custom.ok
+    assert custom.meta.objective_dp == pytest.approx(builtin.meta.objective_dp, rel=1e-9)
+
+
+def test_r2_forward_pass_projects_onto_effort_and_torque_bounds():
+    """Where the interpolated acceleration breaks an effort limit, the r >= 2 backend projects it.
+
+    It moves to the nearest acceleration that meets every bound (checked against a fine search), as the
+    r = 1 backend clips it to its interval.
+    """
+    from jdt_pin.dp.backend_nd import Effort, NDBackend, Nodes
+
+    problem = _planar4_lattice()
+    backend = NDBackend(problem, discretise(problem, problem.grid("lattice")))
+    nv, r = 4, 2
+    limit = 1.0
+    backend.effort = Effort(np.full(nv, limit), True)
+    tu = np.array([[[1.0, 0.5], [0.2, -1.0], [0.0, 0.3], [0.4, 0.4]]])  # (n_pos = 1, nv, r)
+    tc = np.array([[0.5, -0.2, 0.1, 0.0]])
+    nodes = Nodes(np.ones(1, bool), np.zeros(1), np.zeros((1, r)), np.zeros((1, r, r)), np.zeros((1, r)),
+                  np.eye(r)[None], np.eye(r)[None], tc, tu)
+    w = np.zeros(r)
+    a0 = np.array([4.0, -3.5])
+    box = np.clip(a0, backend.controls.lower, backend.controls.upper)  # what clipping to the boxes alone gives
+    assert np.any(np.abs(tc[0] + tu[0] @ box) > limit)
+    a = backend.clip(nodes, a0, w)
+    assert np.all(np.abs(tc[0] + tu[0] @ a) <= limit + 1e-7)
+    assert np.all(a >= backend.controls.lower - 1e-9) and np.all(a <= backend.controls.upper + 1e-9)
+    axis = np.linspace(backend.controls.lower[0], backend.controls.upper[0], 1201)
+    grid = np.stack(np.meshgrid(axis, axis), axis=-1).reshape(-1, 2)
+    feasible = grid[np.all(np.abs(tc[0] + grid @ tu[0].T) <= limit, axis=1)]
+    assert len(feasible) > 100
+    assert np.linalg.norm(a - a0) <= np.min(np.linalg.norm(feasible - a0, axis=1)) + 1e-6
+    inside = np.array([0.1, 0.1])  # a feasible acceleration is left alone
+    assert np.all(np.abs(tc[0] + tu[0] @ inside) <= limit)
+    np.testing.assert_array_equal(backend.clip(nodes, inside, w), inside)

@@ -219,6 +219,17 @@ def _last_in_cell(f0, slope, c, inv_slope):
     return max(c, math.ceil(crossing - 1e-9) - 1)
 
 
+@njit(cache=True, inline="always")
+def _lattice_constants(axes, controls):
+    """Sizes, steps and bounds of the state and control grids."""
+    n_x = axes.x.shape[0]
+    n_w = axes.w.shape[0]
+    dx = axes.x[1] - axes.x[0] if n_x > 1 else 1.0
+    dw = axes.w[1] - axes.w[0] if n_w > 1 else 1.0
+    u_hi = controls.lower + (controls.count - 1) * controls.step
+    return n_x, n_w, dx, dw, axes.x[0], axes.w[0], axes.w[n_w - 1], u_hi
+
+
 @njit(cache=True, parallel=True)
 def backward_stage(axes, controls, nodes, V_next, last, land_ok):
     """One backward step: values, policy codes (n_x, n_w) of stage k, and the transitions covered.
@@ -239,14 +250,7 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
-    n_x = x_grid.shape[0]
-    n_w = w_grid.shape[0]
-    dx = x_grid[1] - x_grid[0] if n_x > 1 else 1.0
-    dw = w_grid[1] - w_grid[0] if n_w > 1 else 1.0
-    x_min = x_grid[0]
-    w_min = w_grid[0]
-    w_max = w_grid[n_w - 1]
-    u_hi = u_lo + (n_u - 1) * u_step
+    n_x, n_w, dx, dw, x_min, w_min, w_max, u_hi = _lattice_constants(axes, controls)
     V = np.full((n_x, n_w), np.inf)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     counts = np.zeros(n_x, dtype=np.int64)
@@ -381,14 +385,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
-    n_x = x_grid.shape[0]
-    n_w = w_grid.shape[0]
-    dx = x_grid[1] - x_grid[0] if n_x > 1 else 1.0
-    dw = w_grid[1] - w_grid[0] if n_w > 1 else 1.0
-    x_min = x_grid[0]
-    w_min = w_grid[0]
-    w_max = w_grid[n_w - 1]
-    u_hi = u_lo + (n_u - 1) * u_step
+    n_x, n_w, dx, dw, x_min, w_min, w_max, u_hi = _lattice_constants(axes, controls)
     V = np.full((n_x, n_w), np.inf)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     for i in prange(n_x):
