@@ -82,7 +82,7 @@ def _velocity_min_norm(problem: Problem):
 
 
 def run_baseline(problem: Problem, method: str, n_samples: int | None = None, dt: float = 1e-3) -> Result:
-    """Integrate a local scheme along the problem's task; returns a :class:`~jdt_pin.result.Result`.
+    """Integrate a local scheme along the problem's task; returns a :class:`~jdt_pin.results.Result`.
 
     Args:
         problem: The problem (its criterion only sets the reported objective).

@@ -31,7 +31,7 @@ def metrics(result: Result) -> dict:
 def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, str] | None = None) -> str:
     """A Markdown table with one column per labelled result.
 
-    Results annotated by :func:`jdt_pin.motion.annotate` add rows for the
+    Results annotated by :func:`jdt_pin.analysis.motion.annotate` add rows for the
     integrals along the continuous motion and the torque jumps.
 
     ``simulations`` maps labels to results-file paths: where a simulation
@@ -78,7 +78,7 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
 
 
 def _annotation_rows(results: Mapping[str, Result]) -> list[tuple[str, list[str]]]:
-    """Rows of :func:`jdt_pin.motion.annotate`'s figures, where any result carries them ("—" elsewhere)."""
+    """Rows of :func:`jdt_pin.analysis.motion.annotate`'s figures, where any result carries them ("—" elsewhere)."""
     def cell(result, group, key):
         section = getattr(result.meta, group)
         return "—" if section is None else format(getattr(section, key), ".4g")

@@ -1,6 +1,6 @@
 r"""The continuous motion a result stands for, and what happens between its samples.
 
-A :class:`~jdt_pin.result.Result` stores samples t_k. Between them the
+A :class:`~jdt_pin.results.Result` stores samples t_k. Between them the
 independent joints move
 
 * by default, with the constant acceleration ``qdd[k]`` on [t_k, t_k+1)

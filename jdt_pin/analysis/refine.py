@@ -16,7 +16,7 @@ The integral is taken by Gauss-Legendre quadrature on every sample interval
 hide a large acceleration between samples (e.g. in the last interval). The
 dynamics come from the same interpolated knot table as the DP; the refined
 motion is then re-evaluated with Pinocchio like any result, and the spline is
-stored in the result (:mod:`jdt_pin.motion`).
+stored in the result (:mod:`jdt_pin.analysis.motion`).
 
 ``ends="free"`` leaves the independent acceleration free at t = 0 and T, as
 the DP does: the torques step there from the holding torque, as the DP's do.

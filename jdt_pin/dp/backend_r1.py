@@ -438,14 +438,27 @@ class R1Backend:
         self.effort = problem.robot.effort_limits()
         self.use_effort = bool(problem.effort_limits)
         self.independent = int(problem.redundancy.independent_index[0])
+        self._unbounded_arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _unbounded(self, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """Acceleration bounds -inf, inf of ``shape``, allocated once (the kernels only read them).
+
+        (Not flagged read-only: numba would compile the kernels again for read-only arrays.)
+        """
+        if shape not in self._unbounded_arrays:
+            self._unbounded_arrays[shape] = (np.full(shape, -np.inf), np.full(shape, np.inf))
+        return self._unbounded_arrays[shape]
 
     def prepare(self, stage: StageArrays) -> Nodes:
         """The kernels' :class:`Nodes` of a stage."""
         w = np.ascontiguousarray(stage.velocities[:, 0])
         poly, ind = stage.poly, self.independent
         tau1, tau2, tau_u = poly.tau1[..., 0], poly.tau2[..., 0, 0], poly.tau_u[..., 0]
-        ok, a_lo, a_hi = effort_bounds(w, stage.ok, *(np.ascontiguousarray(c) for c in (poly.tau0, tau1, tau2, tau_u)),
-                                       self.effort, self.use_effort)
+        if self.use_effort:
+            ok, a_lo, a_hi = effort_bounds(w, stage.ok, *(np.ascontiguousarray(c) for c in (poly.tau0, tau1, tau2,
+                                                                                           tau_u)), self.effort, True)
+        else:  # no effort limits: the acceleration is unbounded by them (one pair of arrays per shape)
+            ok, (a_lo, a_hi) = stage.ok, self._unbounded(stage.ok.shape)
         c_ind = node_polynomial(w, *(np.ascontiguousarray(c[:, ind]) for c in (poly.tau0, tau1, tau2)))
         return Nodes(ok, a_lo, a_hi, np.ascontiguousarray(stage.p0), np.ascontiguousarray(stage.p1[..., 0]),
                      np.ascontiguousarray(stage.p2[..., 0, 0]), c_ind, np.ascontiguousarray(tau_u[:, ind]))

@@ -92,7 +92,10 @@ class StateGrid:
 
     def flat(self, indices, axes) -> int:
         """Flat node index of per-axis ``indices`` on ``axes`` (C order)."""
-        return int(np.ravel_multi_index(tuple(int(i) for i in indices), [len(a) for a in axes]))
+        index = 0
+        for i, a in zip(indices, axes):
+            index = index * len(a) + int(i)
+        return index
 
 
 def discretise(problem: Problem, grid: Grid) -> StateGrid:

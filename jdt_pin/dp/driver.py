@@ -39,6 +39,7 @@ w)`` (into the bounds at the actual state).
 from __future__ import annotations
 
 import itertools
+import math
 import resource
 import time
 
@@ -165,7 +166,10 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
     ws = np.empty((N + 1, r))
     accels = np.zeros((N + 1, r))
     x, w = lattice.positions[lattice.start].copy(), np.zeros(r)
-    corners = list(itertools.product((0, 1), repeat=2 * r))  # position bits, then velocity bits
+    # the cell's corners: position bits, then velocity bits, and their local node (i, j) (0 is the actual state)
+    local = (2,) * r
+    corners = [(bits, (1 + int(np.ravel_multi_index(bits[:r], local)), 1 + int(np.ravel_multi_index(bits[r:], local))))
+               for bits in itertools.product((0, 1), repeat=2 * r)]
     for k in range(N):
         xs[k], ws[k] = x, w
         if k == N - 1:
@@ -179,19 +183,17 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             ends = [[a[i], a[min(i + 1, len(a) - 1)]] for a, i in zip(lattice.axes, index)]
             local_x = np.array([x, *itertools.product(*ends[:r])])
             local_w = np.array([w, *itertools.product(*ends[r:])])
-            nodes = backend.prepare(build_stage(problem, table.nodes(times[k], local_x), local_w))
+            nodes = backend.prepare(build_stage(problem, table.nodes(times[k], local_x), local_w, cost=False))
             total, weight = np.zeros(r), 0.0
-            for bits in corners:
-                wt = np.prod([f if b else 1.0 - f for (_, f), b in zip(located, bits)])
+            for bits, (i, j) in corners:
+                wt = math.prod(f if b else 1.0 - f for (_, f), b in zip(located, bits))
                 if wt == 0.0:
                     continue
-                node = [i + b for (i, _), b in zip(located, bits)]
+                node = [n + b for (n, _), b in zip(located, bits)]
                 code = policy[k, lattice.flat(node[:r], lattice.position_axes),
                               lattice.flat(node[r:], lattice.velocity_axes)]
                 if code >= STOP:
                     continue
-                i = 1 + int(np.ravel_multi_index(bits[:r], (2,) * r))
-                j = 1 + int(np.ravel_multi_index(bits[r:], (2,) * r))
                 total += wt * backend.acceleration(nodes, int(code), i, j)
                 weight += wt
             if weight == 0.0:

@@ -39,15 +39,23 @@ class StageArrays(NamedTuple):
     poly: NodePolynomial
 
 
-def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray) -> StageArrays:
-    """The :class:`StageArrays` at the position nodes of ``nodes`` and every velocity of ``velocities`` (n_vel, r)."""
+def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost: bool = True) -> StageArrays:
+    """The :class:`StageArrays` at the position nodes of ``nodes`` and every velocity of ``velocities`` (n_vel, r).
+
+    ``cost=False`` leaves the stage cost out (zero coefficients): for the
+    forward pass, which needs only feasibility and the control maps.
+    """
     robot = problem.robot
     lower, upper = robot.position_limits()
     x_ok = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
     W = np.ascontiguousarray(velocities, dtype=float)
     poly = nodes.poly
     ok = _speed_ok(W, x_ok, np.ascontiguousarray(poly.v0), np.ascontiguousarray(poly.v1), robot.velocity_limits())
-    p0, p1, p2 = problem.criterion.quadratic(poly, W)
+    if cost:
+        p0, p1, p2 = problem.criterion.quadratic(poly, W)
+    else:
+        n_pos, (n_vel, r) = ok.shape[0], W.shape
+        p0, p1, p2 = np.zeros((n_pos, n_vel)), np.zeros((n_pos, n_vel, r)), np.zeros((n_pos, n_vel, r, r))
     return StageArrays(W, ok, p0, p1, p2, poly)
 
 

@@ -154,6 +154,11 @@ class Robot:
 
     def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper joint coordinate limits (nv,) [rad or m]; ±inf if unlimited."""
+        lower, upper = self._position_limits
+        return lower.copy(), upper.copy()
+
+    @cached_property
+    def _position_limits(self) -> tuple[np.ndarray, np.ndarray]:
         lower = np.full(self.nv, -np.inf)
         upper = np.full(self.nv, np.inf)
         for j in range(1, self.model.njoints):
@@ -203,13 +208,13 @@ class Robot:
 
     @cached_property
     def disturbance_model(self) -> dynamics.DisturbanceModel:
-        """The :class:`~jdt_pin.dynamics.DisturbanceModel` of this robot (built on first use)."""
+        """The :class:`~jdt_pin.model.dynamics.DisturbanceModel` of this robot (built on first use)."""
         return dynamics.DisturbanceModel(self.model)
 
     def constant_inertia(self) -> np.ndarray:
         r"""Constant diagonal inertia :math:`\hat D` (nv,), paper eq. (3).
 
-        See :func:`jdt_pin.dynamics.constant_inertia` for its exact definition.
+        See :func:`jdt_pin.model.dynamics.constant_inertia` for its exact definition.
         """
         return self.disturbance_model.constant_inertia.copy()
 
@@ -230,7 +235,7 @@ class Robot:
         return self.disturbance_model.terms(q, v, a).disturbance
 
     def disturbance_terms(self, q, v, a) -> dynamics.DisturbanceTerms:
-        """All pieces of the torque split, for plotting: see :class:`~jdt_pin.dynamics.DisturbanceTerms`."""
+        """All pieces of the torque split, for plotting: see :class:`~jdt_pin.model.dynamics.DisturbanceTerms`."""
         return self.disturbance_model.terms(q, v, a)
 
 

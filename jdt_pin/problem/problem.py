@@ -3,7 +3,7 @@ r"""The optimal-control problem the DP solves, built before anything is solved.
 State: the independent joints' coordinates and velocities z = (q_ind, q̇_ind);
 control: either their accelerations q̈_ind (``"acceleration"``) or their torques
 τ_ind (``"torque"``, as in the paper: the dependent joints' torques then follow
-from the task). Minimise J = ∫₀ᵀ P dt with P a :mod:`criterion <jdt_pin.criteria>`,
+from the task). Minimise J = ∫₀ᵀ P dt with P a :mod:`criterion <jdt_pin.problem.criteria>`,
 from the initial configuration at rest to rest at T.
 
 A :class:`~jdt_pin.problem.grid.Grid` discretises it: per independent joint

@@ -18,6 +18,8 @@ used to pack them into flat rows for tabulation) and evaluates them.
 
 from __future__ import annotations
 
+import math
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -59,15 +61,14 @@ class NodePolynomial(NamedTuple):
 
     # -------------------------------------------------------------- layout
     @staticmethod
-    def layout(nv: int, r: int) -> list[tuple[str, tuple[int, ...]]]:
+    def layout(nv: int, r: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
         """Every field's name and trailing shape, in storage order."""
-        sizes = {"n": nv, "r": r}
-        return [(name, tuple(sizes[c] for c in spec)) for name, spec in _LAYOUT]
+        return _layout(nv, r)
 
     @classmethod
     def width(cls, nv: int, r: int) -> int:
         """Number of floats one node's coefficients take when packed."""
-        return sum(int(np.prod(shape)) for _, shape in cls.layout(nv, r))
+        return sum(math.prod(shape) for _, shape in cls.layout(nv, r))
 
     def pack(self) -> np.ndarray:
         """The coefficients flattened into rows (n, :meth:`width`) for n nodes (one leading axis)."""
@@ -77,12 +78,12 @@ class NodePolynomial(NamedTuple):
     @classmethod
     def unpack(cls, rows: np.ndarray, nv: int, r: int) -> NodePolynomial:
         """The inverse of :meth:`pack`: rows (n, width) -> a batch of n nodes."""
-        n, fields, start = rows.shape[0], {}, 0
-        for name, shape in cls.layout(nv, r):
-            size = int(np.prod(shape))
-            fields[name] = rows[:, start : start + size].reshape(n, *shape)
+        n, fields, start = rows.shape[0], [], 0
+        for _, shape in cls.layout(nv, r):
+            size = math.prod(shape)
+            fields.append(rows[:, start : start + size].reshape(n, *shape))
             start += size
-        return cls(**fields)
+        return cls(*fields)
 
     @property
     def sizes(self) -> tuple[int, int]:
@@ -125,8 +126,21 @@ class NodePolynomial(NamedTuple):
         P = p0 + p1·u + uᵀ p2 u exactly, with p0 (n, n_vel), p1 (n, n_vel, r)
         and p2 (n, n_vel, r, r).
         """
+        W = np.ascontiguousarray(W, dtype=float)
+        weights = np.asarray(weights, float)
+        if W.shape[1] == 1:  # one independent joint: the same sums with the r axes dropped, about 1.5x faster
+            c0, c1, c2, cu = (np.ascontiguousarray(getattr(self, name)[(...,) + (0,) * k])
+                              for name, k in zip(TORQUES[torque], (0, 1, 2, 1)))
+            p0, p1, p2 = _weighted_square_r1(W[:, 0].copy(), c0, c1, c2, cu, weights)
+            return p0, p1[..., None], p2[..., None, None]
         c0, c1, c2, cu = (np.ascontiguousarray(getattr(self, name)) for name in TORQUES[torque])
-        return _weighted_square(np.ascontiguousarray(W, dtype=float), c0, c1, c2, cu, np.asarray(weights, float))
+        return _weighted_square(W, c0, c1, c2, cu, weights)
+
+
+@cache
+def _layout(nv: int, r: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    sizes = {"n": nv, "r": r}
+    return tuple((name, tuple(sizes[c] for c in spec)) for name, spec in _LAYOUT)
 
 
 def _evaluate(c0, c1, c2, cu, w, u):
@@ -142,22 +156,56 @@ def _weighted_square(W, y0, y1, y2, yu, weights):
     n, nv = y0.shape
     n_w, r = W.shape
     p0 = np.empty((n, n_w))
-    p1 = np.zeros((n, n_w, r))
-    p2 = np.zeros((n, n_w, r, r))
+    p1 = np.empty((n, n_w, r))
+    p2 = np.empty((n, n_w, r, r))
     for i in prange(n):
+        c = np.empty(nv)
         for j in range(n_w):
             s0 = 0.0
             for k in range(nv):
-                c = y0[i, k]
+                value = y0[i, k]
                 for d in range(r):
-                    c += y1[i, k, d] * W[j, d]
+                    value += y1[i, k, d] * W[j, d]
                 for d in range(r):
                     for e in range(r):
-                        c += y2[i, k, d, e] * W[j, d] * W[j, e]
-                s0 += weights[k] * c * c
-                for d in range(r):
-                    p1[i, j, d] += 2.0 * weights[k] * c * yu[i, k, d]
-                    for e in range(r):
-                        p2[i, j, d, e] += weights[k] * yu[i, k, d] * yu[i, k, e]
+                        value += y2[i, k, d, e] * W[j, d] * W[j, e]
+                c[k] = value
+                s0 += weights[k] * value * value
             p0[i, j] = s0
+            for d in range(r):
+                s1 = 0.0
+                for k in range(nv):
+                    s1 += 2.0 * weights[k] * c[k] * yu[i, k, d]
+                p1[i, j, d] = s1
+                for e in range(r):
+                    s2 = 0.0
+                    for k in range(nv):
+                        s2 += weights[k] * yu[i, k, d] * yu[i, k, e]
+                    p2[i, j, d, e] = s2
+    return p0, p1, p2
+
+
+@njit(cache=True, parallel=True)
+def _weighted_square_r1(w_grid, y0, y1, y2, yu, weights):
+    """:func:`_weighted_square` for r = 1: coefficients (n, n_w) from y0..yu of shape (n, nv)."""
+    n, nv = y0.shape
+    n_w = w_grid.shape[0]
+    p0 = np.empty((n, n_w))
+    p1 = np.empty((n, n_w))
+    p2 = np.empty((n, n_w))
+    for i in prange(n):
+        for j in range(n_w):
+            w = w_grid[j]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(nv):
+                c = y0[i, k] + y1[i, k] * w + y2[i, k] * w * w
+                u = yu[i, k]
+                s0 += weights[k] * c * c
+                s1 += 2.0 * weights[k] * c * u
+                s2 += weights[k] * u * u
+            p0[i, j] = s0
+            p1[i, j] = s1
+            p2[i, j] = s2
     return p0, p1, p2
