@@ -130,3 +130,15 @@ def test_study_of_an_infeasible_problem_exits_1(tmp_path, capsys):
     assert main(["study", str(path), "--preset", "tiny", "--out", str(tmp_path / "s"), "--quiet"]) == EXIT_INFEASIBLE
     assert "disturbance: infeasible" in capsys.readouterr().err
     assert (tmp_path / "s" / "disturbance_tiny.npz").exists()  # the result is saved with its status
+
+
+def test_the_installed_jdt_command_runs():
+    from pathlib import Path
+
+    script = Path(sys.executable).parent / "jdt"
+    if not script.exists():
+        pytest.skip("no jdt console script beside this Python (jdt_pin not pip-installed)")
+    proc = subprocess.run([str(script), "robot", str(PLANAR3_URDF), "--ee", "tool"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == EXIT_OK, proc.stderr
+    assert "joint3" in proc.stdout

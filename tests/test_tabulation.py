@@ -54,3 +54,24 @@ def test_knots_on_the_initial_branch(paper):
         assert rmap.branch(q) == branch
     nd = table.nodes(0.0, [[q0[2]]])
     np.testing.assert_allclose(nd.coords[0], q0, atol=1e-5)  # q0's joint 3 lies between knots
+
+
+@pytest.mark.parametrize("r", [1, 2])
+def test_speed_feasibility_of_the_nodes_equals_direct_evaluation(r):
+    """The stage's joint-speed check (with its whole-row shortcut) against evaluating every node."""
+    from jdt_pin.dp.stage import _speed_ok
+
+    rng = np.random.default_rng(r)
+    n_x, n_w, nv = 200, 31, 4
+    v0 = rng.normal(0.0, 1.0, (n_x, nv))
+    v1 = rng.normal(0.0, 1.0, (n_x, nv, r)) * rng.choice([0.01, 1.0], (n_x, 1, 1))  # some rows far from the limits
+    W = rng.uniform(-2.0, 2.0, (n_w, r))
+    v_limit = np.array([2.5, 3.0, np.inf, 2.0])
+    x_ok = rng.random(n_x) > 0.1
+    speeds = np.repeat(v0[:, None, :], n_w, axis=1)
+    for d in range(r):  # the kernel's order of operations
+        speeds = speeds + v1[:, None, :, d] * W[None, :, None, d]
+    expected = x_ok[:, None] & np.all(np.abs(speeds) <= v_limit, axis=2)
+    ok = _speed_ok(W, x_ok, v0, np.ascontiguousarray(v1), v_limit)
+    np.testing.assert_array_equal(ok, expected)
+    assert 0.1 < expected.mean() < 0.95  # both kinds of rows and nodes occur

@@ -80,12 +80,17 @@ class Effort(NamedTuple):
     enabled: bool
 
 
+#: Nodes per task of the parallel loop (its scratch arrays are allocated once a task, not once a node).
+_CHUNK = 64
+
+
 @njit(cache=True)
-def _interpolate(V, state, origins, steps, counts, strides):
-    """Multilinear value of the flattened ``V`` at ``state`` (2r,); inf if outside or a used corner is inf."""
+def _interpolate(V, state, origins, steps, counts, strides, idx, frac):
+    """Multilinear value of the flattened ``V`` at ``state`` (2r,); inf if outside or a used corner is inf.
+
+    ``idx`` (int64) and ``frac`` (2r,) are scratch space.
+    """
     D = state.shape[0]
-    idx = np.empty(D, dtype=np.int64)
-    frac = np.empty(D)
     for d in range(D):
         i, f = cell(state[d], origins[d], steps[d], counts[d])
         if i < 0:
@@ -118,7 +123,8 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
 
     When ``last``, ``V_next`` holds the terminal values (0 where the arm may
-    rest at T, inf elsewhere).
+    rest at T, inf elsewhere). The parallel loop runs over tasks of
+    :data:`_CHUNK` nodes, each with its own scratch arrays.
     """
     positions, velocities, dt, origins, steps, counts, strides = lattice
     controls, u_lo, u_hi, torque_control = controls_grid
@@ -131,74 +137,78 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     nv = tc.shape[1]
     V = np.full(n, np.inf)
     policy = np.full(n, NONE, dtype=np.uint16)
-    evaluated = np.zeros(n, dtype=np.int64)
-    for node in prange(n):
-        if not ok[node]:
-            continue
-        evaluated[node] = 1 if last else n_c
-        p = node // n_vel
-        v = node % n_vel
+    n_tasks = (n + _CHUNK - 1) // _CHUNK
+    evaluated = np.zeros(n_tasks, dtype=np.int64)
+    for task in prange(n_tasks):
         state = np.empty(2 * r)
         a = np.empty(r)
-        best = np.inf
-        best_c = -1
-        for c in range(1 if last else n_c):
-            # acceleration of this control
-            if last:
-                for d in range(r):
-                    a[d] = -velocities[v, d] / dt
-            elif torque_control:
-                for d in range(r):
-                    acc = 0.0
-                    for e in range(r):
-                        acc += B_inv[p, d, e] * (controls[c, e] - c_ind[node, e])
-                    a[d] = acc
-            else:
-                for d in range(r):
-                    a[d] = controls[c, d]
-            feasible = True
-            if last:  # the stop must respect the control bounds
-                for d in range(r):
-                    u = a[d]
-                    if torque_control:
-                        u = c_ind[node, d]
-                        for e in range(r):
-                            u += B[p, d, e] * a[e]
-                    if u < u_lo[d] - 1e-9 or u > u_hi[d] + 1e-9:
-                        feasible = False
-            if feasible and use_effort:
-                for joint in range(nv):
-                    tau = tc[node, joint]
+        idx = np.empty(2 * r, dtype=np.int64)
+        frac = np.empty(2 * r)
+        for node in range(task * _CHUNK, min(n, (task + 1) * _CHUNK)):
+            if not ok[node]:
+                continue
+            evaluated[task] += 1 if last else n_c
+            p = node // n_vel
+            v = node % n_vel
+            best = np.inf
+            best_c = -1
+            for c in range(1 if last else n_c):
+                # acceleration of this control
+                if last:
                     for d in range(r):
-                        tau += tu[p, joint, d] * a[d]
-                    if abs(tau) > effort[joint]:
-                        feasible = False
-                        break
-            if not feasible:
-                continue
-            cost = p0[node]
-            for d in range(r):
-                cost += p1[node, d] * a[d]
-                for e in range(r):
-                    cost += p2[node, d, e] * a[d] * a[e]
-            cost *= dt
-            for d in range(r):
-                w = velocities[v, d]
-                state[d] = positions[p, d] + w * dt + 0.5 * a[d] * dt * dt
-                state[r + d] = w + a[d] * dt
-            if last:  # at rest exactly: only the position corners of V_next (the terminal values) matter
+                        a[d] = -velocities[v, d] / dt
+                elif torque_control:
+                    for d in range(r):
+                        acc = 0.0
+                        for e in range(r):
+                            acc += B_inv[p, d, e] * (controls[c, e] - c_ind[node, e])
+                        a[d] = acc
+                else:
+                    for d in range(r):
+                        a[d] = controls[c, d]
+                feasible = True
+                if last:  # the stop must respect the control bounds
+                    for d in range(r):
+                        u = a[d]
+                        if torque_control:
+                            u = c_ind[node, d]
+                            for e in range(r):
+                                u += B[p, d, e] * a[e]
+                        if u < u_lo[d] - 1e-9 or u > u_hi[d] + 1e-9:
+                            feasible = False
+                if feasible and use_effort:
+                    for joint in range(nv):
+                        tau = tc[node, joint]
+                        for d in range(r):
+                            tau += tu[p, joint, d] * a[d]
+                        if abs(tau) > effort[joint]:
+                            feasible = False
+                            break
+                if not feasible:
+                    continue
+                cost = p0[node]
                 for d in range(r):
-                    state[r + d] = 0.0
-            value = _interpolate(V_next, state, origins, steps, counts, strides)
-            if value == np.inf:
-                continue
-            value += cost
-            if value < best:
-                best = value
-                best_c = c
-        if best_c >= 0:
-            V[node] = best
-            policy[node] = STOP if last else best_c
+                    cost += p1[node, d] * a[d]
+                    for e in range(r):
+                        cost += p2[node, d, e] * a[d] * a[e]
+                cost *= dt
+                for d in range(r):
+                    w = velocities[v, d]
+                    state[d] = positions[p, d] + w * dt + 0.5 * a[d] * dt * dt
+                    state[r + d] = w + a[d] * dt
+                if last:  # at rest exactly: only the position corners of V_next (the terminal values) matter
+                    for d in range(r):
+                        state[r + d] = 0.0
+                value = _interpolate(V_next, state, origins, steps, counts, strides, idx, frac)
+                if value == np.inf:
+                    continue
+                value += cost
+                if value < best:
+                    best = value
+                    best_c = c
+            if best_c >= 0:
+                V[node] = best
+                policy[node] = STOP if last else best_c
     return V, policy, evaluated.sum()
 
 

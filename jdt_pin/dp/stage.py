@@ -61,21 +61,39 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
 
 @njit(cache=True, parallel=True)
 def _speed_ok(W, x_ok, v0, v1, v_limit):
-    """Nodes (n_pos, n_vel) whose every joint speed |v0 + v1 w| is within its limit (and x_ok)."""
+    """Nodes (n_pos, n_vel) whose every joint speed |v0 + v1 w| is within its limit (and x_ok).
+
+    A position row whose speeds are within the limits at the largest |w| of
+    every axis (|v0| + |v1| max|w|, a bound that rounding respects too) is
+    feasible at every velocity without evaluating each node.
+    """
     n_x, nv = v0.shape
     n_w, r = W.shape
+    w_max = np.zeros(r)
+    for j in range(n_w):
+        for d in range(r):
+            w_max[d] = max(w_max[d], abs(W[j, d]))
     ok = np.zeros((n_x, n_w), dtype=np.bool_)
     for i in prange(n_x):
         if not x_ok[i]:
             continue
+        everywhere = True
+        for k in range(nv):
+            bound = abs(v0[i, k])
+            for d in range(r):
+                bound += abs(v1[i, k, d]) * w_max[d]
+            if bound > v_limit[k]:
+                everywhere = False
+                break
         for j in range(n_w):
             good = True
-            for k in range(nv):
-                v = v0[i, k]
-                for d in range(r):
-                    v += v1[i, k, d] * W[j, d]
-                if abs(v) > v_limit[k]:
-                    good = False
-                    break
+            if not everywhere:
+                for k in range(nv):
+                    v = v0[i, k]
+                    for d in range(r):
+                        v += v1[i, k, d] * W[j, d]
+                    if abs(v) > v_limit[k]:
+                        good = False
+                        break
             ok[i, j] = good
     return ok
