@@ -1,0 +1,304 @@
+"""What a result says about itself: its :class:`Status` and its metadata, typed, in one place.
+
+A result's metadata is a :class:`ResultMeta`; a results file stores it as
+one JSON object (the ``meta`` entry of the ``.npz``) whose keys are the
+field names below. Optional fields that are ``None`` are left out of the
+JSON; keys this version does not know (written by a newer one) are kept in
+:attr:`ResultMeta.extra` and written back unchanged.
+
+==================== ================================================================
+key                  content (SI units)
+==================== ================================================================
+``problem``          problem name; ``problem_file``: the file it came from ("" if none)
+``preset``           grid preset (``"custom"``, ``"baseline:METHOD"``, ``"P+refined"``)
+``robot``            :class:`RobotInfo`: how to rebuild the robot
+``task``             :class:`TaskInfo`: the end-effector path
+``criterion``        :class:`CriterionInfo`: what P is
+``control_type``     ``"torque"`` or ``"acceleration"``; ``effort_limits``: enforced?
+``terminal_position`` independent coordinates required at T (absent: free)
+``grid``             the grid preset as plain data (DP results)
+``discretisation``   :class:`Discretisation`: sizes of the DP's grid (DP results)
+``objective_dp``     the DP's own prediction of the objective (DP results)
+``policy_bytes``     memory of the DP policy [bytes]
+``method``           local baseline's name; ``integration_step`` [s];
+                     ``final_joint_speed`` [rad/s or m/s] (baselines)
+``timings``          wall time per phase [s]; ``peak_rss_bytes``: peak memory [bytes]
+``version``          jdt_pin version that wrote the result
+``status``           a :class:`Status`; ``reason``: why not ok ("" when ok)
+``objective``        ∫P dt, left rectangles over the rows but the last, re-evaluated
+                     with Pinocchio [criterion units · s]
+``integral_P1``,     the same for P1 = ‖τd‖² and P2 = ‖τ‖² [N²·m²·s]
+``integral_P2``
+``max_task_error``   largest task error along the motion [m; rad]
+``gravity_share``    Σ‖g‖² / Σ‖τd‖² over the rows but the last
+``motion``           :class:`SplineMotion`: the continuous motion, when it is not
+                     constant acceleration between samples (refined results)
+``continuous``       :class:`ContinuousIntegrals` along the continuous motion
+``torque_jumps``     :class:`TorqueJumps` along the continuous motion
+``refinement``       :class:`Refinement`: before/after figures of a refinement
+==================== ================================================================
+
+The robot's URDF text is stored beside the JSON (the ``urdf_xml`` entry of
+the ``.npz``) and lives in :attr:`RobotInfo.urdf_xml` in memory.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from enum import Enum
+from typing import Any, ClassVar
+
+from ..errors import ResultFileError
+
+
+class Status(str, Enum):
+    """Outcome of a solve, a baseline run or a refinement (compares equal to its string value)."""
+
+    OK = "ok"
+    #: The DP found no motion that reaches rest at T within the bounds.
+    INFEASIBLE = "infeasible"
+    #: Inverse kinematics failed along the reconstructed motion.
+    IK_FAILED = "ik_failed"
+    #: The motion exists but breaks a joint position, speed or effort limit.
+    CONSTRAINT_VIOLATION = "constraint_violation"
+    #: A local baseline's integration diverged (non-finite state, runaway speeds).
+    DIVERGED = "diverged"
+    #: The refinement's optimiser stopped at a point that violates the constraints.
+    REFINEMENT_INFEASIBLE = "refinement_infeasible"
+    #: A file that records no status.
+    UNKNOWN = "unknown"
+
+    def __str__(self) -> str:
+        """The plain value, e.g. ``ok``."""
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        """Formats as the plain value."""
+        return format(self.value, spec)
+
+    @classmethod
+    def parse(cls, value) -> Status:
+        """The status called ``value`` (an unknown name from a newer version reads as UNKNOWN)."""
+        try:
+            return cls(value)
+        except ValueError:
+            return cls.UNKNOWN
+
+
+class _Section:
+    """Plain-data (JSON) conversion of a frozen dataclass; optional ``None`` fields are left out."""
+
+    #: Fields holding nested sections, by name.
+    _nested: ClassVar[dict[str, type]] = {}
+
+    def to_dict(self) -> dict:
+        """The JSON-ready dict."""
+        out = {}
+        for f in fields(self):
+            if f.metadata.get("json") is False:
+                continue
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            if isinstance(value, _Section):
+                value = value.to_dict()
+            elif isinstance(value, Enum):
+                value = value.value
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict):
+        """The section from its JSON dict (missing optional keys are ``None``)."""
+        if not isinstance(data, dict):
+            raise ResultFileError(f"metadata section {cls.__name__} must be a JSON object, got {data!r}")
+        known = {f.name for f in fields(cls) if f.metadata.get("json") is not False}
+        kwargs = {}
+        for key, value in data.items():
+            if key not in known:
+                continue
+            nested = cls._nested.get(key)
+            kwargs[key] = nested.from_dict(value) if nested is not None and value is not None else value
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:
+            raise ResultFileError(f"metadata section {cls.__name__} is incomplete: {exc}") from None
+
+
+@dataclass(frozen=True)
+class RobotInfo(_Section):
+    """How to rebuild the robot a result was computed for.
+
+    Attributes:
+        source: What was passed to :func:`~jdt_pin.load_robot`: a URDF path or an example-robot-data name.
+        urdf: Absolute path of the URDF when the result was computed.
+        ee_frame: End-effector frame name.
+        locked_joints: Locked joints and their coordinates [rad or m].
+        gravity: Gravity [m/s^2] (3,).
+        package_dirs: Folders that resolved ``package://`` URIs (meshes).
+        urdf_xml: The URDF's text (stored in the results file beside the JSON).
+            When present it wins: the robot is rebuilt from it, wherever the
+            file was copied; meshes are then looked for in ``package_dirs``,
+            beside ``urdf`` and, for an example-robot-data robot, in that
+            package on this machine. Results written before version 0.2.0
+            have none and are rebuilt from ``source``.
+    """
+
+    source: str
+    ee_frame: str
+    urdf: str | None = None
+    locked_joints: dict = field(default_factory=dict)
+    gravity: list = field(default_factory=lambda: [0.0, 0.0, -9.81])
+    package_dirs: list = field(default_factory=list)
+    urdf_xml: str | None = field(default=None, metadata={"json": False}, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class TaskInfo(_Section):
+    """The task: ``kind`` ("planar", "position", "pose"), ``frame``, ``duration`` [s],
+    ``waypoints`` (positions [m], one row each) and the time ``scaling``'s name."""
+
+    kind: str
+    frame: str
+    duration: float
+    waypoints: list
+    scaling: str = "quintic"
+
+
+@dataclass(frozen=True)
+class CriterionInfo(_Section):
+    """The criterion: ``name``, diagonal ``weights`` (built-ins) or the user function's name (``callable``)."""
+
+    name: str
+    weights: list | None = None
+    callable: str | None = None
+
+
+@dataclass(frozen=True)
+class Discretisation(_Section):
+    """Sizes of the DP's grid: stages, nodes per stage, controls per node, knots of the dynamics table.
+
+    ``transitions``: (node, control) pairs the backward pass covered.
+    """
+
+    n_steps: int
+    dt: float
+    n_positions: int
+    n_velocities: int
+    n_controls: int
+    nodes: int
+    transitions: int | None = None
+    knots: int | None = None
+    feasible_knots: int | None = None
+
+
+@dataclass(frozen=True)
+class SplineMotion(_Section):
+    """The independent joint along a cubic B-spline: ``knots`` [s], ``coefficients`` [rad or m]."""
+
+    knots: list
+    coefficients: list
+    kind: str = "cubic_bspline"
+
+
+@dataclass(frozen=True)
+class ContinuousIntegrals(_Section):
+    """∫P dt along the continuous motion of the criterion (``objective``), of P1 and of P2, and the ``quadrature``."""
+
+    objective: float
+    P1: float
+    P2: float
+    quadrature: str = ""
+
+
+@dataclass(frozen=True)
+class TorqueJumps(_Section):
+    """Torque discontinuities along the continuous motion [N·m or N] (see :func:`jdt_pin.analysis.torque_jumps`)."""
+
+    interior: float
+    interior_time: float
+    start: float
+    end: float
+    max_change: float
+
+
+@dataclass(frozen=True)
+class Refinement(_Section):
+    """A refinement's before/after figures, the optimiser's report and the time it took [s]."""
+
+    ends: str
+    objective_before: float
+    objective_after: float
+    continuous_before: float
+    continuous_after: float
+    jumps_before: TorqueJumps
+    jumps_after: TorqueJumps
+    optimizer: dict
+    coefficients: int
+    time: float
+
+    _nested: ClassVar[dict[str, type]] = {"jumps_before": TorqueJumps, "jumps_after": TorqueJumps}
+
+
+@dataclass(frozen=True)
+class ResultMeta(_Section):
+    """A result's metadata; see the module docstring for every field."""
+
+    problem: str = ""
+    problem_file: str = ""
+    preset: str = ""
+    robot: RobotInfo | None = None
+    task: TaskInfo | None = None
+    criterion: CriterionInfo | None = None
+    control_type: str | None = None
+    effort_limits: bool | None = None
+    terminal_position: list | None = None
+    grid: dict | None = None
+    discretisation: Discretisation | None = None
+    objective_dp: float | None = None
+    policy_bytes: int | None = None
+    method: str | None = None
+    integration_step: float | None = None
+    final_joint_speed: float | None = None
+    timings: dict = field(default_factory=dict)
+    peak_rss_bytes: int | None = None
+    version: str = ""
+    status: Status = Status.UNKNOWN
+    reason: str = ""
+    objective: float = math.nan
+    integral_P1: float | None = None
+    integral_P2: float | None = None
+    max_task_error: float | None = None
+    gravity_share: float | None = None
+    motion: SplineMotion | None = None
+    continuous: ContinuousIntegrals | None = None
+    torque_jumps: TorqueJumps | None = None
+    refinement: Refinement | None = None
+    extra: dict = field(default_factory=dict, metadata={"json": False})
+
+    _nested: ClassVar[dict[str, type]] = {
+        "robot": RobotInfo, "task": TaskInfo, "criterion": CriterionInfo, "discretisation": Discretisation,
+        "motion": SplineMotion, "continuous": ContinuousIntegrals, "torque_jumps": TorqueJumps,
+        "refinement": Refinement,
+    }
+
+    def to_dict(self) -> dict:
+        """The JSON-ready dict (unknown keys read from a file come back too)."""
+        return {**self.extra, **super().to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ResultMeta:
+        """The metadata from its JSON dict; keys this version does not know go to :attr:`extra`."""
+        if not isinstance(data, dict):
+            raise ResultFileError(f"the metadata must be a JSON object, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        meta = super().from_dict(data)
+        status = Status.parse(data.get("status", Status.UNKNOWN.value))
+        objective = data.get("objective")
+        return replace(meta, status=status, objective=math.nan if objective is None else float(objective),
+                       extra={k: v for k, v in data.items() if k not in known})
+
+    def updated(self, **changes: Any) -> ResultMeta:
+        """A copy with ``changes``."""
+        return replace(self, **changes)
