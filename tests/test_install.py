@@ -45,6 +45,7 @@ def test_wheel_carries_the_shipped_problems(wheel):
 
 
 def test_installed_wheel_solves_a_shipped_problem_by_name(wheel, tmp_path):
+    """``pip install`` of the wheel into a fresh venv; its ``jdt`` command, run outside the repository."""
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
     python = env_dir / "bin" / "python"
@@ -56,15 +57,17 @@ def test_installed_wheel_solves_a_shipped_problem_by_name(wheel, tmp_path):
                               *site.getsitepackages()} if os.path.isdir(p))
     with open(os.path.join(target, "_jdt_pin_test_deps.pth"), "w") as fh:
         fh.write("".join(f"import site; site.addsitedir({p!r})\n" for p in deps))
-    with zipfile.ZipFile(wheel) as zf:
-        zf.extractall(target)
+    # pip installs the wheel alone into the fresh environment (--no-deps: they are there already)
+    install = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps",
+                              "--no-index", "--quiet", str(wheel)], capture_output=True, text=True, timeout=600)
+    assert install.returncode == 0, install.stderr
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR")}
     where = subprocess.run([str(python), "-c", "import jdt_pin; print(jdt_pin.__file__)"], capture_output=True,
                            text=True, cwd=work, env=env, check=True).stdout.strip()
     assert where.startswith(target), f"jdt_pin was imported from {where}, not from the installed wheel"
-    proc = subprocess.run([str(python), "-m", "jdt_pin", "solve", "planar3", "--quiet", "-o", "p1.npz"],
+    proc = subprocess.run([str(env_dir / "bin" / "jdt"), "solve", "planar3", "--quiet", "-o", "p1.npz"],
                           capture_output=True, text=True, cwd=work, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr
     assert "status: ok" in proc.stdout and (work / "p1.npz").exists()

@@ -113,11 +113,9 @@ class NodePolynomial(NamedTuple):
         Returns (n, n_vel, nv); ``u`` is None (zero acceleration), (r,) or
         broadcastable to (n, n_vel, r).
         """
-        c0, c1, c2, cu = (getattr(self, name) for name in TORQUES[torque])
-        values = c0[:, None] + np.einsum("pir,vr->pvi", c1, W) + np.einsum("pirs,vr,vs->pvi", c2, W, W)
-        if u is None:
-            return values
-        return values + np.einsum("pir,pvr->pvi", cu, np.broadcast_to(u, (c0.shape[0], W.shape[0], W.shape[1])))
+        c0, c1, c2, cu = (getattr(self, name)[:, None] for name in TORQUES[torque])  # nodes x velocities
+        W = np.asarray(W, dtype=float)
+        return _evaluate(c0, c1, c2, cu, W[None], np.zeros(W.shape[1]) if u is None else u)
 
     def weighted_square(self, torque: str, weights: np.ndarray, W: np.ndarray):
         r"""Coefficients of :math:`P(u) = \sum_l w_l y_l^2` (y = ``torque``) in the acceleration u.
