@@ -28,8 +28,12 @@ from numba import njit, prange
 
 from ..problem.problem import Problem
 from .discretisation import StateGrid
-from .lattice import NONE, SNAP, STOP, cell
+from .lattice import MAX_CONTROLS, NONE, SNAP, STOP, cell
 from .stage import StageArrays
+
+
+#: Fixed-point levels of the real-valued control in a policy code (every code below STOP).
+CODES = MAX_CONTROLS
 
 
 class Axes(NamedTuple):
@@ -69,22 +73,35 @@ class Nodes(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _bilinear(V, i, fx, j, fw):
-    """Bilinear value; inf if a corner of non-zero weight is infeasible (inf)."""
+def _landing_value(V, i, fx, j, fw):
+    """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
+
+    Bilinear when every corner of non-zero weight is feasible; otherwise the
+    feasible corners' weighted mean, finite only when they carry at least
+    half the weight (:func:`_partial_cell`).
+    """
     total = 0.0
+    weight = 0.0
+    missing = False
     for di in range(2):
         wx = (1.0 - fx) if di == 0 else fx
         if wx == 0.0:
             continue
         for dj in range(2):
-            ww = (1.0 - fw) if dj == 0 else fw
+            ww = wx * ((1.0 - fw) if dj == 0 else fw)
             if ww == 0.0:
                 continue
             v = V[i + di, j + dj]
             if v == np.inf:
-                return np.inf
-            total += wx * ww * v
-    return total
+                missing = True
+            else:
+                total += ww * v
+                weight += ww
+    if not missing:
+        return total
+    if weight < 0.5:
+        return np.inf
+    return total / weight
 
 
 @njit(cache=True, parallel=True)
@@ -168,24 +185,12 @@ def control_index_range(a_lo, a_hi, u_lo, u_step, n_u, torque_control, c_ind, b_
 
 
 @njit(cache=True, inline="always")
-def _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next, p0, p1, p2):
-    """Stage cost plus interpolated cost-to-go of control index c (inf if infeasible)."""
-    a = alpha + beta * c
-    xi, fx = cell(x + w * dt + 0.5 * a * dt * dt, x_min, dx, n_x)
-    if xi < 0:
-        return np.inf
-    wj, fw = cell(w + a * dt, w_min, dw, n_w)
-    if wj < 0:
-        return np.inf
-    value = _bilinear(V_next, xi, fx, wj, fw)
-    if value == np.inf:
-        return value
-    return value + (p0 + p1 * a + p2 * a * a) * dt
-
-
-@njit(cache=True, inline="always")
 def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, x_min, dx, n_x, land_ok, p0, p1, p2):
-    """Cost of the last step, whose acceleration -w/dt stops the joint exactly (inf if out of bounds)."""
+    """Cost of the last step, whose acceleration -w/dt stops the joint exactly (inf if out of bounds).
+
+    The rest position x + w dt / 2 must lie where the rest positions ``land_ok``
+    carry at least half the interpolation weight (the rule of :func:`_partial_cell`).
+    """
     a = -w / dt
     if a < a_lo - 1e-9 or a > a_hi + 1e-9:
         return np.inf
@@ -193,30 +198,155 @@ def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, 
     if u < u_lo - 1e-9 or u > u_hi + 1e-9:
         return np.inf
     li, lf = cell(x + 0.5 * w * dt, x_min, dx, n_x)
-    if li < 0 or not land_ok[li] or (lf > 0.0 and not land_ok[li + 1]):
+    if li < 0:
+        return np.inf
+    weight = (1.0 - lf if land_ok[li] else 0.0) + (lf if lf > 0.0 and land_ok[li + 1] else 0.0)
+    if weight < 0.5:
         return np.inf
     return (p0 + p1 * a + p2 * a * a) * dt
 
 
 @njit(cache=True, inline="always")
-def _last_in_cell(f0, slope, c, inv_slope):
-    """The end of the piece of controls on which the interpolation cell is fixed.
+def _quadratic_minimum(q0, q1, q2, t0, t1):
+    """Minimum (value, argument) of q0 + q1 u + q2 u^2 on [t0, t1]."""
+    if q2 > 0.0:
+        u = min(max(-q1 / (2.0 * q2), t0), t1)
+        return q0 + (q1 + q2 * u) * u, u
+    v0 = q0 + (q1 + q2 * t0) * t0
+    v1 = q0 + (q1 + q2 * t1) * t1
+    if v0 <= v1:
+        return v0, t0
+    return v1, t1
 
-    That is the largest c' >= c with floor(f0 + slope c'') equal to
-    floor(f0 + slope c) and a non-zero fraction for every c'' in (c, c'].
-    ``inv_slope`` is 1 / slope (0 when slope is 0).
+
+@njit(cache=True, inline="always")
+def _interval(lo, hi, f0, f1):
+    """The u with lo <= f0 + f1 u <= hi, as (first, last) (f1 != 0)."""
+    if f1 > 0.0:
+        return (lo - f0) / f1, (hi - f0) / f1
+    return (hi - f0) / f1, (lo - f0) / f1
+
+
+@njit(cache=True, inline="always")
+def _crossings(f0, f1, t0, t1):
+    """Grid lines that f0 + f1 u crosses strictly inside (t0, t1): first line, direction, count."""
+    fa = f0 + f1 * t0
+    fb = f0 + f1 * t1
+    if f1 > 0.0:
+        first = math.floor(fa + SNAP) + 1
+        return first, 1, max(0, math.ceil(fb - SNAP) - first)
+    if f1 < 0.0:
+        first = math.ceil(fa - SNAP) - 1
+        return first, -1, max(0, first - math.floor(fb + SNAP))
+    return 0, 1, 0
+
+
+@njit(cache=True, inline="always")
+def _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u):
+    """Cost-to-go at control u in a cell with infeasible corners: the feasible corners' weighted mean.
+
+    Feasible (finite) only when the feasible corners carry at least half the
+    weight: the feasible boundary is placed half-way between a feasible and
+    an infeasible node, so it does not move by a cell per stage (erosion).
     """
-    f = f0 + slope * c
-    i = math.floor(f)
-    if slope > 0.0:
-        crossing = (i + 1 - f0) * inv_slope
-    elif slope < 0.0:
-        if f - i < SNAP:  # on a grid line, moving down: the next value is in another cell
-            return c
-        crossing = (i - f0) * inv_slope
-    else:
-        return 1 << 30
-    return max(c, math.ceil(crossing - 1e-9) - 1)
+    gx = fx0 + fx1 * u - xi
+    gw = fw0 + fw1 * u - wj
+    total = 0.0
+    weight = 0.0
+    for di in range(2):
+        wx = (1.0 - gx) if di == 0 else gx
+        for dj in range(2):
+            v = V_next[xi + di, wj + dj]
+            if v < np.inf:
+                ww = wx * ((1.0 - gw) if dj == 0 else gw)
+                total += ww * v
+                weight += ww
+    if weight < 0.5:
+        return np.inf
+    return total / weight
+
+
+#: Points evaluated on a piece whose cell has infeasible corners (its value is not quadratic there).
+PARTIAL_SAMPLES = 8
+
+
+@njit(cache=True)
+def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                 P0, P1, P2):
+    """Exact minimum over the real-valued control u in [u_lo, u_hi] of one node: (value, u, pieces).
+
+    The acceleration is a = alpha + beta u (beta != 0), bounded to
+    [a_lo, a_hi]; the landing state moves along a line in u, cut into pieces
+    at every position and velocity grid line it crosses. On a piece the
+    landing cell is fixed, so stage cost plus bilinear cost-to-go is a
+    quadratic in u, minimised exactly. Landing outside the grid is excluded;
+    a cell with infeasible corners is handled by :func:`_partial_cell`
+    (sampled). Value inf (u nan) when no control is feasible.
+    """
+    t0, t1 = _interval(a_lo, a_hi, alpha, beta)
+    t0, t1 = max(t0, u_lo), min(t1, u_hi)
+    fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
+    fx1 = 0.5 * beta * dt * dt / dx
+    fw0 = (w + alpha * dt - w_min) / dw
+    fw1 = beta * dt / dw
+    s0, s1 = _interval(0.0, n_x - 1.0, fx0, fx1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    s0, s1 = _interval(0.0, n_w - 1.0, fw0, fw1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    if not t0 <= t1:
+        return np.inf, np.nan, 0
+    # stage cost (P0 + P1 a + P2 a^2) dt as a quadratic in u
+    s2 = P2 * beta * beta * dt
+    s1_ = (P1 * beta + 2.0 * P2 * alpha * beta) * dt
+    s0_ = (P0 + P1 * alpha + P2 * alpha * alpha) * dt
+    kx, sx, nx = _crossings(fx0, fx1, t0, t1)
+    kw, sw, nw = _crossings(fw0, fw1, t0, t1)
+    best = np.inf
+    best_u = np.nan
+    pieces = 0
+    a = t0
+    while True:
+        ux = (kx - fx0) / fx1 if nx > 0 else np.inf
+        uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+        b = max(a, min(ux, uw, t1))
+        pieces += 1
+        mid = 0.5 * (a + b)
+        xi = min(max(math.floor(fx0 + fx1 * mid), 0), n_x - 2)
+        wj = min(max(math.floor(fw0 + fw1 * mid), 0), n_w - 2)
+        v00 = V_next[xi, wj]
+        v10 = V_next[xi + 1, wj]
+        v01 = V_next[xi, wj + 1]
+        v11 = V_next[xi + 1, wj + 1]
+        if v00 < np.inf and v10 < np.inf and v01 < np.inf and v11 < np.inf:
+            gx0 = fx0 - xi
+            gw0 = fw0 - wj
+            cross = v00 - v10 - v01 + v11
+            q2 = cross * fx1 * fw1 + s2
+            q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + s1_
+            q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + s0_
+            value, u = _quadratic_minimum(q0, q1, q2, a, b)
+            if value < best:
+                best = value
+                best_u = u
+        elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
+            for m in range(PARTIAL_SAMPLES + 1):
+                u = a + (b - a) * m / PARTIAL_SAMPLES
+                value = _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u)
+                if value < np.inf:
+                    value += s0_ + (s1_ + s2 * u) * u
+                    if value < best:
+                        best = value
+                        best_u = u
+        if b >= t1:
+            break
+        if ux <= b:
+            kx += sx
+            nx -= 1
+        if uw <= b:
+            kw += sw
+            nw -= 1
+        a = b
+    return best, best_u, pieces
 
 
 @njit(cache=True, inline="always")
@@ -232,15 +362,11 @@ def _lattice_constants(axes, controls):
 
 @njit(cache=True, parallel=True)
 def backward_stage(axes, controls, nodes, V_next, last, land_ok):
-    """One backward step: values, policy codes (n_x, n_w) of stage k, and the transitions covered.
+    """One backward step: values, policy codes (n_x, n_w) of stage k, and the pieces evaluated.
 
-    "Transitions covered" counts the (node, control) pairs in range.
-
-    Same result as :func:`backward_stage_reference` (every control evaluated),
-    found faster: the landing states of consecutive controls move along a line,
-    and on each stretch where they stay in one interpolation cell the total
-    cost is a quadratic in the control index, so only its integer minimiser
-    and the stretch's end points are evaluated.
+    The control is real-valued in [lower, lower + (count - 1) step] of
+    ``controls``; its minimiser (:func:`best_control`, exact) is stored as the
+    nearest code of that fixed-point grid (``step`` is its resolution).
 
     ``axes``, ``controls``, ``nodes``: :class:`Axes`, :class:`Controls`,
     :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``).
@@ -259,123 +385,31 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
         # interleave rows so both threads get a share of every region of the grid
         i = 2 * ii if ii < half else 2 * (ii - half) + 1
         x = x_grid[i]
+        b = b_ind[i]
         for j in range(n_w):
             if not ok[i, j]:
                 continue
             w = w_grid[j]
             if last:
-                value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b_ind[i],
+                value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b,
                                     u_lo, u_hi, x_min, dx, n_x, land_ok, p0[i, j], p1[i, j], p2[i, j])
                 if value < np.inf:
                     V[i, j] = value
                     policy[i, j] = STOP
                     counts[i] += 1
                 continue
-            lo = max(a_lo[i, j], (w_min - w) / dt)
-            hi = min(a_hi[i, j], (w_max - w) / dt)
-            first, final = control_index_range(lo, hi, u_lo, u_step, n_u, torque_control, c_ind[i, j], b_ind[i])
-            if first > final:
-                continue
-            counts[i] += final - first + 1
             if torque_control:
-                alpha = (u_lo - c_ind[i, j]) / b_ind[i]
-                beta = u_step / b_ind[i]
+                if abs(b) < 1e-12:
+                    continue
+                alpha, beta = -c_ind[i, j] / b, 1.0 / b
             else:
-                alpha = u_lo
-                beta = u_step
-            P0, P1, P2 = p0[i, j], p1[i, j], p2[i, j]
-            # landing coordinates in cell units: fx = fx0 + fx1 c, fw = fw0 + fw1 c
-            fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
-            fx1 = 0.5 * beta * dt * dt / dx
-            fw0 = (w + alpha * dt - w_min) / dw
-            fw1 = beta * dt / dw
-            inv_fx1 = 1.0 / fx1 if fx1 != 0.0 else 0.0
-            inv_fw1 = 1.0 / fw1 if fw1 != 0.0 else 0.0
-            best = np.inf
-            best_c = -1
-            c = first
-            while c <= final:
-                end = min(final, _last_in_cell(fx0, fx1, c, inv_fx1), _last_in_cell(fw0, fw1, c, inv_fw1))
-                # Is control c itself strictly inside the stretch's cell? Then the
-                # quadratic covers [c, end]; otherwise c is evaluated on its own.
-                fxc = fx0 + fx1 * c
-                fwc = fw0 + fw1 * c
-                xi = math.floor(fxc)
-                wj = math.floor(fwc)
-                gx = fxc - xi
-                gw = fwc - wj
-                start = c
-                if not (end > c and gx > SNAP and gx < 1.0 - SNAP and gw > SNAP and gw < 1.0 - SNAP):
-                    value = _transition_value(c, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next,
-                                              P0, P1, P2)
-                    if value < best:
-                        best = value
-                        best_c = c
-                    if end <= c + 1:
-                        if end == c + 1:
-                            value = _transition_value(end, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w,
-                                                      V_next, P0, P1, P2)
-                            if value < best:
-                                best = value
-                                best_c = end
-                        c = end + 1
-                        continue
-                    start = c + 1
-                    fx_mid = fx0 + fx1 * start
-                    fw_mid = fw0 + fw1 * start
-                    xi = math.floor(fx_mid)
-                    wj = math.floor(fw_mid)
-                # [start, end]: one cell, all fractions non-zero -> total cost quadratic in c
-                if xi < 0 or wj < 0 or xi + 1 > n_x - 1 or wj + 1 > n_w - 1:
-                    for cc in range(start, end + 1):  # partly outside the grid: plain evaluation
-                        value = _transition_value(cc, alpha, beta, x, w, dt, x_min, dx, n_x, w_min, dw, n_w, V_next,
-                                                  P0, P1, P2)
-                        if value < best:
-                            best = value
-                            best_c = cc
-                    c = end + 1
-                    continue
-                v00 = V_next[xi, wj]
-                v10 = V_next[xi + 1, wj]
-                v01 = V_next[xi, wj + 1]
-                v11 = V_next[xi + 1, wj + 1]
-                if v00 == np.inf or v10 == np.inf or v01 == np.inf or v11 == np.inf:
-                    c = end + 1  # every control of the stretch lands in a cell with an infeasible corner
-                    continue
-                gx0 = fx0 - xi
-                gw0 = fw0 - wj
-                cross = v00 - v10 - v01 + v11
-                # total(cc) = q0 + q1 cc + q2 cc^2 on the stretch
-                q2 = cross * fx1 * fw1 + P2 * beta * beta * dt
-                q1 = ((v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0)
-                      + (P1 * beta + 2.0 * P2 * alpha * beta) * dt)
-                q0 = (v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0
-                      + (P0 + P1 * alpha + P2 * alpha * alpha) * dt)
-                lo_c = start
-                hi_c = end
-                if q2 > 0.0:
-                    star = -q1 / (2.0 * q2)
-                    cand = min(max(math.floor(star), lo_c), hi_c)
-                    value = q0 + (q1 + q2 * cand) * cand
-                    if cand + 1 <= hi_c:
-                        v2 = q0 + (q1 + q2 * (cand + 1)) * (cand + 1)
-                        if v2 < value:
-                            value = v2
-                            cand = cand + 1
-                else:
-                    cand = lo_c
-                    value = q0 + (q1 + q2 * lo_c) * lo_c
-                    v2 = q0 + (q1 + q2 * hi_c) * hi_c
-                    if v2 < value:
-                        value = v2
-                        cand = hi_c
-                if value < best:
-                    best = value
-                    best_c = cand
-                c = end + 1
-            if best_c >= 0:
-                V[i, j] = best
-                policy[i, j] = best_c
+                alpha, beta = 0.0, 1.0
+            value, u, pieces = best_control(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi,
+                                            x_min, dx, n_x, w_min, dw, n_w, V_next, p0[i, j], p1[i, j], p2[i, j])
+            counts[i] += pieces
+            if value < np.inf:
+                V[i, j] = value
+                policy[i, j] = min(max(round((u - u_lo) / u_step), 0), n_u - 1)
     return V, policy, counts.sum()
 
 
@@ -414,7 +448,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
                 wj, fw = cell(w + a * dt, w_min, dw, n_w)
                 if wj < 0:
                     continue
-                value = _bilinear(V_next, xi, fx, wj, fw)
+                value = _landing_value(V_next, xi, fx, wj, fw)
                 if value == np.inf:
                     continue
                 value += (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
@@ -433,8 +467,10 @@ class R1Backend:
     def __init__(self, problem: Problem, grid: StateGrid):
         (x,), (w,), (u,) = grid.position_axes, grid.velocity_axes, grid.control_axes
         self.axes = Axes(x, w, float(grid.dt))
-        self.controls = Controls(float(u[0]), float(u[1] - u[0]) if len(u) > 1 else 1.0, len(u),
-                                 problem.control_type == "torque")
+        # the control is real-valued in [u[0], u[-1]]; the policy stores it in fixed point
+        # on CODES levels (the grid's control step plays no part)
+        lower, upper = float(u[0]), float(u[-1])
+        self.controls = Controls(lower, (upper - lower) / (CODES - 1), CODES, problem.control_type == "torque")
         self.effort = problem.robot.effort_limits()
         self.use_effort = bool(problem.effort_limits)
         self.independent = int(problem.redundancy.independent_index[0])

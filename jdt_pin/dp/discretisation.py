@@ -32,7 +32,8 @@ class StateGrid:
 
     Attributes:
         position_axes, velocity_axes, control_axes: One array per independent
-            joint [rad or m; rad/s or m/s; rad/s^2 or N·m].
+            joint [rad or m; rad/s or m/s; rad/s^2 or N·m]. For r = 1 the
+            control is real-valued and its axis holds the range's two ends.
         n_steps: Number of stages N (T / dt rounded); dt: the step T / N [s].
         start: Flat index of the initial position node.
         rest: Flat index of the zero-velocity node.
@@ -77,8 +78,15 @@ class StateGrid:
         return math.prod(len(a) for a in self.position_axes), math.prod(len(a) for a in self.velocity_axes)
 
     @property
+    def continuous_control(self) -> bool:
+        """True for r = 1: the control is real-valued within its range (``control_axes`` holds the range's ends)."""
+        return self.r == 1
+
+    @property
     def n_controls(self) -> int:
-        """Control combinations per node."""
+        """Control combinations per node (0: real-valued control)."""
+        if self.continuous_control:
+            return 0
         return math.prod(len(a) for a in self.control_axes)
 
     @property
@@ -110,11 +118,14 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     position_axes = tuple(g.position.aligned(anchor=x) for g, x in zip(joints, x0))
     velocity_axes = tuple(g.velocity.aligned(anchor=0.0) for g in joints)
-    control_axes = tuple(g.control.points() for g in joints)
+    if len(joints) == 1:  # real-valued control: only the range's end points
+        control_axes = (np.array([joints[0].control.lower, joints[0].control.upper]),)
+    else:
+        control_axes = tuple(g.control.points() for g in joints)
     if any(len(a) < 2 for a in position_axes + velocity_axes):
         raise ProblemError("the position and velocity grids need at least 2 points per independent joint")
     n_controls = math.prod(len(a) for a in control_axes)
-    if n_controls > MAX_CONTROLS:
+    if len(joints) > 1 and n_controls > MAX_CONTROLS:
         raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
                            "use a larger control step")
     n_steps, dt = grid.stages(problem.task.duration)

@@ -36,6 +36,7 @@ key                  content (SI units)
 ``continuous``       :class:`ContinuousIntegrals` along the continuous motion
 ``torque_jumps``     :class:`TorqueJumps` along the continuous motion
 ``refinement``       :class:`Refinement`: before/after figures of a refinement
+``polish``           :class:`Polish`: the local polish of a DP solution
 ==================== ================================================================
 
 The robot's URDF text is stored beside the JSON (the ``urdf_xml`` entry of
@@ -242,6 +243,25 @@ class Refinement(_Section):
 
 
 @dataclass(frozen=True)
+class Polish(_Section):
+    """A local polish of a DP solution (:func:`jdt_pin.dp.polish.polish`).
+
+    ``objective_before`` / ``objective_after``: the re-evaluated objective of
+    the DP's motion and of the polished one; ``accepted``: whether the result
+    holds the polished motion (``reason`` says why not); ``optimizer``: the
+    SQP's report (iterations, working-set rounds, first-order residual
+    ``kkt_residual``, the model's objective before/after); ``time`` [s].
+    """
+
+    objective_before: float
+    objective_after: float
+    accepted: bool
+    reason: str
+    optimizer: dict
+    time: float
+
+
+@dataclass(frozen=True)
 class ResultMeta(_Section):
     """A result's metadata; see the module docstring for every field."""
 
@@ -275,12 +295,14 @@ class ResultMeta(_Section):
     continuous: ContinuousIntegrals | None = None
     torque_jumps: TorqueJumps | None = None
     refinement: Refinement | None = None
+    polish: Polish | None = None
     extra: dict = field(default_factory=dict, metadata={"json": False})
 
     _nested: ClassVar[dict[str, type]] = {
         "robot": RobotInfo, "task": TaskInfo, "criterion": CriterionInfo, "discretisation": Discretisation,
         "motion": SplineMotion, "continuous": ContinuousIntegrals, "torque_jumps": TorqueJumps,
         "refinement": Refinement,
+        "polish": Polish,
     }
 
     def to_dict(self) -> dict:
