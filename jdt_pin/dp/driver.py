@@ -20,7 +20,10 @@ number r of independent joints:
 4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
    (IK, RNEA, :func:`~jdt_pin.results.evaluate_motion`): τ, τd, P1, P2 and the
    objective Σ P dt are *not* read off the grid. The DP's own prediction is
-   reported beside it.
+   reported beside it;
+5. **polish** (optional, on by default) — a local SQP on the same
+   discretised problem, started from the DP's motion
+   (:mod:`jdt_pin.dp.polish`).
 
 Rest at T is reached exactly: the last step's acceleration is a = -w/dt,
 checked against every bound, instead of a terminal penalty interpolated
@@ -55,15 +58,20 @@ from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .discretisation import StateGrid, discretise
+from .polish import polish as polish_result
 from .lattice import STOP
 from .stage import build_stage
 from .table import DynamicsTable
 
 
-def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False) -> Result:
+def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool = True) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
 
-    Never raises for an infeasible problem: the result's status says why.
+    With ``polish`` (the default) the DP's motion is then polished locally on
+    the same discretised problem (:func:`~jdt_pin.dp.polish.polish`; its report
+    is ``meta.polish``, and the result keeps the DP's motion when the polish
+    does not improve it). Never raises for an infeasible problem: the
+    result's status says why.
 
     Raises:
         ProblemError: Unknown preset or a malformed grid (checked before any long work).
@@ -138,6 +146,12 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     start = time.perf_counter()
     result = evaluate_motion(problem, times, xs, ws, accels, meta)
     timings["evaluate"] = time.perf_counter() - start
+
+    # 5. polish --------------------------------------------------------------
+    if polish and result.status in (Status.OK, Status.CONSTRAINT_VIOLATION):
+        start = time.perf_counter()
+        result = polish_result(problem, result, grid, table)
+        timings["polish"] = time.perf_counter() - start
     return _finish(result, timings)
 
 
@@ -196,10 +210,27 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                     continue
                 total += wt * backend.acceleration(nodes, int(code), i, j)
                 weight += wt
-            if weight == 0.0:
-                raise InternalError(f"no feasible neighbour in the forward pass at stage {k}")
+            if weight == 0.0:  # every corner infeasible: the nearest node with a control, at the actual state
+                code = _nearest_code(lattice, policy[k], located)
+                if code is None:
+                    raise InternalError(f"no feasible node near the forward pass at stage {k}")
+                total, weight = backend.acceleration(nodes, code, 0, 0), 1.0
             a = backend.clip(nodes, total / weight, w)
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
     xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)
     return xs, ws, accels
+
+
+def _nearest_code(lattice: StateGrid, codes: np.ndarray, located, reach: int = 3) -> int | None:
+    """The policy code of the feasible node nearest (in cells) to a located state, within ``reach`` cells."""
+    grid = codes.reshape([len(a) for a in lattice.axes])
+    centre = np.array([i + f for i, f in located])
+    window = tuple(slice(max(0, i - reach + 1), min(len(a), i + reach + 1)) for (i, _), a in zip(located, lattice.axes))
+    sub = grid[window]
+    good = np.argwhere(sub < STOP)
+    if len(good) == 0:
+        return None
+    offset = np.array([s.start for s in window])
+    best = good[np.argmin(np.sum((good + offset - centre) ** 2, axis=1))]
+    return int(sub[tuple(best)])

@@ -36,9 +36,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear, minimize
 
 from ..errors import ArgumentError, ResultError
+from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..results.evaluate import evaluate_motion
 from ..results.meta import Polish, Status
@@ -48,11 +50,11 @@ from .table import DynamicsTable
 #: Central-difference steps in the independent position [rad or m] and velocity [rad/s or m/s].
 STEP_X, STEP_W = 1e-6, 1e-6
 #: Constraint rows whose scaled slack is below this enter the working set.
-NEAR = 0.3
-#: Margin kept inside every bound, as a fraction of the row's scale (the evaluator allows ~1e-9..1e-6).
-MARGIN = 1e-7
+NEAR = 1.0
+#: Margin kept inside every bound, as a fraction of the row's scale (covers the knot table's interpolation error).
+MARGIN = 2e-5
 #: Slack (scaled) below which a row counts as active in the KKT check.
-ACTIVE = 1e-5
+ACTIVE = 1e-4
 
 
 class _Model:
@@ -81,6 +83,7 @@ class _Model:
         self.v_finite = np.isfinite(self.vlim)
         self.effort = robot.effort_limits() if problem.effort_limits else None
         self.x_range = x_range  # (r, 2)
+        self.corridor = np.broadcast_to(x_range, (len(times), *x_range.shape))  # (N + 1, r, 2), see _corridor
         self.control_range = control_range  # (r, 2)
         self.torque_control = problem.control_type == "torque"
         self.terminal = problem.terminal_position
@@ -108,7 +111,10 @@ class _Model:
         poly = nodes.poly
         tau = poly.torque(w, a)
         taud = poly.disturbance(w, a)
-        P = self.problem.criterion.evaluate(tau, taud)
+        crit = self.problem.criterion
+        P = crit.evaluate(tau, taud)
+        # Gauss-Newton residual (P = |Y|^2 for the built-ins; the torque for a callable, as a preconditioner only)
+        Y = np.sqrt(crit.weights) * (taud if crit.target == "tau_d" else tau) if crit.builtin else tau
         q = nodes.coords
         v = poly.velocity(w)
         rows = [q - self.q_lower, self.q_upper - q, self.vlim - v, self.vlim + v]
@@ -117,69 +123,72 @@ class _Model:
         rows.append(np.stack([u - lo, hi - u], axis=-1).reshape(len(x), -1))
         if self.effort is not None:
             rows += [self.effort - tau, self.effort + tau]
-        xl, xh = self.x_range[:, 0], self.x_range[:, 1]
+        reps = len(x) // len(self.corridor)  # a batch of shifted copies of the samples
+        xl, xh = np.tile(self.corridor[..., 0], (reps, 1)), np.tile(self.corridor[..., 1], (reps, 1))
         rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
         G = np.concatenate(rows, axis=1)
-        return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale
+        return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale, Y
 
     def evaluate(self, a: np.ndarray, derivatives: bool = True):
-        """Objective, constraint rows (N + 1, m) and, with ``derivatives``, their gradients in a.
+        """Objective, constraint rows (N + 1, m) and, with ``derivatives``, their derivatives in a.
 
-        Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), ok) with ``ok`` (N + 1,) the
-        knot table's IK feasibility.
+        Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (N, nv, N, r), ok):
+        dY is the Jacobian of the Gauss-Newton residuals of the summed samples
+        and ``ok`` (N + 1,) the knot table's IK feasibility.
         """
         r, N, dt = self.r, self.N, self.dt
         x, w = self.states(a)
         a_full = np.vstack([a, np.zeros((1, r))])  # the last row is at rest (its torque is the holding torque)
-        nodes = self.table.points(self.times, x)
-        P, G = self._values(nodes, x, w, a_full)
         control = slice(4 * len(self.vlim), 4 * len(self.vlim) + 2 * r)
-        G[N, control] = 1e6  # no control bound at rest (the row after the last step)
-        J = float(np.sum(P[:N]) * dt)
+        # the sample states, then (with derivatives) each shifted by +-h in one x, w or a coordinate: one batch
+        steps = [(kind, d, sign * h) for kind, h in ((0, STEP_X), (1, STEP_W), (2, 1.0))
+                 for d in range(r) for sign in (1.0, -1.0)] if derivatives else []
+        blocks = [(x, w, a_full)]
+        for kind, d, h in steps:
+            shifted = [x, w, a_full]
+            shifted[kind] = shifted[kind].copy()
+            shifted[kind][:, d] += h
+            blocks.append(tuple(shifted))
+        X, W, A = (np.concatenate(z) for z in zip(*blocks))
+        nodes = self.table.points(np.tile(self.times, len(blocks)), X)
+        P, G, Y = self._values(nodes, X, W, A)
+        n = N + 1
+        P, G, Y = (z.reshape(len(blocks), n, *z.shape[1:]) for z in (P, G, Y))
+        G[:, N, control] = 1e6  # no control bound at rest (the row after the last step)
+        ok = nodes.ok[:n]
+        J = float(np.sum(P[0, :N]) * dt)
         if not derivatives:
-            return J, G, None, None, nodes.ok
-        dP = np.zeros((N + 1, 3, r))  # d/dx, d/dw, d/da per sample
-        dG = np.zeros((N + 1, G.shape[1], 3, r))
-        for d in range(r):
-            e = np.zeros(r)
-            e[d] = 1.0
-            for kind, h in ((0, STEP_X), (1, STEP_W), (2, 1.0)):
-                shifted = []
-                for sign in (1.0, -1.0):
-                    xs, ws, us = x, w, a_full
-                    if kind == 0:
-                        xs = x + sign * h * e
-                        nd = self.table.points(self.times, xs)
-                    else:
-                        nd = nodes
-                        if kind == 1:
-                            ws = w + sign * h * e
-                        else:
-                            us = a_full + sign * h * e
-                    shifted.append(self._values(nd, xs, ws, us))
-                (Pp, Gp), (Pm, Gm) = shifted
-                Gp[N, control] = Gm[N, control] = 1e6
-                dP[:, kind, d] = (Pp - Pm) / (2 * h)
-                dG[:, :, kind, d] = (Gp - Gm) / (2 * h)
-        dP[N, 2] = 0.0  # the rest row's acceleration is not a variable
-        dG[N, :, 2] = 0.0
-        # chain rule: x_k and w_k depend on a_j (j < k) through Lx, Lw; a_k is variable k
-        dJ = dt * (self.Lx[:N].T @ dP[:N, 0] + self.Lw[:N].T @ dP[:N, 1] + dP[:N, 2])  # P_N is not summed
-        dGa = (dG[..., 0, :][:, :, None, :] * self.Lx[:, None, :, None]
-               + dG[..., 1, :][:, :, None, :] * self.Lw[:, None, :, None])
+            return J, G[0], None, None, None, ok
+        local = [np.zeros((n, *z.shape[2:], 3, r)) for z in (P, G, Y)]  # d/dx, d/dw, d/da per sample
+        for b in range(0, len(steps), 2):
+            kind, d, h = steps[b]
+            for z, values in zip(local, (P, G, Y)):
+                z[..., kind, d] = (values[1 + b] - values[2 + b]) / (2 * h)
+        dP, dG, dY = (self._chain(z) for z in local)
+        dJ = dt * dP[:N].sum(axis=0)  # P_N is not summed
+        return J, G[0], dJ, dG, dY[:N], ok
+
+    def _chain(self, z: np.ndarray) -> np.ndarray:
+        """Per-sample derivatives z (N + 1, ..., 3, r) in (x_k, w_k, a_k) -> derivatives (N + 1, ..., N, r) in a."""
+        N = self.N
+        extra = (None,) * (z.ndim - 3)
+        Lx = self.Lx[(slice(None), *extra, slice(None), None)]
+        Lw = self.Lw[(slice(None), *extra, slice(None), None)]
+        out = z[..., 0, :][..., None, :] * Lx + z[..., 1, :][..., None, :] * Lw
         diag = np.arange(N)
-        dGa[diag, :, diag, :] += dG[:N, :, 2, :]
-        return J, G, dJ, dGa, nodes.ok
+        out[diag, ..., diag, :] += z[:N, ..., 2, :]
+        return out
 
 
-def polish(problem: Problem, result: Result, preset: str = "default", table: DynamicsTable | None = None,
+def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
            maxiter: int = 300) -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
 
     Args:
         problem: The problem ``result`` solves.
         result: A DP result with status ok (its samples are the polish's).
-        preset: The grid preset whose position range and knot table are used.
+        preset: The grid (preset name or :class:`~jdt_pin.problem.Grid`) whose position range and
+            knot table are used.
         table: The DP's knot table of that preset (built here when None).
         maxiter: SLSQP iterations per working-set round.
 
@@ -189,7 +198,7 @@ def polish(problem: Problem, result: Result, preset: str = "default", table: Dyn
         and the time [s]), or ``result`` itself with ``meta.polish`` saying why
         the polish was not taken.
     """
-    if not result.ok:
+    if result.status not in (Status.OK, Status.CONSTRAINT_VIOLATION) or len(result.t) == 0:
         raise ResultError(f"cannot polish a result with status {result.status}")
     if len(result.t) < 3:
         raise ArgumentError(f"a result with {len(result.t)} samples is too short to polish")
@@ -207,6 +216,7 @@ def polish(problem: Problem, result: Result, preset: str = "default", table: Dyn
     model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range)
     N, r, dt = model.N, model.r, model.dt
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
+    model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
     # equality rows: rest at T; inequality rows: terminal position, then the per-sample rows of the working set
     eq_A = np.kron(model.Lw[N][None, :], np.eye(r)).reshape(r, N, r)
     terminal = problem.terminal_position
@@ -215,52 +225,74 @@ def polish(problem: Problem, result: Result, preset: str = "default", table: Dyn
     scale = max(abs(J0), 1e-12)
     working = np.zeros(G0.shape, dtype=bool)
     cache: dict = {}
+    slopes: dict = {}
+    E = eq_A.reshape(r, -1)
+    Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
+    # v = origin + T z: z is scaled so that the Gauss-Newton Hessian is the identity (SLSQP's BFGS starts there)
+    frame = {}
 
-    def full(v):
-        key = v.tobytes()
+    def point(z):
+        return frame["origin"] + frame["T"] @ z
+
+    def values(z):  # objective and rows, cached per point
+        key = z.tobytes()
         if key not in cache:
-            cache.clear()
-            cache[key] = model.evaluate(v.reshape(N, r))
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = model.evaluate(point(z).reshape(N, r), derivatives=False)
         return cache[key]
 
-    def objective(v):
-        J, _, dJ, _, _ = full(v)
-        return J / scale, dJ.ravel() / scale
+    def derivatives(z):
+        key = z.tobytes()
+        if key not in slopes:
+            slopes.clear()
+            slopes[key] = model.evaluate(point(z).reshape(N, r))
+            cache[key] = slopes[key]
+        return slopes[key]
 
-    def ineq(v):
-        _, G, _, _, _ = full(v)
+    def objective(z):
+        return values(z)[0] / scale
+
+    def gradient(z):
+        return frame["T"].T @ derivatives(z)[2].ravel() / scale
+
+    def ineq(z):
+        G = values(z)[1]
         rows = [G[working] - MARGIN]
         if terminal is not None:
-            xN = model.states(v.reshape(N, r))[0][N]
-            rows.append(np.concatenate([tol - (xN - terminal), tol + (xN - terminal)]))
+            offset = Jx @ point(z) + model.x0 - terminal
+            rows.append(np.concatenate([tol - offset, tol + offset]))
         return np.concatenate(rows)
 
-    def ineq_jac(v):
-        _, _, _, dG, _ = full(v)
+    def ineq_jac(z):
+        dG = derivatives(z)[3]
         rows = [dG[working].reshape(-1, N * r)]
         if terminal is not None:
-            Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # (r, N r)
             rows.append(np.vstack([-Jx, Jx]))
-        return np.vstack(rows)
+        return np.vstack(rows) @ frame["T"]
 
-    constraints = [{"type": "eq", "fun": lambda v: eq_A.reshape(r, -1) @ v,
-                    "jac": lambda v: eq_A.reshape(r, -1)},
+    constraints = [{"type": "eq", "fun": lambda z: E @ (frame["origin"] + frame["T"] @ z),
+                    "jac": lambda z: E @ frame["T"]},
                    {"type": "ineq", "fun": ineq, "jac": ineq_jac}]
     v = a0.ravel().copy()
     rounds, iterations, message, success = 0, 0, "", False
     for rounds in range(1, 6):  # noqa: B007 (rounds is reported)
-        _, G, *_ = model.evaluate(v.reshape(N, r), derivatives=False)
+        _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
         working |= G < NEAR
-        res = minimize(objective, v, jac=True, method="SLSQP", constraints=constraints,
+        frame["origin"], frame["T"] = v, _preconditioner(dY, dt, scale)
+        cache.clear()
+        slopes.clear()
+        slopes.clear()
+        res = minimize(objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
                        options={"maxiter": maxiter, "ftol": 1e-12})
         iterations += int(res.nit)
         message, success = str(res.message), bool(res.success)
-        v = res.x
+        v = frame["origin"] + frame["T"] @ res.x
         _, G, *_ = model.evaluate(v.reshape(N, r), derivatives=False)
         if not np.any(G[~working] < 0.0):
             break
     a = v.reshape(N, r)
-    J, G, dJ, dG, ok = model.evaluate(a)
+    J, G, dJ, dG, _, ok = model.evaluate(a)
     kkt = _kkt_residual(dJ.ravel(), dG, G, eq_A.reshape(r, -1), model, terminal, tol, a)
     x, w = model.states(a)
     w[N] = 0.0
@@ -277,7 +309,7 @@ def polish(problem: Problem, result: Result, preset: str = "default", table: Dyn
         polished = evaluate_motion(problem, times, x, w, accels, meta)
         if not polished.ok:
             reason = f"the polished motion is not valid ({polished.status}: {polished.reason})"
-        elif polished.objective > result.objective:
+        elif result.ok and polished.objective > result.objective:
             reason = (f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}")
     elapsed = time.perf_counter() - start
     info = Polish(objective_before=result.objective,
@@ -288,6 +320,51 @@ def polish(problem: Problem, result: Result, preset: str = "default", table: Dyn
     if reason:
         return result.with_meta(polish=info, timings=timings)
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
+
+
+def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: np.ndarray, step: float):
+    """Per sample and independent axis, the interval (N + 1, r, 2) around ``x`` where the knot table is feasible.
+
+    Along each axis through the sample (the other coordinates fixed), the
+    run of feasible points of a grid of spacing ``step`` that contains the
+    sample (or, when the sample itself is not feasible, the nearest run); the polish keeps every sample inside it (linear bounds), so its
+    motion stays where inverse kinematics is tabulated on the initial branch.
+    """
+    n, r = x.shape
+    out = np.empty((n, r, 2))
+    for d in range(r):
+        axis = np.arange(x_range[d, 0], x_range[d, 1] + 0.5 * step, step)
+        axis = np.clip(axis, x_range[d, 0], x_range[d, 1])
+        m = len(axis)
+        points = np.repeat(x, m, axis=0)
+        points[:, d] = np.tile(axis, n)
+        ok = table.points(np.repeat(times, m), points).ok.reshape(n, m)
+        for k in range(n):
+            good = np.flatnonzero(ok[k])
+            if len(good) == 0:
+                out[k, d] = x[k, d]
+                continue
+            i = int(good[np.argmin(np.abs(axis[good] - x[k, d]))])  # the sample's run, or the nearest one
+            lo = hi = i
+            while lo > 0 and ok[k, lo - 1]:
+                lo -= 1
+            while hi < m - 1 and ok[k, hi + 1]:
+                hi += 1
+            out[k, d] = axis[lo], axis[hi]
+    return out
+
+
+def _preconditioner(dY: np.ndarray, dt: float, scale: float) -> np.ndarray:
+    """T = L^-T with L L^T the Gauss-Newton Hessian 2 dt dYᵀdY / scale (regularised): v = origin + T z."""
+    n = dY.shape[-2] * dY.shape[-1]
+    Jy = dY.reshape(-1, n)
+    H = 2.0 * dt * (Jy.T @ Jy) / scale
+    H[np.diag_indices(n)] += 1e-9 * max(np.trace(H) / n, 1e-300)
+    try:
+        L = cholesky(H, lower=True)
+    except np.linalg.LinAlgError:
+        return np.eye(n)
+    return solve_triangular(L.T, np.eye(n), lower=False)
 
 
 def _kkt_residual(grad, dG, G, eq, model, terminal, tol, a) -> float:
