@@ -35,7 +35,8 @@ def _lattice_problem(paper):
 def _brute_force(problem):
     grid = problem.grid("lattice")
     lattice = discretise(problem, grid)
-    (xs,), (ws,), (us,) = lattice.position_axes, lattice.velocity_axes, lattice.control_axes
+    (xs,), (ws,) = lattice.position_axes, lattice.velocity_axes
+    us = grid.joints["joint3"].control.points()  # the brute force enumerates the control lattice
     table = DynamicsTable(problem.redundancy, problem.q0, [[xs[0], xs[-1]]], problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
     robot = problem.robot
@@ -83,43 +84,78 @@ def _brute_force(problem):
     return best, best_seq
 
 
-def test_dp_equals_brute_force_on_a_lattice(paper):
+def test_dp_is_never_above_brute_force_on_a_lattice(paper):
+    """Every control sequence of the lattice lands on nodes, so the real-valued-control DP can only do better."""
     problem = _lattice_problem(paper)
-    brute, seq = _brute_force(problem)
+    brute, _ = _brute_force(problem)
     assert np.isfinite(brute)
-    result = solve(problem, "lattice")
+    result = solve(problem, "lattice", polish=False)
     assert result.ok, result.reason
-    assert result.meta.objective_dp == pytest.approx(brute, rel=1e-9)
-    # the forward pass follows the optimal sequence exactly (every state is a node)
-    np.testing.assert_allclose(result.qdd[:-2, 2], seq, atol=1e-9)
-    # Pinocchio re-evaluation agrees with the (interpolated-dynamics) prediction
-    assert result.objective == pytest.approx(result.meta.objective_dp, rel=1e-4)
+    assert result.meta.objective_dp <= brute * (1 + 1e-12)
+    assert result.meta.objective_dp < 0.99 * brute  # and the continuous control does use its freedom here
+    polished = solve(problem, "lattice")
+    assert polished.meta.polish.accepted, polished.meta.polish.reason
+    assert polished.objective <= result.objective + 1e-9
 
 
-def test_fast_kernel_equals_enumeration_on_random_stages():
-    rng = np.random.default_rng(7)
-    n_x, n_w = 37, 23
+def _random_stage(rng, n_x, n_w, infeasible):
     x = np.linspace(-1.0, 1.0, n_x)
     w = np.linspace(-2.0, 2.0, n_w)
+    V_next = rng.uniform(0, 50, (n_x, n_w)) + 30 * (x[:, None] - 0.2) ** 2
+    if infeasible:
+        V_next[rng.random((n_x, n_w)) < 0.08] = np.inf
+    ok = rng.random((n_x, n_w)) > 0.05
+    a_lo = np.where(rng.random((n_x, n_w)) < 0.3, rng.uniform(-40, 0, (n_x, n_w)), -np.inf)
+    a_hi = np.where(rng.random((n_x, n_w)) < 0.3, rng.uniform(0, 40, (n_x, n_w)), np.inf)
+    p0, p1, p2 = rng.uniform(0, 10, (n_x, n_w)), rng.uniform(-5, 5, (n_x, n_w)), rng.uniform(0, 0.2, (n_x, n_w))
+    c_ind = rng.uniform(-3, 3, (n_x, n_w))
+    b_ind = rng.choice([-1, 1], n_x) * rng.uniform(0.02, 1.0, n_x)
+    return x, w, V_next, K.Nodes(ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind)
+
+
+@pytest.mark.parametrize("infeasible", [False, True])
+def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible):
+    """On random stages: the exact kernel against every control of a grid 20x finer than the old 0.2 N m step."""
+    rng = np.random.default_rng(7)
     for torque in (True, False):
-        for trial in range(4):
-            V_next = rng.uniform(0, 50, (n_x, n_w)) + 30 * (x[:, None] - 0.2) ** 2
-            V_next[rng.random((n_x, n_w)) < 0.08] = np.inf
-            ok = rng.random((n_x, n_w)) > 0.05
-            a_lo = np.where(rng.random((n_x, n_w)) < 0.3, rng.uniform(-40, 0, (n_x, n_w)), -np.inf)
-            a_hi = np.where(rng.random((n_x, n_w)) < 0.3, rng.uniform(0, 40, (n_x, n_w)), np.inf)
-            p0, p1, p2 = rng.uniform(0, 10, (n_x, n_w)), rng.uniform(-5, 5, (n_x, n_w)), rng.uniform(0, 0.2, (n_x, n_w))
-            c_ind = rng.uniform(-3, 3, (n_x, n_w))
-            b_ind = rng.choice([-1, 1], n_x) * rng.uniform(0.02, 1.0, n_x)
-            args = (K.Axes(x, w, 0.02 + 0.01 * trial),
-                    K.Controls(-10.0 if torque else -60.0, 0.2 if torque else 1.3, 101, torque),
-                    K.Nodes(ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind), V_next, False, np.ones(n_x, bool))
-            V_fast, pol_fast, _ = K.backward_stage(*args)
-            V_ref, pol_ref = K.backward_stage_reference(*args)
-            np.testing.assert_array_equal(np.isfinite(V_fast), np.isfinite(V_ref))
-            fin = np.isfinite(V_ref)
-            np.testing.assert_allclose(V_fast[fin], V_ref[fin], rtol=1e-10, atol=1e-9)
-            assert np.mean(pol_fast[fin] == pol_ref[fin]) > 0.99  # ties may pick another index
+        for trial in range(3):
+            x, w, V_next, nodes = _random_stage(rng, 37, 23, infeasible)
+            lower, upper = (-10.0, 10.0) if torque else (-60.0, 60.0)
+            axes = K.Axes(x, w, 0.02 + 0.01 * trial)
+            fine = K.Controls(lower, (upper - lower) / 2000, 2001, torque)
+            exact = K.Controls(lower, (upper - lower) / (K.CODES - 1), K.CODES, torque)
+            V_fast, code, pieces = K.backward_stage(axes, exact, nodes, V_next, False, np.ones(len(x), bool))
+            V_ref, _ = K.backward_stage_reference(axes, fine, nodes, V_next, False, np.ones(len(x), bool))
+            assert pieces > 0
+            ref = np.isfinite(V_ref)
+            assert np.all(np.isfinite(V_fast[ref]))  # whatever the enumeration reaches, the exact kernel does
+            excess = V_fast[ref] - V_ref[ref]
+            if not infeasible:
+                assert np.all(excess <= 1e-9 * (1 + np.abs(V_ref[ref])))
+                assert np.median(-excess) > 0.0  # strictly better where the fine grid misses the minimiser
+            else:  # cells with infeasible corners are sampled, not solved exactly
+                assert np.mean(excess <= 1e-9 * (1 + np.abs(V_ref[ref]))) > 0.97
+            # the stored control (16-bit fixed point) respects every bound at its landing point
+            n_x, n_w = V_fast.shape
+            for i, j in zip(*np.nonzero(np.isfinite(V_fast))):
+                u = exact.lower + code[i, j] * exact.step
+                a = (u - nodes.c_ind[i, j]) / nodes.b_ind[i] if torque else u
+                tol = abs(exact.step / nodes.b_ind[i]) if torque else exact.step
+                assert nodes.a_lo[i, j] - tol <= a <= nodes.a_hi[i, j] + tol
+                assert w[0] - tol * axes.dt <= w[j] + a * axes.dt <= w[-1] + tol * axes.dt
+                landing = x[i] + w[j] * axes.dt + 0.5 * a * axes.dt**2
+                assert x[0] - tol * axes.dt**2 <= landing <= x[-1] + tol * axes.dt**2
+                assert lower - 1e-9 <= u <= upper + 1e-9
+
+
+def test_the_partial_cell_rule_is_the_same_in_both_kernels():
+    """A landing point whose cell has infeasible corners: feasible iff the feasible corners weigh >= 1/2."""
+    V = np.array([[1.0, np.inf], [3.0, 5.0]])
+    assert K._landing_value(V, 0, 0.5, 0, 0.4) == pytest.approx((0.5 * 0.6 * 1 + 0.5 * 0.6 * 3 + 0.5 * 0.4 * 5) / 0.8)
+    assert K._landing_value(V, 0, 0.0, 0, 0.6) == np.inf  # the infeasible corner weighs 0.6
+    assert K._landing_value(V, 0, 0.0, 0, 0.0) == 1.0  # on a feasible node
+    gx, gw = 0.3, 0.45
+    assert K._partial_cell(V, 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(K._landing_value(V, 0, gx, 0, gw))
 
 
 # --------------------------------------------------------------- full solves

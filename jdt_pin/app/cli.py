@@ -77,6 +77,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("-o", "--output", default=None,
                        help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
     solve.add_argument("--quiet", action="store_true", help="no progress bars")
+    solve.add_argument("--no-polish", action="store_true",
+                       help="keep the DP's motion as it is (by default it is polished locally on the same "
+                            "discretised problem)")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -201,7 +204,7 @@ def _cmd_solve(args) -> int:
     output = Path(args.output) if args.output else default_output
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
-    result = solve(problem, args.preset, progress=not args.quiet)
+    result = solve(problem, args.preset, progress=not args.quiet, polish=not args.no_polish)
     path = result.save(output)
     print(result.summary())
     print(f"saved: {path}")

@@ -266,8 +266,88 @@ def _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u):
     return total / weight
 
 
-#: Points evaluated on a piece whose cell has infeasible corners (its value is not quadratic there).
+#: Points evaluated on a piece whose cell has infeasible corners (its value is not quadratic there),
+#: before a golden-section search around the best of them.
 PARTIAL_SAMPLES = 8
+GOLDEN_STEPS = 24
+
+
+@njit(cache=True, inline="always")
+def _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2):
+    value = _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u)
+    return value + s0 + (s1 + s2 * u) * u
+
+
+@njit(cache=True)
+def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
+    """Minimum (value, u) on [a, b] in a cell with infeasible corners (see :func:`_partial_cell`).
+
+    Evaluated at equally spaced points and where the feasible corners' weight
+    crosses 1/2 (a quadratic in u: the feasible set's ends), then refined by a
+    golden-section search around the best point.
+    """
+    best = np.inf
+    best_u = np.nan
+    for m in range(PARTIAL_SAMPLES + 1):
+        u = a + (b - a) * m / PARTIAL_SAMPLES
+        value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
+        if value < best:
+            best, best_u = value, u
+    # the feasible corners' weight W(u) = c0 + c1 u + c2 u^2, fitted through a, mid, b (exact)
+    weights = np.empty(3)
+    for m in range(3):
+        u = a + 0.5 * (b - a) * m
+        gx = fx0 + fx1 * u - xi
+        gw = fw0 + fw1 * u - wj
+        total = 0.0
+        for di in range(2):
+            for dj in range(2):
+                if V_next[xi + di, wj + dj] < np.inf:
+                    total += ((1.0 - gx) if di == 0 else gx) * ((1.0 - gw) if dj == 0 else gw)
+        weights[m] = total
+    h = 0.5 * (b - a)
+    if h > 0.0:
+        c2 = (weights[0] - 2.0 * weights[1] + weights[2]) / (2.0 * h * h)
+        c1 = (weights[2] - weights[0]) / (2.0 * h)
+        c0 = weights[1] - 0.5
+        for sign in (-1.0, 1.0):  # roots in s = u - mid of c2 s^2 + c1 s + c0 = 0
+            if abs(c2) > 1e-300:
+                disc = c1 * c1 - 4.0 * c2 * c0
+                if disc < 0.0:
+                    continue
+                s = (-c1 + sign * math.sqrt(disc)) / (2.0 * c2)
+            elif c1 != 0.0 and sign > 0.0:
+                s = -c0 / c1
+            else:
+                continue
+            for nudge in (-1e-12, 1e-12):
+                u = a + h + s + nudge * (b - a)
+                if a <= u <= b:
+                    value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
+                    if value < best:
+                        best, best_u = value, u
+    if best < np.inf and b > a:
+        step = (b - a) / PARTIAL_SAMPLES
+        lo = max(a, best_u - step)
+        hi = min(b, best_u + step)
+        ratio = 0.6180339887498949
+        c = hi - ratio * (hi - lo)
+        d = lo + ratio * (hi - lo)
+        fc = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
+        fd = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
+        for _ in range(GOLDEN_STEPS):
+            if fc < fd:
+                hi, d, fd = d, c, fc
+                c = hi - ratio * (hi - lo)
+                fc = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
+            else:
+                lo, c, fc = c, d, fd
+                d = lo + ratio * (hi - lo)
+                fd = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
+        for u, value in ((c, fc), (d, fd)):
+            if value < best:
+                best, best_u = value, u
+    return best, best_u
 
 
 @njit(cache=True)
@@ -329,14 +409,10 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
                 best = value
                 best_u = u
         elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
-            for m in range(PARTIAL_SAMPLES + 1):
-                u = a + (b - a) * m / PARTIAL_SAMPLES
-                value = _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u)
-                if value < np.inf:
-                    value += s0_ + (s1_ + s2 * u) * u
-                    if value < best:
-                        best = value
-                        best_u = u
+            value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0_, s1_, s2)
+            if value < best:
+                best = value
+                best_u = u
         if b >= t1:
             break
         if ux <= b:

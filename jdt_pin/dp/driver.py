@@ -189,7 +189,11 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
         if k == N - 1:
             a = -w / dt
         else:
-            located = lattice.locate(x, w)
+            # the policy is looked up at the nearest state of the grid's box (the state itself may lie a
+            # rounding error or, after interpolation at the feasible boundary, a little outside it)
+            box = [np.clip(s, [a[0] for a in axes], [a[-1] for a in axes])
+                   for s, axes in ((x, lattice.position_axes), (w, lattice.velocity_axes))]
+            located = lattice.locate(*box)
             if any(i < 0 for i, _ in located):
                 raise InternalError(f"the forward pass left the grid at stage {k} (x = {x}, w = {w})")
             # local nodes: the actual state first, then the cell's corner positions and velocities
@@ -213,7 +217,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             if weight == 0.0:  # every corner infeasible: the nearest node with a control, at the actual state
                 code = _nearest_code(lattice, policy[k], located)
                 if code is None:
-                    raise InternalError(f"no feasible node near the forward pass at stage {k}")
+                    raise InternalError(f"no feasible node at stage {k} in the forward pass")
                 total, weight = backend.acceleration(nodes, code, 0, 0), 1.0
             a = backend.clip(nodes, total / weight, w)
         accels[k] = a
@@ -222,15 +226,11 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
     return xs, ws, accels
 
 
-def _nearest_code(lattice: StateGrid, codes: np.ndarray, located, reach: int = 3) -> int | None:
-    """The policy code of the feasible node nearest (in cells) to a located state, within ``reach`` cells."""
+def _nearest_code(lattice: StateGrid, codes: np.ndarray, located) -> int | None:
+    """The policy code of the feasible node of a stage nearest (in cells) to a located state; None if none."""
     grid = codes.reshape([len(a) for a in lattice.axes])
-    centre = np.array([i + f for i, f in located])
-    window = tuple(slice(max(0, i - reach + 1), min(len(a), i + reach + 1)) for (i, _), a in zip(located, lattice.axes))
-    sub = grid[window]
-    good = np.argwhere(sub < STOP)
+    good = np.argwhere(grid < STOP)
     if len(good) == 0:
         return None
-    offset = np.array([s.start for s in window])
-    best = good[np.argmin(np.sum((good + offset - centre) ** 2, axis=1))]
-    return int(sub[tuple(best)])
+    centre = np.array([i + f for i, f in located])
+    return int(grid[tuple(good[np.argmin(np.sum((good - centre) ** 2, axis=1))])])

@@ -129,6 +129,12 @@ class Result:
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {task_error:.3g} (m; rad)",
             ]
+            if m.polish is not None:
+                po = m.polish
+                lines.append(f"polish: DP motion {po.objective_before:.6g} -> " + (
+                    f"{po.objective_after:.6g} ({po.optimizer.get('iterations', '?')} SQP iterations, first-order "
+                    f"residual {po.optimizer.get('kkt_residual', float('nan')):.2g}, {po.time:.3g} s)"
+                    if po.accepted else f"not taken: {po.reason}"))
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
         if m.timings:
