@@ -19,9 +19,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 from scipy.optimize import minimize
 
+from ..jit import njit
 from ..problem.problem import Problem
 from .discretisation import StateGrid
 from .lattice import NONE, STOP, cell

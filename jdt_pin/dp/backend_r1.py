@@ -21,16 +21,17 @@ arrays, from :meth:`R1Backend.prepare`).
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit, prange
 
+from ..jit import njit
 from ..problem.problem import Problem
 from .discretisation import StateGrid
 from .lattice import MAX_CONTROLS, NONE, SNAP, STOP, cell
 from .stage import StageArrays
-
 
 #: Fixed-point levels of the real-valued control in a policy code (every code below STOP).
 CODES = MAX_CONTROLS
@@ -72,7 +73,7 @@ class Nodes(NamedTuple):
     b_ind: np.ndarray
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _landing_value(V, i, fx, j, fw):
     """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
 
@@ -104,7 +105,7 @@ def _landing_value(V, i, fx, j, fw):
     return total / weight
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def effort_bounds(w_grid, ok, tau0, tau1, tau2, tau_u, effort, use_effort):
     """Node feasibility and the acceleration interval allowed by the joints' effort limits.
 
@@ -117,7 +118,7 @@ def effort_bounds(w_grid, ok, tau0, tau1, tau2, tau_u, effort, use_effort):
     good_nodes = np.zeros((n_x, n_w), dtype=np.bool_)
     a_lo = np.full((n_x, n_w), -np.inf)
     a_hi = np.full((n_x, n_w), np.inf)
-    for i in prange(n_x):
+    for i in range(n_x):
         for j in range(n_w):
             if not ok[i, j]:
                 continue
@@ -145,20 +146,13 @@ def effort_bounds(w_grid, ok, tau0, tau1, tau2, tau_u, effort, use_effort):
     return good_nodes, a_lo, a_hi
 
 
-@njit(cache=True, parallel=True)
 def node_polynomial(w_grid, c0, c1, c2):
     """c0 + c1 w + c2 w^2 at every node (n_x, n_w), from per-position coefficients (n_x,)."""
-    n_x = c0.shape[0]
-    n_w = w_grid.shape[0]
-    out = np.empty((n_x, n_w))
-    for i in prange(n_x):
-        for j in range(n_w):
-            w = w_grid[j]
-            out[i, j] = c0[i] + (c1[i] + c2[i] * w) * w
-    return out
+    w = np.asarray(w_grid)[None, :]
+    return np.ascontiguousarray(c0[:, None] + (c1[:, None] + c2[:, None] * w) * w)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def control_to_accel(c, u_lo, u_step, torque_control, c_ind, b_ind):
     """Acceleration of control index c (torque control: a = (u - c_ind) / b_ind)."""
     u = u_lo + c * u_step
@@ -167,7 +161,7 @@ def control_to_accel(c, u_lo, u_step, torque_control, c_ind, b_ind):
     return u
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def control_index_range(a_lo, a_hi, u_lo, u_step, n_u, torque_control, c_ind, b_ind):
     """Control indices whose acceleration lies in [a_lo, a_hi]: (first, last), first > last if none."""
     if torque_control:
@@ -184,7 +178,7 @@ def control_index_range(a_lo, a_hi, u_lo, u_step, n_u, torque_control, c_ind, b_
     return first, last
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, x_min, dx, n_x, land_ok, p0, p1, p2):
     """Cost of the last step, whose acceleration -w/dt stops the joint exactly (inf if out of bounds).
 
@@ -206,7 +200,7 @@ def _stop_value(x, w, dt, a_lo, a_hi, torque_control, c_ind, b_ind, u_lo, u_hi, 
     return (p0 + p1 * a + p2 * a * a) * dt
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _quadratic_minimum(q0, q1, q2, t0, t1):
     """Minimum (value, argument) of q0 + q1 u + q2 u^2 on [t0, t1]."""
     if q2 > 0.0:
@@ -219,7 +213,7 @@ def _quadratic_minimum(q0, q1, q2, t0, t1):
     return v1, t1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _interval(lo, hi, f0, f1):
     """The u with lo <= f0 + f1 u <= hi, as (first, last) (f1 != 0)."""
     if f1 > 0.0:
@@ -227,7 +221,7 @@ def _interval(lo, hi, f0, f1):
     return (hi - f0) / f1, (lo - f0) / f1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _crossings(f0, f1, t0, t1):
     """Grid lines that f0 + f1 u crosses strictly inside (t0, t1): first line, direction, count."""
     fa = f0 + f1 * t0
@@ -241,7 +235,7 @@ def _crossings(f0, f1, t0, t1):
     return 0, 1, 0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u):
     """Cost-to-go at control u in a cell with infeasible corners: the feasible corners' weighted mean.
 
@@ -272,7 +266,7 @@ PARTIAL_SAMPLES = 8
 GOLDEN_STEPS = 24
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2):
     value = _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u)
     return value + s0 + (s1 + s2 * u) * u
@@ -310,22 +304,22 @@ def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
         c2 = (weights[0] - 2.0 * weights[1] + weights[2]) / (2.0 * h * h)
         c1 = (weights[2] - weights[0]) / (2.0 * h)
         c0 = weights[1] - 0.5
-        for sign in (-1.0, 1.0):  # roots in s = u - mid of c2 s^2 + c1 s + c0 = 0
+        for m in range(4):  # roots in s = u - mid of c2 s^2 + c1 s + c0 = 0, each nudged to both sides
+            sign = 1.0 if m < 2 else -1.0
             if abs(c2) > 1e-300:
                 disc = c1 * c1 - 4.0 * c2 * c0
                 if disc < 0.0:
-                    continue
+                    break
                 s = (-c1 + sign * math.sqrt(disc)) / (2.0 * c2)
-            elif c1 != 0.0 and sign > 0.0:
+            elif c1 != 0.0 and m < 2:
                 s = -c0 / c1
             else:
-                continue
-            for nudge in (-1e-12, 1e-12):
-                u = a + h + s + nudge * (b - a)
-                if a <= u <= b:
-                    value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
-                    if value < best:
-                        best, best_u = value, u
+                break
+            u = a + h + s + (1e-12 if m % 2 == 0 else -1e-12) * (b - a)
+            if a <= u <= b:
+                value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
+                if value < best:
+                    best, best_u = value, u
     if best < np.inf and b > a:
         step = (b - a) / PARTIAL_SAMPLES
         lo = max(a, best_u - step)
@@ -344,9 +338,10 @@ def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
                 lo, c, fc = c, d, fd
                 d = lo + ratio * (hi - lo)
                 fd = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
-        for u, value in ((c, fc), (d, fd)):
-            if value < best:
-                best, best_u = value, u
+        if fc < best:
+            best, best_u = fc, c
+        if fd < best:
+            best, best_u = fd, d
     return best, best_u
 
 
@@ -425,7 +420,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     return best, best_u, pieces
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lattice_constants(axes, controls):
     """Sizes, steps and bounds of the state and control grids."""
     n_x = axes.x.shape[0]
@@ -436,30 +431,14 @@ def _lattice_constants(axes, controls):
     return n_x, n_w, dx, dw, axes.x[0], axes.w[0], axes.w[n_w - 1], u_hi
 
 
-@njit(cache=True, parallel=True)
-def backward_stage(axes, controls, nodes, V_next, last, land_ok):
-    """One backward step: values, policy codes (n_x, n_w) of stage k, and the pieces evaluated.
-
-    The control is real-valued in [lower, lower + (count - 1) step] of
-    ``controls``; its minimiser (:func:`best_control`, exact) is stored as the
-    nearest code of that fixed-point grid (``step`` is its resolution).
-
-    ``axes``, ``controls``, ``nodes``: :class:`Axes`, :class:`Controls`,
-    :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``).
-    ``land_ok`` (n_x): for the last step, the stage-N positions where the arm
-    may come to rest.
-    """
+@njit(cache=True, nogil=True)
+def _backward_rows(axes, controls, nodes, V_next, last, land_ok, first, stride, V, policy, counts):
+    """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, policy, counts)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
     n_x, n_w, dx, dw, x_min, w_min, w_max, u_hi = _lattice_constants(axes, controls)
-    V = np.full((n_x, n_w), np.inf)
-    policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
-    counts = np.zeros(n_x, dtype=np.int64)
-    half = (n_x + 1) // 2
-    for ii in prange(n_x):
-        # interleave rows so both threads get a share of every region of the grid
-        i = 2 * ii if ii < half else 2 * (ii - half) + 1
+    for i in range(first, n_x, stride):
         x = x_grid[i]
         b = b_ind[i]
         for j in range(n_w):
@@ -486,10 +465,49 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok):
             if value < np.inf:
                 V[i, j] = value
                 policy[i, j] = min(max(round((u - u_lo) / u_step), 0), n_u - 1)
-    return V, policy, counts.sum()
 
 
-@njit(cache=True, parallel=True)
+_POOL: list = []
+
+
+def _threads() -> int:
+    """Threads of the backward pass: numba's thread count (``NUMBA_NUM_THREADS``), at most 2 by default."""
+    return max(1, numba.get_num_threads())
+
+
+def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | None = None):
+    """One backward step: values, policy codes (n_x, n_w) of stage k, and the pieces evaluated.
+
+    The control is real-valued in [lower, lower + (count - 1) step] of
+    ``controls``; its minimiser (:func:`best_control`, exact) is stored as the
+    nearest code of that fixed-point grid (``step`` is its resolution).
+
+    ``axes``, ``controls``, ``nodes``: :class:`Axes`, :class:`Controls`,
+    :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``).
+    ``land_ok`` (n_x): for the last step, the stage-N positions where the arm
+    may come to rest. The rows are shared, interleaved, among ``threads``
+    threads (default :func:`_threads`): the compiled kernel releases the GIL,
+    and a serial kernel compiles in a fraction of the time of numba's
+    ``parallel=True`` (measured in docs/benchmarks.md).
+    """
+    n_x, n_w = axes.x.shape[0], axes.w.shape[0]
+    V = np.full((n_x, n_w), np.inf)
+    policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
+    counts = np.zeros(n_x, dtype=np.int64)
+    threads = min(threads or _threads(), n_x)
+    if threads == 1:
+        _backward_rows(axes, controls, nodes, V_next, last, land_ok, 0, 1, V, policy, counts)
+    else:
+        if not _POOL:
+            _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
+        jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, last, land_ok, t, threads,
+                                V, policy, counts) for t in range(threads)]
+        for job in jobs:
+            job.result()
+    return V, policy, int(counts.sum())
+
+
+@njit(cache=True)
 def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
     """:func:`backward_stage` by plain enumeration of every control (the reference for tests)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
@@ -498,7 +516,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
     n_x, n_w, dx, dw, x_min, w_min, w_max, u_hi = _lattice_constants(axes, controls)
     V = np.full((n_x, n_w), np.inf)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
-    for i in prange(n_x):
+    for i in range(n_x):
         x = x_grid[i]
         for j in range(n_w):
             if not ok[i, j]:

@@ -58,8 +58,8 @@ from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .discretisation import StateGrid, discretise
-from .polish import polish as polish_result
 from .lattice import STOP
+from .polish import polish as polish_result
 from .stage import build_stage
 from .table import DynamicsTable
 

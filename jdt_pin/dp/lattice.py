@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ..jit import njit
 
 NONE = np.uint16(65535)
 STOP = np.uint16(65534)
@@ -19,7 +20,7 @@ MAX_CONTROLS = 65533
 SNAP = 1e-9
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cell(value, origin, step, n):
     """Grid cell of ``value``: (index, fraction), index -1 when outside [origin, origin + (n-1) step]."""
     f = (value - origin) / step

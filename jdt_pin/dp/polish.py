@@ -327,8 +327,9 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
 
     Along each axis through the sample (the other coordinates fixed), the
     run of feasible points of a grid of spacing ``step`` that contains the
-    sample (or, when the sample itself is not feasible, the nearest run); the polish keeps every sample inside it (linear bounds), so its
-    motion stays where inverse kinematics is tabulated on the initial branch.
+    sample (or, when the sample itself is not feasible, the nearest run).
+    The polish keeps every sample inside it (linear bounds), so its motion
+    stays where inverse kinematics is tabulated on the initial branch.
     """
     n, r = x.shape
     out = np.empty((n, r, 2))

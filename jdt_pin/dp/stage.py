@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
 
 from ..problem.problem import Problem
 from ..redundancy.polynomial import NodePolynomial
@@ -59,7 +58,6 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     return StageArrays(W, ok, p0, p1, p2, poly)
 
 
-@njit(cache=True, parallel=True)
 def _speed_ok(W, x_ok, v0, v1, v_limit):
     """Nodes (n_pos, n_vel) whose every joint speed |v0 + v1 w| is within its limit (and x_ok).
 
@@ -67,33 +65,14 @@ def _speed_ok(W, x_ok, v0, v1, v_limit):
     every axis (|v0| + |v1| max|w|, a bound that rounding respects too) is
     feasible at every velocity without evaluating each node.
     """
-    n_x, nv = v0.shape
-    n_w, r = W.shape
-    w_max = np.zeros(r)
-    for j in range(n_w):
-        for d in range(r):
-            w_max[d] = max(w_max[d], abs(W[j, d]))
-    ok = np.zeros((n_x, n_w), dtype=np.bool_)
-    for i in prange(n_x):
-        if not x_ok[i]:
-            continue
-        everywhere = True
-        for k in range(nv):
-            bound = abs(v0[i, k])
-            for d in range(r):
-                bound += abs(v1[i, k, d]) * w_max[d]
-            if bound > v_limit[k]:
-                everywhere = False
-                break
-        for j in range(n_w):
-            good = True
-            if not everywhere:
-                for k in range(nv):
-                    v = v0[i, k]
-                    for d in range(r):
-                        v += v1[i, k, d] * W[j, d]
-                    if abs(v) > v_limit[k]:
-                        good = False
-                        break
-            ok[i, j] = good
+    n_x, n_w = v0.shape[0], W.shape[0]
+    ok = np.zeros((n_x, n_w), dtype=bool)
+    w_max = np.max(np.abs(W), axis=0)
+    bound = np.abs(v0) + np.abs(v1) @ w_max  # (n_x, nv)
+    everywhere = x_ok & np.all(bound <= v_limit, axis=1)
+    ok[everywhere] = True
+    rows = np.flatnonzero(x_ok & ~everywhere)
+    if len(rows):
+        v = v0[rows, None, :] + np.einsum("ikd,jd->ijk", v1[rows], W)  # (rows, n_w, nv)
+        ok[rows] = np.all(np.abs(v) <= v_limit, axis=2)
     return ok

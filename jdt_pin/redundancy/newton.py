@@ -6,7 +6,8 @@ numpy's per-call overhead would dominate at this size.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from ..jit import njit
 
 
 @njit(cache=True)

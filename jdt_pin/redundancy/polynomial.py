@@ -23,7 +23,8 @@ from functools import cache
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+
+from ..jit import njit
 
 #: Field names and their trailing shape in terms of nv (joints) and r (independent joints).
 _LAYOUT = (
@@ -148,7 +149,7 @@ def _evaluate(c0, c1, c2, cu, w, u):
             + np.einsum("...ir,...r->...i", cu, u))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _weighted_square(W, y0, y1, y2, yu, weights):
     """Kernel of :meth:`NodePolynomial.weighted_square`."""
     n, nv = y0.shape
@@ -156,7 +157,7 @@ def _weighted_square(W, y0, y1, y2, yu, weights):
     p0 = np.empty((n, n_w))
     p1 = np.empty((n, n_w, r))
     p2 = np.empty((n, n_w, r, r))
-    for i in prange(n):
+    for i in range(n):
         c = np.empty(nv)
         for j in range(n_w):
             s0 = 0.0
@@ -183,7 +184,7 @@ def _weighted_square(W, y0, y1, y2, yu, weights):
     return p0, p1, p2
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _weighted_square_r1(w_grid, y0, y1, y2, yu, weights):
     """:func:`_weighted_square` for r = 1: coefficients (n, n_w) from y0..yu of shape (n, nv)."""
     n, nv = y0.shape
@@ -191,7 +192,7 @@ def _weighted_square_r1(w_grid, y0, y1, y2, yu, weights):
     p0 = np.empty((n, n_w))
     p1 = np.empty((n, n_w))
     p2 = np.empty((n, n_w))
-    for i in prange(n):
+    for i in range(n):
         for j in range(n_w):
             w = w_grid[j]
             s0 = 0.0
