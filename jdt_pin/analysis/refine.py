@@ -7,9 +7,12 @@ joint torque, is continuous inside (0, T)), at rest at t = 0 and T by
 construction (the first two and the last two coefficients are equal) and
 starting at the initial configuration. Its free coefficients minimise the
 criterion's integral under the DP's constraints (grid bounds on the
-independent state, control bounds, joint speed limits, optional effort
+independent state, control bounds, joint position and speed limits, optional effort
 limits, IK feasibility, the terminal position if the problem fixes one) with
 SciPy's SLSQP. The knots lie on sample instants, every two samples by default.
+Every joint's position limits and speed limits are kept with a small margin
+(:data:`POSITION_MARGIN`, :data:`SPEED_MARGIN`) so that the re-evaluated
+motion does not fail the evaluator's limit check by a rounding error.
 
 The integral is taken by Gauss-Legendre quadrature on every sample interval
 (3 nodes), not by the DP's left rectangles: a smooth motion could otherwise
@@ -43,6 +46,8 @@ from ..results.result import Result
 from .motion import annotate, gauss_nodes, spline_motion
 
 ENDS = ("free", "rest")
+#: Margins inside the joint limits [rad or m; fraction of the speed limit], beyond the evaluator's tolerances.
+POSITION_MARGIN, SPEED_MARGIN = 1e-6, 1e-5
 
 
 def refine(problem: Problem, result: Result, preset: str = "default", samples_per_knot: int | None = None,
@@ -111,6 +116,8 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
                           grid.knot_position_step, grid.knot_dt)
     effort = problem.robot.effort_limits()
     vlim = problem.robot.velocity_limits()
+    q_lower, q_upper = problem.robot.position_limits()
+    finite = np.isfinite(q_lower) & np.isfinite(q_upper)
     terminal_tol = problem.terminal_tolerance or g.position.step
     tq, wq = gauss_nodes(times)
     n_q = len(tq)
@@ -131,7 +138,9 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
                 control - g.control.lower, g.control.upper - control,
                 x - g.position.lower, g.position.upper - x,
                 w - g.velocity.lower, g.velocity.upper - w,
-                (vlim - np.abs(velocities)).ravel(),
+                (vlim * (1 - SPEED_MARGIN) - np.abs(velocities)).ravel(),
+                (nd.coords[:, finite] - q_lower[finite] - POSITION_MARGIN).ravel(),
+                (q_upper[finite] - nd.coords[:, finite] - POSITION_MARGIN).ravel(),
                 np.where(nd.ok, 1.0, -1.0),
             ]
             if problem.effort_limits:
@@ -190,5 +199,6 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
     if violation > 1e-6 and refined.ok:
         changes.update(status=Status.REFINEMENT_INFEASIBLE,
                        reason=f"the optimiser stopped ({res.message}) at a point violating the constraints "
-                              f"by {violation:.3g} (grid bounds, control bounds, speed or effort limits)")
+                              f"by {violation:.3g} (grid bounds, control bounds, joint position, speed or effort "
+                              "limits)")
     return refined.with_meta(**changes)

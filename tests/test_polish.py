@@ -1,0 +1,178 @@
+"""The local polish, the no-erosion rule at a moving joint stop, and the kernel cache."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from jdt_pin import load_problem, solve
+from jdt_pin.analysis.refine import refine
+from jdt_pin.dp import polish as polish_module
+from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.problem.file import problem_from_dict
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
+
+#: The polish's first-order residual bound (relative to the gradient's norm).
+KKT = 1e-4
+
+
+def _model(problem, result, preset):
+    grid = problem.grid(preset)
+    g = grid.joints["joint3"]
+    x_range = np.array([[g.position.lower, g.position.upper]])
+    table = DynamicsTable(problem.redundancy, problem.q0, x_range.tolist(), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    model = polish_module._Model(problem, table, result.t, result.q[0, [2]], x_range,
+                                 np.array([[g.control.lower, g.control.upper]]))
+    return model, np.array(result.qdd[:-1][:, [2]])
+
+
+def test_polish_derivatives_match_finite_differences_of_its_model(coarse_results, coarse_problem):
+    for criterion, result in coarse_results.items():
+        problem = coarse_problem.with_criterion(criterion)
+        model, a = _model(problem, result, "test")
+        rng = np.random.default_rng(3)
+        a = a + rng.normal(0.0, 0.5, a.shape)
+        J, G, dJ, dG, _, _ = model.evaluate(a)
+        for _ in range(4):
+            direction = rng.normal(size=a.shape)
+            h = 1e-4
+            Jp, Gp, *_ = model.evaluate(a + h * direction, derivatives=False)
+            Jm, Gm, *_ = model.evaluate(a - h * direction, derivatives=False)
+            assert np.sum(dJ * direction) == pytest.approx((Jp - Jm) / (2 * h), rel=1e-5)
+            slope = np.einsum("kmjr,jr->km", dG, direction)
+            finite = np.abs(G) < 1e5  # rows of infinite limits are constant
+            np.testing.assert_allclose(slope[finite], ((Gp - Gm) / (2 * h))[finite], rtol=1e-4, atol=1e-6)
+
+
+def test_polish_never_ends_above_its_start_and_meets_the_first_order_conditions(coarse_problem):
+    for criterion in ("disturbance", "torque"):
+        problem = coarse_problem.with_criterion(criterion)
+        dp = solve(problem, "test", polish=False)
+        polished = solve(problem, "test")
+        po = polished.meta.polish
+        assert po.accepted, po.reason
+        assert po.objective_before == pytest.approx(dp.objective, rel=1e-12)
+        assert polished.objective <= dp.objective
+        assert polished.objective < dp.objective * (1 - 1e-4)  # the DP's grid leaves something to gain
+        assert po.optimizer["kkt_residual"] < KKT
+        assert po.optimizer["success"], po.optimizer["message"]
+        # the model (knot table) and the evaluator (Pinocchio) agree on the polished motion
+        assert po.optimizer["objective_model"] == pytest.approx(polished.objective, rel=1e-4)
+
+
+def test_polish_handles_two_independent_joints():
+    problem = load_problem("planar4")
+    dp = solve(problem, "coarse", polish=False)
+    polished = solve(problem, "coarse")
+    assert polished.ok and polished.meta.polish.accepted, polished.meta.polish.reason
+    assert polished.objective < dp.objective
+    assert polished.meta.polish.optimizer["kkt_residual"] < KKT
+
+
+# ------------------------------------------------------------- a moving joint stop
+ELBOW_STOP = 1.75  # [rad]
+
+
+@pytest.fixture(scope="module")
+def elbow_stop(tmp_path_factory):
+    """The paper's arm with an elbow stop that the wrist must swing past (its boundary moves in (θ3, t)).
+
+    The hand goes from (1.6, -0.9) to (1.6, 0.9) m in 1 s, wrist starting at
+    -0.9 rad; the stop forces the wrist to swing down (∫P1 ≈ 1150) or up (≈ 2300).
+    The grid (0.08 rad, 0.15 rad/s, 10 ms) is coarse against the stop's motion: the
+    rule "a landing cell with an infeasible corner is infeasible" reported this
+    problem infeasible.
+    """
+    folder = tmp_path_factory.mktemp("elbow")
+    text = planar_arm_urdf("elbow_stop", (1.0, 0.8, 0.5), (10, 8, 5))
+    text = re.sub(r'(<joint name="joint2".*?<limit lower=")[^"]*(" upper=")[^"]*',
+                  rf"\g<1>-3.14159265\g<2>{ELBOW_STOP}", text, count=1, flags=re.S)
+    (folder / "arm.urdf").write_text(text)
+    spec = {
+        "name": "elbow_stop", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {"joint1": -1.13494081, "joint2": 1.47945134, "joint3": -0.9}},
+        "task": {"kind": "planar", "waypoints": ["initial", [1.6, 0.9]], "duration": 1.0, "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3"]},
+        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+        "grid": {"g": {"dt": 0.01, "joint3": {"position": [-3.1, 3.1, 0.08], "velocity": [-8.0, 8.0, 0.15],
+                                              "control": [-40.0, 40.0, 0.5]}}},
+    }
+    return problem_from_dict(spec, base_dir=folder)
+
+
+def test_a_moving_joint_stop_does_not_make_the_dp_infeasible(elbow_stop):
+    problem = elbow_stop
+    np.testing.assert_allclose(problem.task.desired(0.0), [1.6, -0.9], atol=1e-6)
+    dp = solve(problem, "g", polish=False)
+    assert dp.ok, dp.reason
+    assert dp.objective < 1300  # the lower corridor (the upper one costs about 2300)
+    polished = solve(problem, "g")
+    assert polished.ok and polished.meta.polish.accepted, polished.meta.polish.reason
+    assert polished.objective < 1152
+    # the polish honours the stop (it is active) and ends at a first-order point
+    assert np.max(polished.q[:, 1]) <= ELBOW_STOP + 1e-9
+    assert np.max(polished.q[:, 1]) > ELBOW_STOP - 0.05
+    assert polished.meta.polish.optimizer["kkt_residual"] < KKT
+
+
+def test_refine_honours_joint_position_limits(elbow_stop):
+    dp = solve(elbow_stop, "g", polish=False)
+    refined = refine(elbow_stop, dp, "g")
+    assert np.max(refined.q[:, 1]) <= ELBOW_STOP + 1e-9, refined.reason
+
+
+# ------------------------------------------------------------------ kernel cache
+def test_the_kernel_cache_folder_changes_with_any_kernel_source(tmp_path, monkeypatch):
+    from jdt_pin import jit
+
+    package = tmp_path / "pkg"
+    (package / "dp").mkdir(parents=True)
+    (package / "dp" / "lattice.py").write_text("@njit\ndef cell(x):\n    return x\n")
+    (package / "dp" / "backend.py").write_text("@njit\ndef kernel(x):\n    return cell(x)\n")
+    (package / "other.py").write_text("x = 1\n")
+    monkeypatch.setattr(jit, "_PACKAGE", package)
+    first = jit.kernel_source_hash()
+    (package / "other.py").write_text("x = 2\n")  # not a kernel module
+    assert jit.kernel_source_hash() == first
+    (package / "dp" / "lattice.py").write_text("@njit\ndef cell(x):\n    return x + 1\n")  # a callee only
+    assert jit.kernel_source_hash() != first
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    assert jit.cache_dir().parent == tmp_path / "cache"
+
+
+COLD = """
+import time
+start = time.perf_counter()
+from jdt_pin import load_problem, solve
+from jdt_pin.dp import backend_r1
+result = solve(load_problem("planar3"), "default")
+assert result.ok, result.reason
+stats = backend_r1._backward_rows.stats
+print(time.perf_counter() - start, sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))
+"""
+
+
+@pytest.mark.skipif(os.environ.get("JDT_PIN_SKIP_COLD") == "1", reason="JDT_PIN_SKIP_COLD=1")
+def test_a_first_solve_with_an_empty_cache_compiles_and_a_second_loads(tmp_path):
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    runs = []
+    for _ in range(2):
+        start = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", COLD], env=env, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        runs.append((time.perf_counter() - start, out.stdout.split()))
+    (_, (_, hits1, misses1)), (_, (_, hits2, misses2)) = runs
+    assert int(misses1) >= 1 and int(hits2) >= 1 and int(misses2) == 0
+    assert any((tmp_path / "numba").glob("jdt_pin-*/**/*.nbi"))
+    assert runs[1][0] < runs[0][0]  # loading is faster than compiling
