@@ -1,13 +1,19 @@
-"""Benchmark the DP solver on a problem file and grid preset.
+"""Benchmark the DP solver (and its polish) on a problem file and grid preset.
 
-    python scripts/bench_dp.py planar3 --preset default --criterion disturbance
+    python scripts/bench_dp.py planar3 --preset default --criterion disturbance [--repeat 3]
 
-Prints the grid size (nodes, controls per node), transitions covered per
-second by the backward pass, the wall time of each phase (IK/dynamics
-precompute, backward, forward, Pinocchio re-evaluation), the peak resident
-memory of the process, the policy's bytes, the objective (re-evaluated with
-Pinocchio) and the DP's prediction. The numba kernels are compiled (or loaded
-from the cache) by a tiny warm-up solve first, which is not timed.
+Prints the grid size (nodes, controls per node: 0 for the real-valued control
+of r = 1), the pieces (r = 1) or transitions (r >= 2) the backward pass
+evaluates per second, the wall time of each phase (IK/dynamics precompute,
+backward, forward, Pinocchio re-evaluation, polish), the peak resident memory
+of the process, the policy's bytes and three figures of the objective: the
+DP's own prediction, the Pinocchio re-evaluation of the DP's motion (left
+rectangles on the samples) and of the polished motion, and the integral along
+the continuous polished motion (Gauss-Legendre). With ``--repeat N`` the
+times are medians of N solves (objectives are identical between runs). The
+numba kernels are compiled (or loaded from the cache) by a tiny warm-up solve
+first, which is not timed; ``--cold`` instead times one first solve in a new
+process with an empty numba cache (compilation included).
 """
 
 from __future__ import annotations
@@ -16,9 +22,16 @@ import argparse
 import os
 import platform
 import resource
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
+import numba
+
 from jdt_pin import Grid, load_problem, solve
+from jdt_pin.analysis.motion import continuous_integrals
 from jdt_pin.problem.grid import JointGrid, Range
 
 
@@ -35,33 +48,71 @@ def warm_up(problem) -> None:
     solve(problem, tiny)
 
 
+COLD = "import time; t = time.perf_counter(); import jdt_pin, sys; p = jdt_pin.load_problem(sys.argv[1]); " \
+       "p = p.with_criterion(sys.argv[3]) if sys.argv[3] != '-' else p; r = jdt_pin.solve(p, sys.argv[2]); " \
+       "print(time.perf_counter() - t, r.status)"
+
+
+def cold(args) -> int:
+    """Time first solves, each in a new process with an empty numba cache (imports and compilation included)."""
+    times = []
+    for _ in range(args.repeat):
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            start = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", COLD, args.problem, args.preset, args.criterion or "-"],
+                                 env=env, capture_output=True, text=True, check=True)
+            times.append(time.perf_counter() - start)
+            print(f"cold solve: {times[-1]:.2f} s wall (process), in-process {float(out.stdout.split()[0]):.2f} s, "
+                  f"status {out.stdout.split()[1]}")
+    print(f"cold solve, median of {len(times)}: {statistics.median(times):.2f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("problem", help="problem file or shipped problem name")
     parser.add_argument("--preset", default="default")
     parser.add_argument("--criterion", default=None, choices=("disturbance", "torque"))
+    parser.add_argument("--repeat", type=int, default=1, help="solves to take the median of")
+    parser.add_argument("--no-polish", action="store_true", help="the DP alone")
+    parser.add_argument("--cold", action="store_true", help="time first solves with an empty numba cache")
     args = parser.parse_args(argv)
+    if args.cold:
+        return cold(args)
     problem = load_problem(args.problem)
     if args.criterion:
         problem = problem.with_criterion(args.criterion)
     warm_up(problem)
-    start = time.perf_counter()
-    result = solve(problem, args.preset)
-    wall = time.perf_counter() - start
+    runs = []
+    for _ in range(args.repeat):
+        start = time.perf_counter()
+        result = solve(problem, args.preset, polish=not args.no_polish)
+        runs.append((time.perf_counter() - start, result.meta.timings))
+    wall = statistics.median(w for w, _ in runs)
+    t = {k: statistics.median(r[k] for _, r in runs) for k in runs[0][1]}
     m = result.meta
     d = m.discretisation
-    t = m.timings
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"{numba.get_num_threads()} numba threads")
     print(f"problem {m.problem}  preset {args.preset}  criterion {problem.criterion.name}  control {m.control_type}")
     print(f"status: {result.status} {m.reason}")
     print(f"nodes: {d.nodes:.4g} ({d.n_steps + 1} stages x {d.n_positions} positions x {d.n_velocities} velocities)")
-    print(f"controls per node: {d.n_controls}")
-    print(f"transitions covered: {d.transitions:.4g}  ({d.transitions / t['backward']:.3g} /s in the backward pass)")
-    print("wall time [s]: " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()) + f", total {wall:.2f}")
+    print(f"controls per node: {d.n_controls or 'real-valued'}")
+    print(f"pieces/transitions evaluated: {d.transitions:.4g}  ({d.transitions / t['backward']:.3g} /s in the "
+          "backward pass)")
+    print(f"wall time [s], median of {len(runs)}: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items())
+          + f", total {wall:.3f}")
     print(f"peak RSS: {rss / 2**20:.0f} MiB   policy: {m.policy_bytes / 2**20:.1f} MiB")
-    print(f"objective: {m.objective:.6g}   DP prediction: {m.objective_dp:.6g}   "
-          f"(relative difference {abs(m.objective - m.objective_dp) / abs(m.objective):.2%})")
+    dp_motion = m.polish.objective_before if m.polish is not None else m.objective
+    print(f"objective: DP prediction {m.objective_dp:.6g}, DP motion {dp_motion:.6g}")
+    if m.polish is not None:
+        po = m.polish
+        print(f"polish: {'accepted' if po.accepted else 'not taken: ' + po.reason}; objective {m.objective:.6g} "
+              f"({po.optimizer['iterations']} iterations, first-order residual {po.optimizer['kkt_residual']:.2g})")
+    if result.ok:
+        print(f"continuous integral of the result's motion: {continuous_integrals(problem, result).objective:.6g}")
     return 0 if result.ok else 1
 
 

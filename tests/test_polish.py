@@ -13,6 +13,7 @@ import pytest
 from conftest import ROOT
 
 from jdt_pin import load_problem, solve
+from jdt_pin.analysis.check import boundary_speed, check_problem
 from jdt_pin.analysis.refine import refine
 from jdt_pin.dp import polish as polish_module
 from jdt_pin.dp.table import DynamicsTable
@@ -106,7 +107,9 @@ def elbow_stop(tmp_path_factory):
         "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
                          "terminal_position": "free"},
         "grid": {"g": {"dt": 0.01, "joint3": {"position": [-3.1, 3.1, 0.08], "velocity": [-8.0, 8.0, 0.15],
-                                              "control": [-40.0, 40.0, 0.5]}}},
+                                              "control": [-40.0, 40.0, 0.5]}},
+                 "slow": {"dt": 0.01, "joint3": {"position": [-3.1, 3.1, 0.02], "velocity": [-8.0, 8.0, 0.15],
+                                                 "control": [-40.0, 40.0, 0.5]}}},
     }
     return problem_from_dict(spec, base_dir=folder)
 
@@ -124,6 +127,16 @@ def test_a_moving_joint_stop_does_not_make_the_dp_infeasible(elbow_stop):
     assert np.max(polished.q[:, 1]) <= ELBOW_STOP + 1e-9
     assert np.max(polished.q[:, 1]) > ELBOW_STOP - 0.05
     assert polished.meta.polish.optimizer["kkt_residual"] < KKT
+
+
+def test_check_warns_when_the_grid_is_slower_than_the_stop_moves(elbow_stop):
+    speed, when, resolved = boundary_speed(elbow_stop, "g")
+    assert 0.4 < when < 0.7  # the stop's region lives from about 0.36 s to 0.64 s
+    assert 2.0 < speed < resolved  # 0.08 rad per 0.01 s resolves it ...
+    lines, _ = check_problem(elbow_stop, "slow")
+    assert any("WARNING: a joint position limit" in line for line in lines)  # ... 0.02 rad per 0.01 s does not
+    lines, _ = check_problem(elbow_stop, "g")
+    assert not any("WARNING: a joint position limit" in line for line in lines)
 
 
 def test_refine_honours_joint_position_limits(elbow_stop):

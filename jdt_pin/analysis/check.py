@@ -18,8 +18,10 @@ import numpy as np
 from ..dp.discretisation import discretise
 from ..problem.problem import Problem
 
-#: Backward-pass throughput used for the estimate (measured on a 2-core machine, docs/benchmarks.md).
-TRANSITIONS_PER_SECOND_R1 = 1.5e8
+#: Backward-pass throughput used for the estimate (measured on a 2-core machine, docs/benchmarks.md):
+#: r = 1 evaluates about PIECES_PER_NODE_R1 pieces of its real-valued control per node.
+PIECES_PER_SECOND_R1 = 2.4e7
+PIECES_PER_NODE_R1 = 15
 INTERPOLATIONS_PER_SECOND_ND = 4e7
 
 
@@ -60,6 +62,47 @@ def probe_reachability(problem: Problem, preset: str, samples: int = 9, times: i
     return np.array(ok), (time.perf_counter() - start) / max(count, 1)
 
 
+def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
+    """How fast the joint-position-limit boundary moves in (q_ind, t), against what the grid resolves (r = 1).
+
+    The margin of the nearest joint to its position limit (from the knot
+    table's interpolated coordinates, where inverse kinematics succeeds on
+    the initial branch) is evaluated at every position node and stage time;
+    its zero crossings are the boundary. Between two stages with the same
+    number of crossings (no region appearing or vanishing, where the speed is
+    unbounded) each crossing's movement gives a speed; the 90th percentile
+    of these is returned. Boundaries of the inverse kinematics itself are not
+    included. Returns (speed [rad/s or m/s], the latest time it occurs [s],
+    position step / time step).
+    """
+    from ..dp.table import DynamicsTable
+
+    grid = problem.grid(preset)
+    lattice = discretise(problem, grid)
+    (x,) = lattice.position_axes
+    table = DynamicsTable(problem.redundancy, problem.q0, [[x[0], x[-1]]], problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    lower, upper = problem.robot.position_limits()
+    previous, speeds, times = None, [], []
+    for t in lattice.times:
+        nodes = table.nodes(t, x[:, None])
+        margin = np.min(np.minimum(nodes.coords - lower, upper - nodes.coords), axis=1)
+        margin = np.where(nodes.ok, margin, np.nan)
+        cross = np.flatnonzero((np.sign(margin[:-1]) != np.sign(margin[1:])) & np.isfinite(margin[:-1])
+                               & np.isfinite(margin[1:]))
+        edges = x[cross] + margin[cross] / (margin[cross] - margin[cross + 1]) * (x[cross + 1] - x[cross])
+        if previous is not None and len(edges) and len(edges) == len(previous):
+            speeds += list(np.abs(edges - previous) / lattice.dt)
+            times += [t] * len(edges)
+        previous = edges
+    dx = float(x[1] - x[0])
+    if not speeds:
+        return 0.0, 0.0, dx / lattice.dt
+    speed = float(np.percentile(speeds, 90))
+    when = max(t for t, v in zip(times, speeds) if v >= speed)
+    return speed, float(when), dx / lattice.dt
+
+
 def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str], bool]:
     """Report lines, and whether the problem looks solvable (every check passed)."""
     robot, task, rmap = problem.robot, problem.task, problem.redundancy
@@ -83,7 +126,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         per_time = reach.mean(axis=0)
         lines.append(f"grid {preset_name!r}: {size['stages']} stages (dt {size['dt']:.4g} s) x {size['positions']} "
                      f"positions x {size['velocities']} velocities = {size['nodes']:.4g} nodes, "
-                     f"{size['controls']} controls per node")
+                     + (f"{size['controls']} controls per node" if size["controls"] else "real-valued control"))
         lines.append(f"  reachability probe: {frac:.0%} of {reach.size} (q_ind, t) samples solve on the initial "
                      f"branch; per time: " + " ".join(f"{p:.0%}" for p in per_time))
         if frac == 0.0 or np.any(per_time == 0.0):
@@ -92,7 +135,14 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
             good = False
         lines.append(f"  policy memory: {size['policy_bytes'] / 2**20:.1f} MiB; knots: {size['knots']}")
         if rmap.r == 1:
-            backward = size["nodes"] * size["controls"] / TRANSITIONS_PER_SECOND_R1
+            speed, when, resolved = boundary_speed(problem, preset_name)
+            if speed > resolved:
+                lines.append(f"  WARNING: a joint position limit's boundary in (q_ind, t) "
+                             f"moves at up to {speed:.3g} rad/s (t = {when:.3g} s), faster than the grid's position "
+                             f"step per time step ({resolved:.3g} rad/s): a corridor along it may be found only "
+                             "coarsely or lost; use a smaller time step or a larger position step")
+        if rmap.r == 1:
+            backward = size["nodes"] * PIECES_PER_NODE_R1 / PIECES_PER_SECOND_R1
         else:
             backward = size["nodes"] * size["controls"] * 4**rmap.r / INTERPOLATIONS_PER_SECOND_ND
         precompute = size["knots"] * 2.0 * ik_time

@@ -216,7 +216,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range)
     N, r, dt = model.N, model.r, model.dt
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
-    model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
+    if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
+        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
     # equality rows: rest at T; inequality rows: terminal position, then the per-sample rows of the working set
     eq_A = np.kron(model.Lw[N][None, :], np.eye(r)).reshape(r, N, r)
     terminal = problem.terminal_position
