@@ -96,7 +96,7 @@ def run_baseline(problem: Problem, method: str, n_samples: int | None = None, dt
     start = time.perf_counter()
     T = task.duration
     if n_samples is None:
-        n_samples = problem.grids["default"].stages(T)[0] + 1 if "default" in problem.grids else 101
+        n_samples = problem.grid("default").stages(T)[0] + 1 if "default" in problem.presets else 101
     times = np.linspace(0.0, T, n_samples)
     sub = max(1, int(np.ceil((times[1] - times[0]) / dt - 1e-9)))
     h = (times[1] - times[0]) / sub

@@ -119,7 +119,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     lines.append(f"task: {task.kind} (m = {task.dim}) with frame {task.frame!r}, {task.duration:g} s; "
                  f"initial configuration on the path at t = 0 (error {err:.2g})")
     good = True
-    for preset_name in [preset] if preset else list(problem.grids):
+    for preset_name in [preset] if preset else problem.presets:
         size = grid_size(problem, preset_name)
         reach, ik_time = probe_reachability(problem, preset_name)
         frac = float(reach.mean())

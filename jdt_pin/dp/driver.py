@@ -59,6 +59,7 @@ from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .discretisation import StateGrid, discretise
 from .lattice import STOP
+from .polish import REPAIRABLE
 from .polish import polish as polish_result
 from .stage import build_stage
 from .table import DynamicsTable
@@ -148,7 +149,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     timings["evaluate"] = time.perf_counter() - start
 
     # 5. polish --------------------------------------------------------------
-    if polish and result.status in (Status.OK, Status.CONSTRAINT_VIOLATION):
+    if polish and result.status in REPAIRABLE:
         start = time.perf_counter()
         result = polish_result(problem, result, grid, table)
         timings["polish"] = time.perf_counter() - start

@@ -47,10 +47,17 @@ from ..results.meta import Polish, Status
 from ..results.result import Result
 from .table import DynamicsTable
 
+#: Statuses of a DP result the polish starts from: its independent motion is complete, and a
+#: small constraint violation or an IK failure along it (the motion strayed where the knot table
+#: is not feasible) is repaired by the polish's constraints.
+REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION, Status.IK_FAILED)
+
 #: Central-difference steps in the independent position [rad or m] and velocity [rad/s or m/s].
 STEP_X, STEP_W = 1e-6, 1e-6
 #: Constraint rows whose scaled slack is below this enter the working set.
-NEAR = 1.0
+NEAR = 0.5
+#: SQP iterations per round (a round re-linearises the Gauss-Newton frame), and rounds at most.
+ROUND_ITERATIONS, MAX_ROUNDS = 40, 12
 #: Margin kept inside every bound, as a fraction of the row's scale (covers the knot table's interpolation error).
 MARGIN = 2e-5
 #: Slack (scaled) below which a row counts as active in the KKT check.
@@ -190,7 +197,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         preset: The grid (preset name or :class:`~jdt_pin.problem.Grid`) whose position range and
             knot table are used.
         table: The DP's knot table of that preset (built here when None).
-        maxiter: SLSQP iterations per working-set round.
+        maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
+            Gauss-Newton frame, until one converges).
 
     Returns:
         The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds
@@ -198,7 +206,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         and the time [s]), or ``result`` itself with ``meta.polish`` saying why
         the polish was not taken.
     """
-    if result.status not in (Status.OK, Status.CONSTRAINT_VIOLATION) or len(result.t) == 0:
+    if result.status not in REPAIRABLE or len(result.t) == 0:
         raise ResultError(f"cannot polish a result with status {result.status}")
     if len(result.t) < 3:
         raise ArgumentError(f"a result with {len(result.t)} samples is too short to polish")
@@ -277,20 +285,23 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                    {"type": "ineq", "fun": ineq, "jac": ineq_jac}]
     v = a0.ravel().copy()
     rounds, iterations, message, success = 0, 0, "", False
-    for rounds in range(1, 6):  # noqa: B007 (rounds is reported)
+    while rounds < MAX_ROUNDS:
+        rounds += 1
         _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
         working |= G < NEAR
+        # a fresh Gauss-Newton frame each round: SLSQP's quasi-Newton matrix restarts from the identity there
         frame["origin"], frame["T"] = v, _preconditioner(dY, dt, scale)
         cache.clear()
         slopes.clear()
-        slopes.clear()
         res = minimize(objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
-                       options={"maxiter": maxiter, "ftol": 1e-12})
+                       options={"maxiter": ROUND_ITERATIONS, "ftol": 1e-12})
         iterations += int(res.nit)
         message, success = str(res.message), bool(res.success)
         v = frame["origin"] + frame["T"] @ res.x
         _, G, *_ = model.evaluate(v.reshape(N, r), derivatives=False)
-        if not np.any(G[~working] < 0.0):
+        if np.any(G[~working] < 0.0):
+            continue  # rows outside the working set were violated: add them and go on
+        if success or iterations >= maxiter:
             break
     a = v.reshape(N, r)
     J, G, dJ, dG, _, ok = model.evaluate(a)
@@ -305,6 +316,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     reason = ""
     if not ok.all():
         reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
+        polished = None
     else:
         meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
         polished = evaluate_motion(problem, times, x, w, accels, meta)
@@ -313,7 +325,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         elif result.ok and polished.objective > result.objective:
             reason = (f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}")
     elapsed = time.perf_counter() - start
-    info = Polish(objective_before=result.objective,
+    info = Polish(objective_before=result.objective if result.status != Status.IK_FAILED else float("nan"),
                   objective_after=polished.objective if polished is not None else float("nan"),
                   accepted=not reason, reason=reason, optimizer=optimizer, time=elapsed)
     timings = dict(result.meta.timings or {})

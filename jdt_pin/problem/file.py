@@ -115,7 +115,7 @@ def load_problem(path: str | Path) -> Problem:
 def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "") -> Problem:
     """Build a :class:`~jdt_pin.problem.Problem` from the problem file's plain data."""
     _check_keys(spec, _SECTIONS, "problem file")
-    for section in ("robot", "initial", "task", "redundancy", "grid"):
+    for section in ("robot", "initial", "task", "redundancy"):
         if section not in spec:
             raise ProblemError(f"problem file: missing section [{section}]")
     for section, keys in _SECTIONS.items():
@@ -201,9 +201,9 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         terminal = None
     elif not isinstance(terminal, (int, float, list)) or isinstance(terminal, bool):
         raise ProblemError(f"[optimisation].terminal_position must be 'free' or number(s), got {terminal!r}")
-    grids = spec["grid"]
-    if not isinstance(grids, Mapping) or not grids:
-        raise ProblemError("[grid]: define at least one preset table, e.g. [grid.default]")
+    grids = spec.get("grid", {})  # none: the derived grid `auto` is also `default`
+    if not isinstance(grids, Mapping):
+        raise ProblemError("[grid] must hold preset tables, e.g. [grid.default]")
     tol = opt.get("terminal_tolerance")
     return build_problem(
         task,

@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import ProblemError, format_choices
 from ..redundancy.map import RedundancyMap
 from ..task.end_effector import EndEffectorTask
+from .auto import auto_grid
 from .criteria import Criterion, get_criterion
 from .grid import Grid, parse_grid
 
@@ -67,13 +68,28 @@ class Problem:
         """The robot."""
         return self.redundancy.robot
 
+    @property
+    def presets(self) -> list[str]:
+        """The grid presets this problem offers: its own, ``auto`` and (without grids of its own) ``default``."""
+        own = list(self.grids)
+        return own + [name for name in ("auto", "default") if name not in own and (name == "auto" or not own)]
+
     def grid(self, preset: str | Grid) -> Grid:
-        """The grid called ``preset`` (or ``preset`` itself)."""
+        """The grid called ``preset`` (or ``preset`` itself).
+
+        ``auto`` (unless the problem defines a preset of that name) is derived
+        from the problem (:mod:`jdt_pin.problem.auto`); so is ``default`` when
+        the problem defines no grid at all.
+        """
         if isinstance(preset, Grid):
             return preset
-        if preset not in self.grids:
-            raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.grids)}")
-        return self.grids[preset]
+        if preset in self.grids:
+            return self.grids[preset]
+        if preset in self.presets:
+            rmap = self.redundancy
+            return auto_grid(self.robot, rmap.independent_joints, rmap.independent_coordinates(self.q0),
+                             self.task.duration, self.control_type)
+        raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.presets)}")
 
     def with_criterion(self, criterion) -> Problem:
         """A copy of the problem with another criterion."""

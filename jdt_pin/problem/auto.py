@@ -1,0 +1,70 @@
+r"""A grid derived from the problem itself: its joint limits, its initial configuration, its duration.
+
+The preset ``auto`` of every problem (and ``default`` when a problem file
+defines no grid) is built here, so that a new robot or task can be solved
+without tuning a grid, and a shipped preset never has to be copied to a
+problem it was not made for. Per independent joint (coordinate x, start x0,
+duration T):
+
+* position: the joint's limits, within one turn around the start for a
+  revolute joint ([x0 - π, x0 + π]); a prismatic joint without limits gets
+  x0 ± 1 m. Step: the range / ``POSITION_NODES`` (r = 1);
+* velocity: ± w_max, w_max = min(speed limit, ``SPEED_FACTOR`` × half the
+  position range / T) — a quintic move across half the range peaks at
+  1.875 × its mean speed; step: 2 w_max / ``VELOCITY_NODES``;
+* control: torque control ± the joint's effort limit (the control is
+  real-valued for r = 1, so the range costs nothing but a bound; without a
+  finite limit, 1e4 N·m or N); acceleration control ± 4 w_max / T; for r ≥ 2
+  in ``CONTROL_NODES`` steps;
+* time: T / ``STAGES``; knots every range / 60 in x and T / 20 in t.
+
+r ≥ 2 gets fewer nodes per axis (the lattice grows as their product):
+``ND_NODES``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .grid import Grid, JointGrid, Range
+
+STAGES = 100
+POSITION_NODES = 120
+VELOCITY_NODES = 80
+SPEED_FACTOR = 2.0
+#: r >= 2: (position, velocity, control) steps per axis, and stages.
+ND_NODES = (22, 8, 8)
+ND_STAGES = 20
+#: Torque range [N·m or N] for a joint without a finite effort limit.
+UNBOUNDED_EFFORT = 1e4
+
+
+def auto_grid(robot, independent_joints, x0, duration: float, control_type: str) -> Grid:
+    """The ``auto`` grid of a problem (module docstring); ``x0``: the independent joints' initial coordinates."""
+    lower, upper = robot.position_limits()
+    vlim = robot.velocity_limits()
+    effort = robot.effort_limits()
+    r = len(independent_joints)
+    n_x, n_w, n_u = (POSITION_NODES, VELOCITY_NODES, 1) if r == 1 else ND_NODES
+    joints = {}
+    ranges = []
+    for name, x in zip(independent_joints, np.atleast_1d(x0)):
+        i = robot.joint_index(name)
+        revolute = robot.joint_kinds[i] != "prismatic"
+        reach = math.pi if revolute else 1.0
+        lo = max(float(lower[i]), x - reach) if np.isfinite(lower[i]) else x - reach
+        hi = min(float(upper[i]), x + reach) if np.isfinite(upper[i]) else x + reach
+        w_max = SPEED_FACTOR * 0.5 * (hi - lo) / duration
+        if np.isfinite(vlim[i]) and vlim[i] > 0:
+            w_max = min(w_max, float(vlim[i]))
+        if control_type == "torque":
+            u_max = float(effort[i]) if np.isfinite(effort[i]) and effort[i] > 0 else UNBOUNDED_EFFORT
+        else:
+            u_max = 4.0 * w_max / duration
+        joints[name] = JointGrid(Range(lo, hi, (hi - lo) / n_x), Range(-w_max, w_max, 2 * w_max / n_w),
+                                 Range(-u_max, u_max, 2 * u_max / max(n_u, 1)))
+        ranges.append(hi - lo)
+    stages = STAGES if r == 1 else ND_STAGES
+    return Grid(joints, duration / stages, knot_position_step=min(ranges) / 60, knot_dt=duration / 20)
