@@ -1,0 +1,177 @@
+"""The DP (+ polish) against a multi-start local optimiser on planar 3R problems it was not tuned on.
+
+    python scripts/bench_local.py [--cases 12] [--seed 1] [--preset auto]
+
+Each case draws a planar 3R arm (link lengths 0.5-1.2 m, masses 2-12 kg,
+horizontal plane), a start configuration, an end point 0.2-0.7 of the arm's
+reach away (the straight line between them well inside the workspace) and a
+duration of 0.5-2 s; the wrist (joint3) is independent, its torque the
+control. Both criteria are solved:
+
+* ``dp``: the DP alone, on the grid ``--preset`` (``auto``: derived from the
+  problem, :mod:`jdt_pin.problem.auto`; ``scaled``: the shipped planar3
+  ``default`` preset with its time step and knots scaled to the duration
+  and its velocity range scaled by 1.01 s / T);
+* ``dp+polish``: the result of ``jdt_pin.solve`` (the DP, then the local polish);
+* ``local``: the same local SQP (:func:`jdt_pin.dp.polish.polish`) started
+  from motions that need no global search — the wrist held (zero
+  acceleration), quintic wrist moves of -1, -0.5, +0.5 and +1 rad, and
+  from the wrist motions of two local schemes (minimum-norm velocity and
+  local disturbance minimisation, :mod:`jdt_pin.analysis.baselines`), and the
+  best of these seven.
+
+All three are evaluated by the same evaluator on the same samples (the
+grid's stages): the objective is the left-rectangle ∫P dt of the Pinocchio
+re-evaluation. Prints one row per case and criterion, then the share of rows
+where the DP + polish is within 0.5 % of (or below) the best local optimum.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
+
+from jdt_pin import load_problem, solve  # noqa: E402
+from jdt_pin.analysis.baselines import run_baseline  # noqa: E402
+from jdt_pin.dp.polish import polish  # noqa: E402
+from jdt_pin.problem.file import problem_from_dict  # noqa: E402
+from jdt_pin.problem.grid import JointGrid, Range  # noqa: E402
+from jdt_pin.results.evaluate import evaluate_motion, problem_meta  # noqa: E402
+
+MOVES = (0.0, -1.0, -0.5, 0.5, 1.0)  # [rad] wrist travel of the local starts (0: held)
+BASELINES = ("min_velocity", "local_disturbance")  # local schemes whose wrist motion is a start too
+
+
+def fk(lengths, q):
+    """Planar forward kinematics of the tip [m]."""
+    angles = np.cumsum(q)
+    return np.array([np.dot(lengths, np.cos(angles)), np.dot(lengths, np.sin(angles))])
+
+
+def draw_case(rng):
+    """(lengths, masses, q0, end point, duration) of one random case."""
+    while True:
+        lengths = rng.uniform(0.5, 1.2, 3)
+        masses = rng.uniform(2.0, 12.0, 3)
+        q0 = np.array([rng.uniform(-math.pi, math.pi), rng.choice([-1, 1]) * rng.uniform(0.4, 2.2),
+                       rng.uniform(-1.4, 1.4)])
+        start = fk(lengths, q0)
+        reach = lengths.sum()
+        direction = rng.normal(size=2)
+        end = start + direction / np.linalg.norm(direction) * rng.uniform(0.2, 0.7) * reach
+        line = start + np.linspace(0.0, 1.0, 50)[:, None] * (end - start)
+        radius = np.linalg.norm(line, axis=1)
+        inner = max(0.0, lengths.max() - (lengths.sum() - lengths.max()))
+        if np.all((radius > inner + 0.15 * reach) & (radius < 0.85 * reach)):  # the whole line well inside
+            return lengths, masses, q0, end, float(rng.uniform(0.5, 2.0))
+
+
+def build(folder: Path, case, index: int):
+    lengths, masses, q0, end, duration = case
+    (folder / f"arm{index}.urdf").write_text(planar_arm_urdf(f"arm{index}", lengths.tolist(), masses.tolist()))
+    spec = {
+        "name": f"case{index}", "robot": {"urdf": f"arm{index}.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
+        "task": {"kind": "planar", "waypoints": ["initial", end.tolist()], "duration": duration,
+                 "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3"]},
+        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+    }
+    return problem_from_dict(spec, base_dir=folder)
+
+
+def scaled_default(problem):
+    """The shipped planar3 default preset scaled to this problem's duration."""
+    base = load_problem("planar3").grid("default")
+    T, factor = problem.task.duration, 1.01 / problem.task.duration
+    g = base.joints["joint3"]
+    joint = JointGrid(g.position, Range(g.velocity.lower * factor, g.velocity.upper * factor, g.velocity.step * factor),
+                      g.control)
+    return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor) if T else base
+
+
+def local_best(problem, grid):
+    """Best polish over the starts of :data:`MOVES` (objective, index of the start); inf when none converged."""
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    x0 = problem.redundancy.independent_coordinates(problem.q0)[0]
+    s = times / times[-1]
+    best = (math.inf, "-")
+    starts = [(f"{move:+g} rad", move / times[-1] * 30 * s**2 * (1 - s) ** 2) for move in MOVES]  # quintic w
+    for method in BASELINES:  # the wrist velocity of a local scheme, brought to rest in the last step
+        baseline = run_baseline(problem, method, n_samples=N + 1)
+        if len(baseline.t) == N + 1:
+            w = baseline.qd[:, 2].copy()
+            w[-1] = 0.0
+            starts.append((method, w))
+    for name, w in starts:
+        a = np.append(np.diff(w) / dt, 0.0)
+        x = np.empty(N + 1)
+        x[0] = x0
+        for k in range(N):
+            x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
+        w_rest = w.copy()
+        w_rest[-1] = 0.0
+        start = evaluate_motion(problem, times, x[:, None], w_rest[:, None], a[:, None],
+                                problem_meta(problem, "local-start"))
+        try:
+            result = polish(problem, start, grid)
+        except Exception as exc:  # a start the polish cannot take (e.g. infeasible): skip it
+            print(f"    start {name}: {exc}", file=sys.stderr)
+            continue
+        if result.ok and result.meta.polish.accepted and result.objective < best[0]:
+            best = (result.objective, name)
+    return best
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cases", type=int, default=12)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--preset", default="auto", choices=("auto", "scaled"))
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    print("| case | T [s] | criterion | DP | DP + polish | best local (start) | (DP + polish) / local - 1 | "
+          "solve [s] |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    with tempfile.TemporaryDirectory() as tmp:
+        for index in range(args.cases):
+            case = draw_case(rng)
+            base = build(Path(tmp), case, index)
+            for criterion in ("disturbance", "torque"):
+                problem = base.with_criterion(criterion)
+                grid = problem.grid("auto") if args.preset == "auto" else scaled_default(problem)
+                start = time.perf_counter()
+                result = solve(problem, grid)
+                elapsed = time.perf_counter() - start
+                dp = result.meta.polish.objective_before if result.meta.polish else result.objective
+                local, which = local_best(problem, grid)
+                ratio = result.objective / local - 1 if result.ok and math.isfinite(local) else math.nan
+                rows.append(ratio)
+                start_name = which
+                print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
+                      f"{result.objective if result.ok else result.status} | {local:.6g} ({start_name}) | "
+                      f"{ratio:+.3%} | {elapsed:.2f} |", flush=True)
+    valid = [r for r in rows if math.isfinite(r)]
+    within = sum(r <= 0.005 for r in valid)
+    print(f"\nDP + polish within 0.5 % of the best local optimum (or below it): {within} of {len(valid)} "
+          f"({len(rows) - len(valid)} rows without a comparison); median ratio {statistics.median(valid):+.3%}, "
+          f"worst {max(valid):+.3%}, best {min(valid):+.3%}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
