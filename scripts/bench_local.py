@@ -163,7 +163,7 @@ def main(argv=None) -> int:
                 rows.append(ratio)
                 start_name = which
                 print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
-                      f"{result.objective if result.ok else result.status} | {local:.6g} ({start_name}) | "
+                      f"{f'{result.objective:.6g}' if result.ok else result.status} | {local:.6g} ({start_name}) | "
                       f"{ratio:+.3%} | {elapsed:.2f} |", flush=True)
     valid = [r for r in rows if math.isfinite(r)]
     within = sum(r <= 0.005 for r in valid)

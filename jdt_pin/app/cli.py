@@ -50,6 +50,8 @@ from ..errors import (
     ResultError,
 )
 
+PRESET_HELP = "grid preset of the problem file, or auto (derived from the problem) [default: default]"
+
 
 def get_argument_parser() -> argparse.ArgumentParser:
     """The ``jdt`` argument parser."""
@@ -73,7 +75,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
     solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
                        help="override the file's criterion")
-    solve.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
+    solve.add_argument("--preset", default="default", help=PRESET_HELP)
     solve.add_argument("-o", "--output", default=None,
                        help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
     solve.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -141,7 +143,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
 
 
 def _study_options(parser: argparse.ArgumentParser, out_help: str) -> None:
-    parser.add_argument("--preset", default="default", help="grid preset of the problem file (default: default)")
+    parser.add_argument("--preset", default="default", help=PRESET_HELP)
     parser.add_argument("--out", default=None, help=out_help)
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--no-html", action="store_true", help="skip the HTML animation")
