@@ -127,3 +127,26 @@ def test_cli_refine_refuses_two_independent_joints_before_solving(tmp_path, caps
     assert main(["solve", str(ROBOTS / "planar4.toml"), "--refine", "-o", str(out), "--quiet"]) == 2
     assert "one independent joint" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_local_baseline_that_breaks_down_is_a_diverged_result(tmp_path):
+    """A run whose Jacobian goes non-finite inside an integration step ends as ``diverged``, not a traceback."""
+    import sys
+
+    from conftest import ROOT
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from make_planar_arm_urdf import planar_arm_urdf
+
+    from jdt_pin.problem.file import problem_from_dict
+
+    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", [1.0519, 0.71224, 0.81745], [3.3404, 6.0311, 4.0346]))
+    spec = {
+        "name": "breaks", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {"joint1": -1.49342933, "joint2": -1.75065641, "joint3": -0.61485548}},
+        "task": {"kind": "planar", "waypoints": ["initial", [0.14407219, 0.64072589]], "duration": 1.58718491},
+        "redundancy": {"independent_joints": ["joint3"]},
+    }
+    result = run_baseline(problem_from_dict(spec, base_dir=tmp_path), "local_disturbance", n_samples=101)
+    assert result.status == "diverged", result.reason
+    assert 1 < len(result.t) < 101 and "t = " in result.reason

@@ -135,13 +135,18 @@ def run_baseline(problem: Problem, method: str, n_samples: int | None = None, dt
             break
         if k == len(times) - 1:
             break
-        for s in range(sub):
-            if method == "min_velocity":
-                x = rk4_step(lambda ts, y: f(y, ts), t + s * h, x, h)
-            else:
-                state = rk4_step(lambda ts, y: np.concatenate([y[nv:], g(y[:nv], y[nv:], ts)]),
-                                 t + s * h, np.concatenate([x, v]), h)
-                x, v = state[:nv], state[nv:]
+        try:
+            for s in range(sub):
+                if method == "min_velocity":
+                    x = rk4_step(lambda ts, y: f(y, ts), t + s * h, x, h)
+                else:
+                    state = rk4_step(lambda ts, y: np.concatenate([y[nv:], g(y[:nv], y[nv:], ts)]),
+                                     t + s * h, np.concatenate([x, v]), h)
+                    x, v = state[:nv], state[nv:]
+        except np.linalg.LinAlgError:  # the state went non-finite inside a step (a singular or NaN Jacobian)
+            status = (Status.DIVERGED, f"the integration broke down after t = {t:.4g} s (singular or "
+                                       "non-finite Jacobian)")
+            break
     n = len(Q)
     meta = problem_meta(problem, f"baseline:{method}", method=method, integration_step=h).updated(
         criterion=CriterionInfo(method), control_type=None, effort_limits=None, terminal_position=None)
