@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from jdt_pin import load_problem, solve
+from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
 from jdt_pin.analysis.refine import refine
 from jdt_pin.dp import polish as polish_module
@@ -26,14 +26,14 @@ from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 KKT = 1e-4
 
 
-def _model(problem, result, preset):
+def _model(problem, result, preset, objective="samples"):
     grid = problem.grid(preset)
     g = grid.joints["joint3"]
     x_range = np.array([[g.position.lower, g.position.upper]])
     table = DynamicsTable(problem.redundancy, problem.q0, x_range.tolist(), problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
     model = polish_module._Model(problem, table, result.t, result.q[0, [2]], x_range,
-                                 np.array([[g.control.lower, g.control.upper]]))
+                                 np.array([[g.control.lower, g.control.upper]]), objective)
     return model, np.array(result.qdd[:-1][:, [2]])
 
 
@@ -53,6 +53,40 @@ def test_polish_derivatives_match_finite_differences_of_its_model(coarse_results
             slope = np.einsum("kmjr,jr->km", dG, direction)
             finite = np.abs(G) < 1e5  # rows of infinite limits are constant
             np.testing.assert_allclose(slope[finite], ((Gp - Gm) / (2 * h))[finite], rtol=1e-4, atol=1e-6)
+
+
+def test_the_continuous_objective_is_the_integral_along_the_motion(coarse_results, coarse_problem):
+    """The model's Gauss-Legendre objective against the evaluator's continuous integral (Pinocchio)."""
+    from jdt_pin.analysis.motion import continuous_integrals
+
+    for criterion, result in coarse_results.items():
+        problem = coarse_problem.with_criterion(criterion)
+        model, a = _model(problem, result, "test", "continuous")
+        J, *_ = model.evaluate(a, derivatives=False)
+        assert J == pytest.approx(continuous_integrals(problem, result).objective, rel=1e-4)
+        samples, *_ = _model(problem, result, "test")[0].evaluate(a, derivatives=False)
+        assert samples == pytest.approx(result.objective, rel=1e-4)
+        assert abs(J - samples) > 1e-3 * samples  # the two objectives differ: the test can tell them apart
+    # 3 Gauss-Legendre nodes per interval integrate a quintic in time exactly
+    c = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
+    weights = np.array([5.0, 8.0, 5.0]) / 18.0
+    assert weights @ (c**5 - 2 * c**2) == pytest.approx(1 / 6 - 2 / 3, rel=1e-12)
+
+
+def test_the_continuous_polish_lowers_the_continuous_integral(coarse_problem):
+    from jdt_pin.analysis.motion import continuous_integrals
+
+    dp = solve(coarse_problem, "test", polish=False)
+    on_samples = solve(coarse_problem, "test")
+    continuous = solve(coarse_problem, "test", polish="continuous")
+    assert continuous.meta.polish.accepted, continuous.meta.polish.reason
+    assert continuous.meta.polish.optimizer["kkt_residual"] < KKT
+    integral = {name: continuous_integrals(coarse_problem, r).objective
+                for name, r in (("dp", dp), ("samples", on_samples), ("continuous", continuous))}
+    assert integral["continuous"] < integral["samples"] < integral["dp"]
+    assert on_samples.objective < continuous.objective  # each wins on its own objective
+    with pytest.raises(ArgumentError, match="polish"):
+        solve(coarse_problem, "test", polish="trapezoid")
 
 
 def test_polish_never_ends_above_its_start_and_meets_the_first_order_conditions(coarse_problem):
@@ -167,7 +201,7 @@ def test_the_kernel_cache_folder_changes_with_any_kernel_source(tmp_path, monkey
 COLD = """
 import time
 start = time.perf_counter()
-from jdt_pin import load_problem, solve
+from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp import backend_r1
 result = solve(load_problem("planar3"), "default")
 assert result.ok, result.reason

@@ -82,6 +82,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--no-polish", action="store_true",
                        help="keep the DP's motion as it is (by default it is polished locally on the same "
                             "discretised problem)")
+    solve.add_argument("--polish-objective", choices=("samples", "continuous"), default="samples",
+                       help="what the polish minimises: the reported sum over the samples, or the integral along "
+                            "the continuous motion [default: samples]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -206,7 +209,8 @@ def _cmd_solve(args) -> int:
     output = Path(args.output) if args.output else default_output
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
-    result = solve(problem, args.preset, progress=not args.quiet, polish=not args.no_polish)
+    polish = False if args.no_polish else args.polish_objective
+    result = solve(problem, args.preset, progress=not args.quiet, polish=polish)
     path = result.save(output)
     print(result.summary())
     print(f"saved: {path}")

@@ -48,7 +48,7 @@ import time
 
 import numpy as np
 
-from ..errors import InternalError
+from ..errors import ArgumentError, InternalError, format_choices
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..progress import progress_bar
@@ -59,24 +59,30 @@ from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .discretisation import StateGrid, discretise
 from .lattice import STOP
-from .polish import REPAIRABLE
+from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
 from .stage import build_stage
 from .table import DynamicsTable
 
 
-def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool = True) -> Result:
+def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True
+          ) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
 
-    With ``polish`` (the default) the DP's motion is then polished locally on
-    the same discretised problem (:func:`~jdt_pin.dp.polish.polish`; its report
+    With ``polish`` (the default; ``True`` or ``"samples"``: the reported
+    left-rectangle objective, ``"continuous"``: the integral along the
+    motion) the DP's motion is then polished locally on the same discretised
+    problem (:func:`~jdt_pin.dp.polish.polish`; its report
     is ``meta.polish``, and the result keeps the DP's motion when the polish
     does not improve it). Never raises for an infeasible problem: the
     result's status says why.
 
     Raises:
         ProblemError: Unknown preset or a malformed grid (checked before any long work).
+        ArgumentError: An unknown ``polish`` objective.
     """
+    if polish not in (True, False, *OBJECTIVES):
+        raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
     grid = problem.grid(preset)
     preset_name = preset if isinstance(preset, str) else "custom"
     lattice = discretise(problem, grid)
@@ -151,7 +157,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     # 5. polish --------------------------------------------------------------
     if polish and result.status in REPAIRABLE:
         start = time.perf_counter()
-        result = polish_result(problem, result, grid, table)
+        result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish)
         timings["polish"] = time.perf_counter() - start
     return _finish(result, timings)
 

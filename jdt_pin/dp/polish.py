@@ -33,13 +33,14 @@ its metadata.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear, minimize
 
-from ..errors import ArgumentError, ResultError
+from ..errors import ArgumentError, ResultError, format_choices
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..results.evaluate import evaluate_motion
@@ -51,6 +52,9 @@ from .table import DynamicsTable
 #: small constraint violation or an IK failure along it (the motion strayed where the knot table
 #: is not feasible) is repaired by the polish's constraints.
 REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION, Status.IK_FAILED)
+
+#: What the polish minimises (see :func:`polish`).
+OBJECTIVES = ("samples", "continuous")
 
 #: Central-difference steps in the independent position [rad or m] and velocity [rad/s or m/s].
 STEP_X, STEP_W = 1e-6, 1e-6
@@ -68,7 +72,7 @@ class _Model:
     """The discretised problem of :mod:`jdt_pin.dp.polish`: objective, constraints and their derivatives."""
 
     def __init__(self, problem: Problem, table: DynamicsTable, times: np.ndarray, x0: np.ndarray,
-                 x_range: np.ndarray, control_range: np.ndarray):
+                 x_range: np.ndarray, control_range: np.ndarray, objective: str = "samples"):
         robot = problem.robot
         self.problem, self.table = problem, table
         self.times = times
@@ -83,6 +87,32 @@ class _Model:
         # x_k = x_0 + sum_j Lx[k, j] a_j, w_k = sum_j Lw[k, j] a_j (per independent joint)
         self.Lx = np.where(j < k, dt * dt * (k - j - 0.5), 0.0)
         self.Lw = np.where(j < k, dt, 0.0)
+        # evaluation points: the samples (constraints; the objective's left rectangles), then for the
+        # continuous objective 3 Gauss-Legendre nodes per interval, where x, w follow the constant
+        # acceleration a_k; per point its maps from a, its acceleration's index (-1: at rest), its weight
+        self.objective = objective
+        lx, lw, index, weight, at = [self.Lx], [self.Lw], [np.append(np.arange(N), -1)], [], [times]
+        sample = [np.arange(N + 1)]
+        if objective == "continuous":
+            c = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+            interval = np.repeat(np.arange(N), 3)
+            offset = np.tile(c, N) * dt
+            rows = np.arange(3 * N)
+            gx = self.Lx[interval] + offset[:, None] * self.Lw[interval]
+            gx[rows, interval] += 0.5 * offset**2
+            gw = self.Lw[interval].copy()
+            gw[rows, interval] += offset
+            lx.append(gx)
+            lw.append(gw)
+            index.append(interval)
+            at.append(times[interval] + offset)
+            sample.append(interval)
+            weight = [np.zeros(N + 1), np.tile(dt * np.array([5.0, 8.0, 5.0]) / 18.0, N)]
+        else:
+            weight = [np.append(np.full(N, dt), 0.0)]
+        self.point_Lx, self.point_Lw = np.vstack(lx), np.vstack(lw)
+        self.point_index, self.point_weight = np.concatenate(index), np.concatenate(weight)
+        self.point_times, self.point_sample = np.concatenate(at), np.concatenate(sample)
         lower, upper = robot.position_limits()
         self.q_lower, self.q_upper = lower, upper
         self.q_finite = np.isfinite(lower) & np.isfinite(upper)
@@ -130,8 +160,9 @@ class _Model:
         rows.append(np.stack([u - lo, hi - u], axis=-1).reshape(len(x), -1))
         if self.effort is not None:
             rows += [self.effort - tau, self.effort + tau]
-        reps = len(x) // len(self.corridor)  # a batch of shifted copies of the samples
-        xl, xh = np.tile(self.corridor[..., 0], (reps, 1)), np.tile(self.corridor[..., 1], (reps, 1))
+        reps = len(x) // len(self.point_sample)  # a batch of shifted copies of the points
+        corridor = self.corridor[self.point_sample]
+        xl, xh = np.tile(corridor[..., 0], (reps, 1)), np.tile(corridor[..., 1], (reps, 1))
         rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
         G = np.concatenate(rows, axis=1)
         return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale, Y
@@ -139,56 +170,60 @@ class _Model:
     def evaluate(self, a: np.ndarray, derivatives: bool = True):
         """Objective, constraint rows (N + 1, m) and, with ``derivatives``, their derivatives in a.
 
-        Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (N, nv, N, r), ok):
-        dY is the Jacobian of the Gauss-Newton residuals of the summed samples
-        and ``ok`` (N + 1,) the knot table's IK feasibility.
+        Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (points, nv, N, r), ok):
+        dY is the Jacobian of the Gauss-Newton residuals, weighted by the
+        square root of each point's quadrature weight, and ``ok`` (N + 1,)
+        the knot table's IK feasibility at the samples.
         """
-        r, N, dt = self.r, self.N, self.dt
-        x, w = self.states(a)
-        a_full = np.vstack([a, np.zeros((1, r))])  # the last row is at rest (its torque is the holding torque)
+        r, N = self.r, self.N
+        n_points = len(self.point_index)
+        x = self.x0 + self.point_Lx @ a
+        w = self.point_Lw @ a
+        acc = np.where(self.point_index[:, None] >= 0, a[np.maximum(self.point_index, 0)], 0.0)
         control = slice(4 * len(self.vlim), 4 * len(self.vlim) + 2 * r)
-        # the sample states, then (with derivatives) each shifted by +-h in one x, w or a coordinate: one batch
+        # the points, then (with derivatives) each shifted by +-h in one x, w or a coordinate: one batch
         steps = [(kind, d, sign * h) for kind, h in ((0, STEP_X), (1, STEP_W), (2, 1.0))
                  for d in range(r) for sign in (1.0, -1.0)] if derivatives else []
-        blocks = [(x, w, a_full)]
+        blocks = [(x, w, acc)]
         for kind, d, h in steps:
-            shifted = [x, w, a_full]
+            shifted = [x, w, acc]
             shifted[kind] = shifted[kind].copy()
             shifted[kind][:, d] += h
             blocks.append(tuple(shifted))
         X, W, A = (np.concatenate(z) for z in zip(*blocks))
-        nodes = self.table.points(np.tile(self.times, len(blocks)), X)
+        nodes = self.table.points(np.tile(self.point_times, len(blocks)), X)
         P, G, Y = self._values(nodes, X, W, A)
-        n = N + 1
-        P, G, Y = (z.reshape(len(blocks), n, *z.shape[1:]) for z in (P, G, Y))
+        P, G, Y = (z.reshape(len(blocks), n_points, *z.shape[1:]) for z in (P, G, Y))
+        G = G[:, :N + 1]  # constraints at the samples
         G[:, N, control] = 1e6  # no control bound at rest (the row after the last step)
-        ok = nodes.ok[:n]
-        J = float(np.sum(P[0, :N]) * dt)
+        ok = nodes.ok[:N + 1]
+        J = float(self.point_weight @ P[0])
         if not derivatives:
             return J, G[0], None, None, None, ok
-        local = [np.zeros((n, *z.shape[2:], 3, r)) for z in (P, G, Y)]  # d/dx, d/dw, d/da per sample
+        local = [np.zeros((len(z[0]), *z.shape[2:], 3, r)) for z in (P, G, Y)]  # d/dx, d/dw, d/da per point
         for b in range(0, len(steps), 2):
             kind, d, h = steps[b]
             for z, values in zip(local, (P, G, Y)):
                 z[..., kind, d] = (values[1 + b] - values[2 + b]) / (2 * h)
         dP, dG, dY = (self._chain(z) for z in local)
-        dJ = dt * dP[:N].sum(axis=0)  # P_N is not summed
-        return J, G[0], dJ, dG, dY[:N], ok
+        dJ = np.tensordot(self.point_weight, dP, axes=1)
+        dY *= np.sqrt(self.point_weight)[:, None, None, None]
+        return J, G[0], dJ, dG, dY, ok
 
     def _chain(self, z: np.ndarray) -> np.ndarray:
-        """Per-sample derivatives z (N + 1, ..., 3, r) in (x_k, w_k, a_k) -> derivatives (N + 1, ..., N, r) in a."""
-        N = self.N
+        """Derivatives z (n, ..., 3, r) in (x, w, a) at the first n points -> derivatives (n, ..., N, r) in a."""
+        n = len(z)
         extra = (None,) * (z.ndim - 3)
-        Lx = self.Lx[(slice(None), *extra, slice(None), None)]
-        Lw = self.Lw[(slice(None), *extra, slice(None), None)]
+        Lx = self.point_Lx[(slice(0, n), *extra, slice(None), None)]
+        Lw = self.point_Lw[(slice(0, n), *extra, slice(None), None)]
         out = z[..., 0, :][..., None, :] * Lx + z[..., 1, :][..., None, :] * Lw
-        diag = np.arange(N)
-        out[diag, ..., diag, :] += z[:N, ..., 2, :]
+        rows = np.flatnonzero(self.point_index[:n] >= 0)
+        out[rows, ..., self.point_index[rows], :] += z[rows, ..., 2, :]
         return out
 
 
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
-           maxiter: int = 300) -> Result:
+           maxiter: int = 300, objective: str = "samples") -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
 
     Args:
@@ -197,6 +232,10 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         preset: The grid (preset name or :class:`~jdt_pin.problem.Grid`) whose position range and
             knot table are used.
         table: The DP's knot table of that preset (built here when None).
+        objective: ``"samples"`` — the evaluator's left-rectangle sum over the samples (what the DP
+            minimises and every result reports as ``objective``) — or ``"continuous"``: the integral
+            along the motion (constant acceleration on each interval, 3-node Gauss-Legendre per
+            interval, as :func:`jdt_pin.analysis.motion.continuous_integrals`).
         maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
             Gauss-Newton frame, until one converges).
 
@@ -221,8 +260,11 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                               grid.knot_dt)
     ind = np.asarray(rmap.independent_index)
     times = result.t
-    model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range)
-    N, r, dt = model.N, model.r, model.dt
+    if objective not in OBJECTIVES:
+        raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
+    model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range,
+                   objective)
+    N, r = model.N, model.r
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
     if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
         model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
@@ -290,7 +332,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
         working |= G < NEAR
         # a fresh Gauss-Newton frame each round: SLSQP's quasi-Newton matrix restarts from the identity there
-        frame["origin"], frame["T"] = v, _preconditioner(dY, dt, scale)
+        frame["origin"], frame["T"] = v, _preconditioner(dY, scale)
         cache.clear()
         slopes.clear()
         res = minimize(objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
@@ -309,8 +351,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     x, w = model.states(a)
     w[N] = 0.0
     accels = np.vstack([a, np.zeros((1, r))])
-    optimizer = {"success": success, "message": message, "iterations": iterations, "rounds": rounds,
-                 "working_rows": int(working.sum()), "kkt_residual": kkt, "objective_model": J,
+    optimizer = {"objective": objective, "success": success, "message": message, "iterations": iterations,
+                 "rounds": rounds, "working_rows": int(working.sum()), "kkt_residual": kkt, "objective_model": J,
                  "objective_model_before": J0}
     polished = None
     reason = ""
@@ -322,8 +364,10 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         polished = evaluate_motion(problem, times, x, w, accels, meta)
         if not polished.ok:
             reason = f"the polished motion is not valid ({polished.status}: {polished.reason})"
-        elif result.ok and polished.objective > result.objective:
-            reason = (f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}")
+        elif result.ok and objective == "samples" and polished.objective > result.objective:
+            reason = f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}"
+        elif result.ok and objective == "continuous" and J > J0:
+            reason = f"the polished continuous integral {J:.6g} is above the DP's {J0:.6g} (knot-table model)"
     elapsed = time.perf_counter() - start
     info = Polish(objective_before=result.objective if result.status != Status.IK_FAILED else float("nan"),
                   objective_after=polished.objective if polished is not None else float("nan"),
@@ -368,11 +412,14 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
     return out
 
 
-def _preconditioner(dY: np.ndarray, dt: float, scale: float) -> np.ndarray:
-    """T = L^-T with L L^T the Gauss-Newton Hessian 2 dt dYᵀdY / scale (regularised): v = origin + T z."""
+def _preconditioner(dY: np.ndarray, scale: float) -> np.ndarray:
+    """T = L^-T with L L^T the Gauss-Newton Hessian 2 dYᵀdY / scale (regularised): v = origin + T z.
+
+    ``dY``: the residuals' Jacobian, rows weighted by the square root of their quadrature weight.
+    """
     n = dY.shape[-2] * dY.shape[-1]
     Jy = dY.reshape(-1, n)
-    H = 2.0 * dt * (Jy.T @ Jy) / scale
+    H = 2.0 * (Jy.T @ Jy) / scale
     H[np.diag_indices(n)] += 1e-9 * max(np.trace(H) / n, 1e-300)
     try:
         L = cholesky(H, lower=True)
