@@ -380,3 +380,16 @@ def test_r2_forward_pass_projects_onto_effort_and_torque_bounds():
     inside = np.array([0.1, 0.1])  # a feasible acceleration is left alone
     assert np.all(np.abs(tc[0] + tu[0] @ inside) <= limit)
     np.testing.assert_array_equal(backend.clip(nodes, inside, w), inside)
+
+
+def test_a_compressed_policy_gives_the_same_motion(coarse_problem, monkeypatch):
+    from jdt_pin.dp import driver
+
+    monkeypatch.setattr(driver, "COMPRESS_ABOVE", 0)
+    result = solve(coarse_problem, "test", polish=False)
+    assert result.meta.policy_compressed
+    monkeypatch.setattr(driver, "COMPRESS_ABOVE", 2**62)
+    reference = solve(coarse_problem, "test", polish=False)
+    assert not reference.meta.policy_compressed
+    np.testing.assert_array_equal(result.qdd, reference.qdd)
+    assert result.meta.policy_bytes < reference.meta.policy_bytes

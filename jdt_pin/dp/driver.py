@@ -45,6 +45,7 @@ import itertools
 import math
 import resource
 import time
+import zlib
 
 import numpy as np
 
@@ -63,6 +64,9 @@ from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
 from .stage import build_stage
 from .table import DynamicsTable
+
+#: Policies larger than this [bytes] are kept compressed, stage by stage (:class:`Policy`).
+COMPRESS_ABOVE = 256 * 2**20
 
 
 def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True
@@ -109,14 +113,17 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     start = time.perf_counter()
     positions, velocities = lattice.positions, lattice.velocities
     land = _landing_positions(problem, grid, lattice, backend, table)
-    policy = np.empty((N, *lattice.shape), dtype=np.uint16)
+    policy = Policy(N, lattice.shape)
     V_next = np.zeros(lattice.shape)
     bar = progress_bar(progress, N, "backward pass")
     infeasible_stage = None
     transitions = 0
     for k in range(N - 1, -1, -1):
         nodes = backend.prepare(build_stage(problem, table.nodes(times[k], positions), velocities))
-        V_next, policy[k], covered = backend.backward(nodes, V_next, k == N - 1, land)
+        V_next, codes, covered = backend.backward(nodes, V_next, k == N - 1, land)
+        del nodes  # this stage's node arrays are not kept
+        policy.store(k, codes)
+        del codes
         transitions += int(covered)
         if infeasible_stage is None and not np.isfinite(V_next).any():
             infeasible_stage = k
@@ -135,6 +142,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         ),
         objective_dp=objective_dp,
         policy_bytes=int(policy.nbytes),
+        policy_compressed=policy.compressed,
     )
     if not np.isfinite(objective_dp):
         where = (f"no feasible node at stage {infeasible_stage} (t = {times[infeasible_stage]:.4g} s)"
@@ -179,7 +187,43 @@ def _finish(result: Result, timings: dict) -> Result:
                             peak_rss_bytes=int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024)
 
 
-def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: np.ndarray, backend):
+class Policy:
+    """The policy codes of every stage (``uint16`` per node), compressed when they would be large.
+
+    Above :data:`COMPRESS_ABOVE` bytes in all, each stage's codes are kept
+    zlib-compressed (level 1; lossless — the codes of neighbouring nodes are
+    alike, so they shrink several-fold) and decompressed one stage at a time
+    by the forward pass.
+    """
+
+    def __init__(self, n_stages: int, shape: tuple[int, int], compress_above: int | None = None):
+        self.shape = shape
+        limit = COMPRESS_ABOVE if compress_above is None else compress_above
+        self.compressed = n_stages * math.prod(shape) * 2 > limit
+        self._stages: list = [None] * n_stages
+        self._cached: tuple[int, np.ndarray] | None = None
+
+    def store(self, k: int, codes: np.ndarray) -> None:
+        """Keep stage ``k``'s codes (n_pos, n_vel)."""
+        codes = np.ascontiguousarray(codes, dtype=np.uint16)
+        self._stages[k] = zlib.compress(codes.tobytes(), 1) if self.compressed else codes
+
+    def stage(self, k: int) -> np.ndarray:
+        """Stage ``k``'s codes (n_pos, n_vel)."""
+        if not self.compressed:
+            return self._stages[k]
+        if self._cached is None or self._cached[0] != k:
+            codes = np.frombuffer(zlib.decompress(self._stages[k]), dtype=np.uint16).reshape(self.shape)
+            self._cached = (k, codes)
+        return self._cached[1]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (compressed or not)."""
+        return sum(len(c) if isinstance(c, bytes) else c.nbytes for c in self._stages if c is not None)
+
+
+def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend):
     """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy."""
     N, dt, r = lattice.n_steps, lattice.dt, lattice.r
     times = lattice.times
@@ -215,14 +259,14 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                 if wt == 0.0:
                     continue
                 node = [n + b for (n, _), b in zip(located, bits)]
-                code = policy[k, lattice.flat(node[:r], lattice.position_axes),
-                              lattice.flat(node[r:], lattice.velocity_axes)]
+                code = policy.stage(k)[lattice.flat(node[:r], lattice.position_axes),
+                                       lattice.flat(node[r:], lattice.velocity_axes)]
                 if code >= STOP:
                     continue
                 total += wt * backend.acceleration(nodes, int(code), i, j)
                 weight += wt
             if weight == 0.0:  # every corner infeasible: the nearest node with a control, at the actual state
-                code = _nearest_code(lattice, policy[k], located)
+                code = _nearest_code(lattice, policy.stage(k), located)
                 if code is None:
                     raise InternalError(f"no feasible node at stage {k} in the forward pass")
                 total, weight = backend.acceleration(nodes, code, 0, 0), 1.0

@@ -19,7 +19,8 @@ key                  content (SI units)
 ``grid``             the grid preset as plain data (DP results)
 ``discretisation``   :class:`Discretisation`: sizes of the DP's grid (DP results)
 ``objective_dp``     the DP's own prediction of the objective (DP results)
-``policy_bytes``     memory of the DP policy [bytes]
+``policy_bytes``     memory of the DP policy [bytes]; ``policy_compressed``: kept
+                     zlib-compressed stage by stage (large grids)
 ``method``           local baseline's name; ``integration_step`` [s];
                      ``final_joint_speed`` [rad/s or m/s] (baselines)
 ``timings``          wall time per phase [s]; ``peak_rss_bytes``: peak memory [bytes]
@@ -278,6 +279,7 @@ class ResultMeta(_Section):
     discretisation: Discretisation | None = None
     objective_dp: float | None = None
     policy_bytes: int | None = None
+    policy_compressed: bool | None = None
     method: str | None = None
     integration_step: float | None = None
     final_joint_speed: float | None = None
