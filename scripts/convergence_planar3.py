@@ -1,19 +1,26 @@
-"""Grid convergence of the DP on the paper's problem: a table grid -> objective.
+"""Grid convergence of the DP (and of DP + polish) on the paper's problem: a table grid -> objective.
 
     python scripts/convergence_planar3.py [--criterion disturbance]
 
-Refines one grid step at a time from the ``default`` preset of
-``robots/planar3.toml`` and prints a Markdown table of the objective
-(re-evaluated with Pinocchio), the DP's prediction and the solve time.
+Scales the state steps and the knot spacing of the ``default`` preset of
+``robots/planar3.toml`` (the control is real-valued for r = 1: its step
+plays no part) and prints a Markdown table per grid: the DP's prediction,
+the objective of the DP's motion (re-evaluated with Pinocchio, left
+rectangles on the samples), that of the polished motion and its integral
+along the continuous motion, and the solve time without and with the polish
+(each the median of 3). Rows that halve the time step solve another
+discretisation (twice the samples): compare their continuous integral.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from dataclasses import replace
 
 from jdt_pin import load_problem, solve
+from jdt_pin.analysis.motion import continuous_integrals
 from jdt_pin.problem.grid import JointGrid
 
 
@@ -36,27 +43,40 @@ def main(argv=None) -> int:
     problem = load_problem("planar3").with_criterion(args.criterion)
     base = problem.grid("default")
     rows = [
-        ("default", {}),
-        ("position step / 2", {"dx": 0.5}),
-        ("velocity step / 2", {"dw": 0.5}),
-        ("control step / 2", {"du": 0.5}),
-        ("time step / 2", {"dt": 0.5}),
-        ("control step x 2", {"du": 2.0}),
-        ("velocity step x 2", {"dw": 2.0}),
-        ("all steps / 2", {"dx": 0.5, "dw": 0.5, "du": 0.5, "dt": 0.5}),
+        ("default", {}, {}),
+        ("state steps / 2", {"dx": 0.5, "dw": 0.5}, {}),
+        ("state steps / 4", {"dx": 0.25, "dw": 0.25}, {}),
+        ("state steps x 2", {"dx": 2.0, "dw": 2.0}, {}),
+        ("position step / 2", {"dx": 0.5}, {}),
+        ("velocity step / 2", {"dw": 0.5}, {}),
+        ("knots / 2", {}, {"knot_position_step": base.knot_position_step / 2, "knot_dt": base.knot_dt / 2}),
+        ("knots x 2", {}, {"knot_position_step": base.knot_position_step * 2, "knot_dt": base.knot_dt * 2}),
+        ("0.2.0 default (0.02 rad, 0.03 rad/s, knots 0.04 rad x 0.02 s)", {"dx": 0.4, "dw": 0.375},
+         {"knot_position_step": 0.04, "knot_dt": 0.02}),
+        ("time step / 2", {"dt": 0.5}, {}),
     ]
     solve(problem, variant(base, 4, 4, 4, 4))  # compile / load the kernels
     print(f"criterion: {args.criterion}")
-    print("| grid | dx [rad] | dw [rad/s] | du [N m] | dt [s] | objective | DP prediction | solve [s] |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    for label, factors in rows:
-        grid = variant(base, **factors)
+    print("| grid | dx [rad] | dw [rad/s] | knots [rad, s] | dt [s] | DP prediction | DP motion | DP + polish | "
+          "continuous (polished) | solve, DP [s] | solve, DP + polish [s] |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for label, factors, knots in rows:
+        grid = replace(variant(base, **factors), **knots)
         g = grid.joints["joint3"]
-        start = time.perf_counter()
-        result = solve(problem, grid)
-        elapsed = time.perf_counter() - start
-        print(f"| {label} | {g.position.step:.4g} | {g.velocity.step:.4g} | {g.control.step:.4g} | "
-              f"{grid.dt:.4g} | {result.objective:.2f} | {result.meta.objective_dp:.2f} | {elapsed:.1f} |")
+        times = {}
+        for polish in (False, True):
+            runs = []
+            for _ in range(3):
+                start = time.perf_counter()
+                result = solve(problem, grid, polish=polish)
+                runs.append(time.perf_counter() - start)
+            times[polish] = statistics.median(runs)
+            if not polish:
+                dp = result
+        print(f"| {label} | {g.position.step:.4g} | {g.velocity.step:.4g} | {grid.knot_position_step:.3g}, "
+              f"{grid.knot_dt:.3g} | {grid.dt:.4g} | {dp.meta.objective_dp:.2f} | {dp.objective:.2f} | "
+              f"{result.objective:.3f} | {continuous_integrals(problem, result).objective:.2f} | "
+              f"{times[False]:.2f} | {times[True]:.2f} |", flush=True)
     return 0
 
 
