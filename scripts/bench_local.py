@@ -45,6 +45,7 @@ from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 from jdt_pin import load_problem, solve  # noqa: E402
 from jdt_pin.analysis.baselines import run_baseline  # noqa: E402
 from jdt_pin.dp.polish import polish  # noqa: E402
+from jdt_pin.dp.table import DynamicsTable  # noqa: E402
 from jdt_pin.problem.file import problem_from_dict  # noqa: E402
 from jdt_pin.problem.grid import JointGrid, Range  # noqa: E402
 from jdt_pin.results.evaluate import evaluate_motion, problem_meta  # noqa: E402
@@ -107,6 +108,9 @@ def local_best(problem, grid):
     N, dt = grid.stages(problem.task.duration)
     times = dt * np.arange(N + 1)
     x0 = problem.redundancy.independent_coordinates(problem.q0)[0]
+    g = grid.joints["joint3"]
+    table = DynamicsTable(problem.redundancy, problem.q0, [[g.position.lower, g.position.upper]],
+                          problem.task.duration, grid.knot_position_step, grid.knot_dt)  # shared by the starts
     s = times / times[-1]
     best = (math.inf, "-")
     starts = [(f"{move:+g} rad", move / times[-1] * 30 * s**2 * (1 - s) ** 2) for move in MOVES]  # quintic w
@@ -127,7 +131,7 @@ def local_best(problem, grid):
         start = evaluate_motion(problem, times, x[:, None], w_rest[:, None], a[:, None],
                                 problem_meta(problem, "local-start"))
         try:
-            result = polish(problem, start, grid)
+            result = polish(problem, start, grid, table)
         except Exception as exc:  # a start the polish cannot take (e.g. infeasible): skip it
             print(f"    start {name}: {exc}", file=sys.stderr)
             continue
