@@ -66,6 +66,8 @@ ROUND_ITERATIONS, MAX_ROUNDS = 40, 12
 MARGIN = 2e-5
 #: Slack (scaled) below which a row counts as active in the KKT check.
 ACTIVE = 1e-4
+#: A round that ends at a feasible point with a first-order residual below this ends the polish.
+CONVERGED = 1e-6
 
 
 class _Model:
@@ -301,7 +303,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             cache[key] = slopes[key]
         return slopes[key]
 
-    def objective(z):
+    def scaled_objective(z):
         return values(z)[0] / scale
 
     def gradient(z):
@@ -335,14 +337,18 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         frame["origin"], frame["T"] = v, _preconditioner(dY, scale)
         cache.clear()
         slopes.clear()
-        res = minimize(objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
+        res = minimize(scaled_objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
                        options={"maxiter": ROUND_ITERATIONS, "ftol": 1e-12})
         iterations += int(res.nit)
         message, success = str(res.message), bool(res.success)
         v = frame["origin"] + frame["T"] @ res.x
-        _, G, *_ = model.evaluate(v.reshape(N, r), derivatives=False)
+        a = v.reshape(N, r)
+        J, G, dJ, dG, _, ok = model.evaluate(a)
         if np.any(G[~working] < 0.0):
             continue  # rows outside the working set were violated: add them and go on
+        kkt = _kkt_residual(dJ.ravel(), dG, G, eq_A.reshape(r, -1), model, terminal, tol, a)
+        if kkt < CONVERGED and np.all(G > -MARGIN):
+            success, message = True, f"first-order conditions met (residual {kkt:.2g} < {CONVERGED:g})"
         if success or iterations >= maxiter:
             break
     a = v.reshape(N, r)
