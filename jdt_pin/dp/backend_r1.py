@@ -380,14 +380,16 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     best_u = np.nan
     pieces = 0
     a = t0
+    xi = wj = -1
     while True:
         ux = (kx - fx0) / fx1 if nx > 0 else np.inf
         uw = (kw - fw0) / fw1 if nw > 0 else np.inf
         b = max(a, min(ux, uw, t1))
         pieces += 1
-        mid = 0.5 * (a + b)
-        xi = min(max(math.floor(fx0 + fx1 * mid), 0), n_x - 2)
-        wj = min(max(math.floor(fw0 + fw1 * mid), 0), n_w - 2)
+        if xi < 0:  # the first piece's cell; later ones follow from the lines crossed
+            mid = 0.5 * (a + b)
+            xi = min(max(math.floor(fx0 + fx1 * mid), 0), n_x - 2)
+            wj = min(max(math.floor(fw0 + fw1 * mid), 0), n_w - 2)
         v00 = V_next[xi, wj]
         v10 = V_next[xi + 1, wj]
         v01 = V_next[xi, wj + 1]
@@ -413,9 +415,11 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
         if ux <= b:
             kx += sx
             nx -= 1
+            xi = min(max(xi + sx, 0), n_x - 2)
         if uw <= b:
             kw += sw
             nw -= 1
+            wj = min(max(wj + sw, 0), n_w - 2)
         a = b
     return best, best_u, pieces
 
