@@ -22,7 +22,9 @@ control. Both criteria are solved:
 
 All three are evaluated by the same evaluator on the same samples (the
 grid's stages): the objective is the left-rectangle ∫P dt of the Pinocchio
-re-evaluation. Prints one row per case and criterion, then the share of rows
+re-evaluation, or with ``--objective continuous`` the integral along the
+continuous motion (3-node Gauss-Legendre per interval, Pinocchio), which
+the polish and the local optimiser then minimise. Prints one row per case and criterion, then the share of rows
 where the DP + polish is within 0.5 % of (or below) the best local optimum.
 """
 
@@ -44,6 +46,7 @@ from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 from jdt_pin import load_problem, solve  # noqa: E402
 from jdt_pin.analysis.baselines import run_baseline  # noqa: E402
+from jdt_pin.analysis.motion import continuous_integrals  # noqa: E402
 from jdt_pin.dp.polish import polish  # noqa: E402
 from jdt_pin.dp.table import DynamicsTable  # noqa: E402
 from jdt_pin.problem.file import problem_from_dict  # noqa: E402
@@ -103,7 +106,7 @@ def scaled_default(problem):
     return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor) if T else base
 
 
-def local_best(problem, grid):
+def local_best(problem, grid, objective="samples"):
     """Best polish over the starts of :data:`MOVES` (objective, index of the start); inf when none converged."""
     N, dt = grid.stages(problem.task.duration)
     times = dt * np.arange(N + 1)
@@ -131,13 +134,18 @@ def local_best(problem, grid):
         start = evaluate_motion(problem, times, x[:, None], w_rest[:, None], a[:, None],
                                 problem_meta(problem, "local-start"))
         try:
-            result = polish(problem, start, grid, table)
+            result = polish(problem, start, grid, table, objective=objective)
         except Exception as exc:  # a start the polish cannot take (e.g. infeasible): skip it
             print(f"    start {name}: {exc}", file=sys.stderr)
             continue
-        if result.ok and result.meta.polish.accepted and result.objective < best[0]:
-            best = (result.objective, name)
+        if result.ok and result.meta.polish.accepted and measure(problem, result, objective) < best[0]:
+            best = (measure(problem, result, objective), name)
     return best
+
+
+def measure(problem, result, objective):
+    """The figure compared: the result's objective (samples) or its integral along the continuous motion."""
+    return result.objective if objective == "samples" else continuous_integrals(problem, result).objective
 
 
 def main(argv=None) -> int:
@@ -145,6 +153,8 @@ def main(argv=None) -> int:
     parser.add_argument("--cases", type=int, default=12)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--preset", default="auto", choices=("auto", "scaled"))
+    parser.add_argument("--objective", default="samples", choices=("samples", "continuous"),
+                        help="what the polish and the local optimiser minimise (and the table compares)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     rows = []
@@ -159,15 +169,18 @@ def main(argv=None) -> int:
                 problem = base.with_criterion(criterion)
                 grid = problem.grid("auto") if args.preset == "auto" else scaled_default(problem)
                 start = time.perf_counter()
-                result = solve(problem, grid)
+                result = solve(problem, grid, polish=args.objective)
                 elapsed = time.perf_counter() - start
-                dp = result.meta.polish.objective_before if result.meta.polish else result.objective
-                local, which = local_best(problem, grid)
-                ratio = result.objective / local - 1 if result.ok and math.isfinite(local) else math.nan
+                dp = solve(problem, grid, polish=False) if args.objective == "continuous" else None
+                dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
+                    result.meta.polish.objective_before if result.meta.polish else result.objective)
+                local, which = local_best(problem, grid, args.objective)
+                value = measure(problem, result, args.objective) if result.ok else math.nan
+                ratio = value / local - 1 if result.ok and math.isfinite(local) else math.nan
                 rows.append(ratio)
                 start_name = which
                 print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
-                      f"{f'{result.objective:.6g}' if result.ok else result.status} | {local:.6g} ({start_name}) | "
+                      f"{f'{value:.6g}' if result.ok else result.status} | {local:.6g} ({start_name}) | "
                       f"{ratio:+.3%} | {elapsed:.2f} |", flush=True)
     valid = [r for r in rows if math.isfinite(r)]
     within = sum(r <= 0.005 for r in valid)
