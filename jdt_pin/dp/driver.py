@@ -191,9 +191,9 @@ class Policy:
     """The policy codes of every stage (``uint16`` per node), compressed when they would be large.
 
     Above :data:`COMPRESS_ABOVE` bytes in all, each stage's codes are kept
-    zlib-compressed (level 1; lossless — the codes of neighbouring nodes are
-    alike, so they shrink several-fold) and decompressed one stage at a time
-    by the forward pass.
+    zlib-compressed (level 1; lossless), as differences along the velocity
+    axis — the optimal control varies smoothly with the state, so these are
+    small — and decompressed one stage at a time by the forward pass.
     """
 
     def __init__(self, n_stages: int, shape: tuple[int, int], compress_above: int | None = None):
@@ -206,15 +206,20 @@ class Policy:
     def store(self, k: int, codes: np.ndarray) -> None:
         """Keep stage ``k``'s codes (n_pos, n_vel)."""
         codes = np.ascontiguousarray(codes, dtype=np.uint16)
-        self._stages[k] = zlib.compress(codes.tobytes(), 1) if self.compressed else codes
+        if self.compressed:  # differences along the velocity axis (modulo 2^16) are small: they compress well
+            delta = codes.copy()
+            delta[:, 1:] -= codes[:, :-1]
+            self._stages[k] = zlib.compress(delta.tobytes(), 1)
+        else:
+            self._stages[k] = codes
 
     def stage(self, k: int) -> np.ndarray:
         """Stage ``k``'s codes (n_pos, n_vel)."""
         if not self.compressed:
             return self._stages[k]
         if self._cached is None or self._cached[0] != k:
-            codes = np.frombuffer(zlib.decompress(self._stages[k]), dtype=np.uint16).reshape(self.shape)
-            self._cached = (k, codes)
+            delta = np.frombuffer(zlib.decompress(self._stages[k]), dtype=np.uint16).reshape(self.shape)
+            self._cached = (k, np.cumsum(delta, axis=1, dtype=np.uint16))
         return self._cached[1]
 
     @property

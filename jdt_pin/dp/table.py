@@ -220,19 +220,17 @@ class DynamicsTable:
         """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r)."""
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
-        n = len(ts)
         t_cell, t_weights = self.time_axis.locate(ts)
         cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
-        out = np.zeros((n, self.data.shape[-1]))
-        good = np.ones(n, dtype=bool)
-        for ot in range(4):
-            for offsets in np.ndindex(*([4] * self.r)):
-                index = (t_cell + ot, *(c + o for c, o in zip(cells, offsets)))
-                w = t_weights[:, ot].copy()
-                for d, o in enumerate(offsets):
-                    w *= weights[d][:, o]
-                out += w[:, None] * self.data[index]
-                good &= self.ok[index]
+        # every stencil knot of every point in one gather: (4^(r+1), n) indices and weights
+        offsets = np.array(list(np.ndindex(*([4] * (self.r + 1)))))  # (S, r + 1): time, then space
+        index = (t_cell[None, :] + offsets[:, :1],) + tuple(c[None, :] + offsets[:, 1 + d:2 + d]
+                                                            for d, c in enumerate(cells))
+        w = t_weights.T[offsets[:, 0]]
+        for d in range(self.r):
+            w = w * weights[d].T[offsets[:, 1 + d]]
+        out = np.einsum("sn,snf->nf", w, self.data[index])
+        good = np.all(self.ok[index], axis=0)
         for d, a in enumerate(self.axes):
             good &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return self._unpack(out, good)
