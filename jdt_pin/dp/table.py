@@ -26,6 +26,9 @@ import pinocchio as pin
 from ..redundancy.map import RedundancyMap
 from ..redundancy.polynomial import NodePolynomial
 
+#: Points interpolated at once by :meth:`DynamicsTable.points` (its memory grows as 4^(r+1) per point).
+POINTS_CHUNK = 4096
+
 
 class NodeData(NamedTuple):
     """Interpolated data at n nodes (r independent joints, nv joints).
@@ -220,6 +223,11 @@ class DynamicsTable:
         """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r)."""
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
+        if len(ts) > POINTS_CHUNK:  # bounded memory: the gather below holds 4^(r+1) rows per point
+            parts = [self.points(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])
+                     for i in range(0, len(ts), POINTS_CHUNK)]
+            return NodeData(np.concatenate([p.ok for p in parts]), np.concatenate([p.coords for p in parts]),
+                            NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))))
         t_cell, t_weights = self.time_axis.locate(ts)
         cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
         # every stencil knot of every point in one gather: (4^(r+1), n) indices and weights
