@@ -2,7 +2,7 @@
 
     python scripts/planar3_compare.py [--out results/planar3_compare] [--wn 20] [--docs docs]
 
-DP minimising P1 and P2 (default grid), the three local baselines
+DP minimising P1 and P2 (default grid, then polished as `jdt solve` does), the three local baselines
 (minimum-norm velocity, local torque and local disturbance minimisation) and
 the smoothly refined DP-P1 and DP-P2 solutions; each is simulated under independent
 joint control (ABA plant, RK4 at >= 1 kHz, D-hat feedforward + PD servo) and
