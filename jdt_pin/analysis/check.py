@@ -18,10 +18,9 @@ import numpy as np
 from ..dp.discretisation import discretise
 from ..problem.problem import Problem
 
-#: Backward-pass throughput used for the estimate (measured on a 2-core machine, docs/benchmarks.md):
-#: r = 1 evaluates about PIECES_PER_NODE_R1 pieces of its real-valued control per node.
-PIECES_PER_SECOND_R1 = 2.4e7
-PIECES_PER_NODE_R1 = 15
+#: Backward-pass cost used for the estimate (measured on a 2-core machine, docs/benchmarks.md):
+#: r = 1 spends 2.1e-7 s (paper grid) to 5.1e-7 s (planar3 default) per node on its real-valued control.
+SECONDS_PER_NODE_R1 = 3e-7
 INTERPOLATIONS_PER_SECOND_ND = 4e7
 
 
@@ -142,7 +141,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
                              f"step per time step ({resolved:.3g} rad/s): a corridor along it may be found only "
                              "coarsely or lost; use a smaller time step or a larger position step")
         if rmap.r == 1:
-            backward = size["nodes"] * PIECES_PER_NODE_R1 / PIECES_PER_SECOND_R1
+            backward = size["nodes"] * SECONDS_PER_NODE_R1
         else:
             backward = size["nodes"] * size["controls"] * 4**rmap.r / INTERPOLATIONS_PER_SECOND_ND
         precompute = size["knots"] * 2.0 * ik_time
