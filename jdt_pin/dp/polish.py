@@ -225,7 +225,7 @@ class _Model:
 
 
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
-           maxiter: int = 300, objective: str = "samples") -> Result:
+           maxiter: int = 160, objective: str = "samples") -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
 
     Args:
