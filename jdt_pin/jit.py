@@ -49,10 +49,10 @@ def cache_dir() -> Path:
 
 
 def _configure() -> None:
-    folder = cache_dir()
     try:
+        folder = cache_dir()
         folder.mkdir(parents=True, exist_ok=True)
-    except OSError:
+    except (OSError, RuntimeError, KeyError):  # no home folder, unreadable sources, read-only disk
         return  # numba then caches beside the sources, or in its own user-wide folder
     config.CACHE_DIR = str(folder)
 
