@@ -67,6 +67,33 @@ def test_exit_2_bad_input_is_one_line_before_any_work(tmp_path, gravity):
     assert "solving" not in err and not (tmp_path / "never.npz").exists()
 
 
+@pytest.mark.parametrize("old, new, message", [
+    ("effort_limits = false", 'effort_limits = "false"', "effort_limits must be true or false"),
+    ("control = [-10.0, 10.0, 0.5] }", "control = [-10.0, 10.0, 0.5], ctrl = 1 }", "unknown key(s) ['ctrl']"),
+    ('name = "t"', 'name = "../elsewhere/x"', "name must be letters"),
+    ("duration = 1.01", "duration = 1e-9", "at least 3 are needed"),
+    ("joint1 = 0.0,", "joint1 = nan,", "[initial].joints.joint1 must be a finite number"),
+    ('independent_joints = ["joint3"]', "independent_joints = 3", "independent_joints must be a joint name"),
+])
+def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, message):
+    text = base_toml(extra="[optimisation]\neffort_limits = false")
+    assert old in text
+    path = write_toml(tmp_path, text.replace(old, new))
+    code, _, err = _jdt("check", path, "--preset", "tiny")
+    assert code == EXIT_BAD_INPUT, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and message in err, err
+
+
+def test_a_closed_stdout_ends_quietly():
+    """`jdt robot ... | head -1`: the reader goes away; no BrokenPipeError traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "jdt_pin.app.cli", "robot", str(PLANAR3_URDF), "--ee", "tool"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # before it writes anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
 def test_exit_3_internal_error_shows_the_traceback(monkeypatch, capsys, tmp_path):
     import jdt_pin.dp.driver as driver
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -378,6 +379,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.set_printoptions(precision=6, suppress=True)
     try:
         return int(args.handler(args) or EXIT_OK)
+    except BrokenPipeError:  # the reader of stdout went away (e.g. `jdt robot ... | head`): stop quietly
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return EXIT_OK
     except KeyboardInterrupt:
         print(f"jdt {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -106,12 +106,17 @@ class StateGrid:
         return index
 
 
+#: Fewest time steps a grid may have (the first and last steps are special: start and exact stop).
+MIN_STEPS = 3
+
+
 def discretise(problem: Problem, grid: Grid) -> StateGrid:
     """The :class:`StateGrid` of ``problem`` on ``grid``.
 
     Raises:
-        ProblemError: An axis with fewer than 2 points, or more control
-            combinations per node than a ``uint16`` policy can code.
+        ProblemError: An axis with fewer than 2 points, fewer than :data:`MIN_STEPS`
+            time steps, or more control combinations per node than a ``uint16``
+            policy can code.
     """
     rmap = problem.redundancy
     x0 = rmap.independent_coordinates(problem.q0)
@@ -129,6 +134,9 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
         raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
                            "use a larger control step")
     n_steps, dt = grid.stages(problem.task.duration)
+    if n_steps < MIN_STEPS:
+        raise ProblemError(f"the time step {grid.dt:g} s gives {n_steps} step(s) over the {problem.task.duration:g} s "
+                           f"task; at least {MIN_STEPS} are needed (use dt <= {problem.task.duration / MIN_STEPS:g} s)")
     start = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a - x))) for a, x in zip(position_axes, x0)),
                                  [len(a) for a in position_axes])
     rest = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a))) for a in velocity_axes),

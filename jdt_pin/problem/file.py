@@ -46,6 +46,8 @@ unchanged.
 
 from __future__ import annotations
 
+import math
+import re
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -90,9 +92,26 @@ def _require(table: Mapping, key: str, where: str):
 
 
 def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProblemError(f"{where} must be a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ProblemError(f"{where} must be a finite number, got {value!r}")
     return float(value)
+
+
+def _flag(value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ProblemError(f"{where} must be true or false (without quotes), got {value!r}")
+    return value
+
+
+#: A problem's name becomes part of output file names: no folders, no leading dot.
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
+
+
+def _problem_name(value) -> str:
+    if not isinstance(value, str) or not _NAME.fullmatch(value):
+        raise ProblemError(f"name must be letters, digits, '_', '.', '+' or '-' (it names output files; no "
+                           f"folders), got {value!r}")
+    return value
 
 
 def load_problem(path: str | Path) -> Problem:
@@ -194,6 +213,9 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     independent = _require(spec["redundancy"], "independent_joints", "[redundancy]")
     if isinstance(independent, str):
         independent = [independent]
+    if not isinstance(independent, list) or not independent or not all(isinstance(j, str) for j in independent):
+        raise ProblemError(f"[redundancy].independent_joints must be a joint name or a list of joint names, "
+                           f"got {independent!r}")
     criterion = opt.get("criterion", "disturbance")
     crit = get_criterion(criterion, robot.nv, opt.get("weights"))
     terminal = opt.get("terminal_position", "free")
@@ -214,8 +236,8 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         grids=dict(grids),
         terminal_position=terminal,
         terminal_tolerance=None if tol is None else _number(tol, "[optimisation].terminal_tolerance"),
-        effort_limits=bool(opt.get("effort_limits", False)),
-        name=str(spec.get("name", Path(source).stem if source else "problem")),
+        effort_limits=_flag(opt.get("effort_limits", False), "[optimisation].effort_limits"),
+        name=_problem_name(spec.get("name", Path(source).stem if source else "problem")),
         source=source,
     )
 

@@ -128,6 +128,9 @@ def parse_grid(spec: Mapping, independent: Sequence[str], where: str = "grid") -
         table = spec[name]
         if not isinstance(table, Mapping):
             raise ProblemError(f"{where}.{name} must be a table {{position = [..], velocity = [..], control = [..]}}")
+        unknown = sorted(set(table) - {"position", "velocity", "control"})
+        if unknown:
+            raise ProblemError(f"{where}.{name}: unknown key(s) {unknown}; valid keys: position, velocity, control")
         missing = [k for k in ("position", "velocity", "control") if k not in table]
         if missing:
             raise ProblemError(f"{where}.{name}: missing key(s) {missing} ([lower, upper, step] each)")
