@@ -74,6 +74,9 @@ def test_exit_2_bad_input_is_one_line_before_any_work(tmp_path, gravity):
     ("duration = 1.01", "duration = 1e-9", "at least 3 are needed"),
     ("joint1 = 0.0,", "joint1 = nan,", "[initial].joints.joint1 must be a finite number"),
     ('independent_joints = ["joint3"]', "independent_joints = 3", "independent_joints must be a joint name"),
+    ("[1.36, 1.32]", "[nan, 1.32]", "[task].waypoints[1] must be finite numbers"),
+    ("[1.36, 1.32]", '["a", 1.32]', "[task].waypoints[1] must be"),
+    ("[task]", '[task]\nkind = "orientation"', "[task].kind must be one of"),
 ])
 def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, message):
     text = base_toml(extra="[optimisation]\neffort_limits = false")
@@ -82,6 +85,19 @@ def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, me
     code, _, err = _jdt("check", path, "--preset", "tiny")
     assert code == EXIT_BAD_INPUT, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and message in err, err
+
+
+@pytest.mark.parametrize("command", [
+    ["simulate", "{r}", "--wn", "nan"], ["simulate", "{r}", "--zeta", "inf"], ["simulate", "{r}", "--dt", "inf"],
+    ["simulate", "{r}", "--dt", "1e-9"], ["animate", "{r}", "--speed", "0", "--html", "{d}/a.html"],
+    ["animate", "{r}", "--loops", "-1", "--html", "{d}/a.html"],
+])
+def test_numeric_options_are_range_checked(coarse_results, tmp_path, command):
+    path = coarse_results["disturbance"].save(tmp_path / "r.npz")
+    code, _, err = _jdt(*(c.format(r=path, d=tmp_path) for c in command))
+    assert code == EXIT_BAD_INPUT, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "a.html").exists()
 
 
 def test_a_closed_stdout_ends_quietly():

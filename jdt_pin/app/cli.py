@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import traceback
@@ -51,6 +52,8 @@ from ..errors import (
     ResultError,
 )
 
+#: Smallest integration step `jdt simulate` accepts [s] (a 1 s motion is then 1e5 steps).
+MIN_SIM_STEP = 1e-5
 PRESET_HELP = "grid preset of the problem file, or auto (derived from the problem) [default: default]"
 
 
@@ -284,6 +287,10 @@ def _cmd_animate(args) -> int:
 
     if len(args.results) > 2:
         raise ArgumentError(f"give one or two results to animate, got {len(args.results)}")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ArgumentError(f"--speed must be a positive playback factor, got {args.speed:g}")
+    if args.loops is not None and args.loops < 0:
+        raise ArgumentError(f"--loops must be a non-negative number of repetitions, got {args.loops}")
     results = _load_results(args.results)
     if args.html:
         print(f"wrote {viewer.write_html(results, args.html)}")
@@ -330,8 +337,10 @@ def _cmd_simulate(args) -> int:
     for name, values in (("--wn", args.wn), ("--zeta", args.zeta)):
         if len(values) not in (1, nv):
             raise ArgumentError(f"{name} takes one value or {nv} (one per joint: {', '.join(result.joint_names)})")
-    if min(args.wn) < 0 or min(args.zeta) < 0 or not args.dt > 0:
-        raise ArgumentError("--wn and --zeta must be non-negative and --dt positive")
+    values = [*args.wn, *args.zeta]
+    if not all(math.isfinite(v) and v >= 0 for v in values) or not (MIN_SIM_STEP <= args.dt <= 1.0):
+        raise ArgumentError(f"--wn and --zeta must be finite and non-negative, --dt between {MIN_SIM_STEP:g} "
+                            f"and 1 s; got --wn {args.wn}, --zeta {args.zeta}, --dt {args.dt:g}")
     gains = ServoGains(np.array(args.wn), np.array(args.zeta), args.ki, args.saturate)
     sim = simulate(result, gains, dt=args.dt)
     out = Path(args.output or simulation_path(args.result))

@@ -57,7 +57,7 @@ import pinocchio as pin
 
 from ..errors import JdtPinError, ProblemError, format_choices
 from ..model.robot import load_robot
-from ..task.end_effector import EndEffectorTask
+from ..task.end_effector import TASK_KINDS, EndEffectorTask
 from ..task.path import CartesianPath
 from .criteria import get_criterion
 from .problem import Problem, build_problem
@@ -188,6 +188,8 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     # task
     ts = spec["task"]
     kind = ts.get("kind")
+    if kind is not None and kind not in TASK_KINDS:
+        raise ProblemError(f"[task].kind must be one of {format_choices(TASK_KINDS)}, got {kind!r}")
     frame = ts.get("frame", robot.ee_frame)
     duration = _number(_require(ts, "duration", "[task]"), "[task].duration")
     raw = _require(ts, "waypoints", "[task]")
@@ -243,7 +245,19 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
 
 
 def _waypoint(w, k: int, start: pin.SE3, kind: str):
+    """Waypoint ``k`` (a position array or an SE3), refused unless it is made of finite numbers."""
     where = f"[task].waypoints[{k}]"
+    try:
+        point = _parse_waypoint(w, where, start, kind)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{where} must be made of numbers, got {w!r}") from None
+    values = np.concatenate([point.translation, point.rotation.ravel()]) if isinstance(point, pin.SE3) else point
+    if not np.all(np.isfinite(values)):
+        raise ProblemError(f"{where} must be finite numbers, got {w!r}")
+    return point
+
+
+def _parse_waypoint(w, where: str, start: pin.SE3, kind: str):
     if w == "initial":
         if kind == "pose":
             return start
