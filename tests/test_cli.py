@@ -185,3 +185,25 @@ def test_the_installed_jdt_command_runs():
                           timeout=300)
     assert proc.returncode == EXIT_OK, proc.stderr
     assert "joint3" in proc.stdout
+
+
+def test_every_reader_refuses_a_malformed_results_file_in_one_line(coarse_results, tmp_path, capsys):
+    import numpy as np
+
+    good = coarse_results["disturbance"].save(tmp_path / "good.npz")
+    (tmp_path / "empty.npz").write_bytes(b"")
+    (tmp_path / "truncated.npz").write_bytes(good.read_bytes()[:3000])
+    (tmp_path / "text.npz").write_text(base_toml())
+    data = dict(np.load(good))
+    data["meta"] = np.array("[1, 2]")
+    np.savez(tmp_path / "badmeta.npz", **data)
+    readers = [["info"], ["export", "--csv", str(tmp_path / "x.csv")], ["plot"], ["simulate"], ["compare"],
+               ["animate", "--html", str(tmp_path / "x.html")]]
+    for name in ("empty", "truncated", "text", "badmeta"):
+        path = str(tmp_path / f"{name}.npz")
+        for reader in readers:
+            assert main([reader[0], path, *reader[1:]]) == EXIT_BAD_INPUT, (name, reader)
+            err = capsys.readouterr().err
+            assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+            assert f"{name}.npz" in err and ("not a jdt_pin results file" in err or "metadata" in err), err
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.html").exists()

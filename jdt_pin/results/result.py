@@ -196,6 +196,10 @@ def load_result(path: str | Path) -> Result:
     path = Path(path)
     if not path.is_file():
         raise ResultFileError(f"results file {str(path)!r} does not exist")
+    if not zipfile.is_zipfile(path):  # never let numpy guess the format (a non-npz file is read as a pickle)
+        size = path.stat().st_size
+        raise ResultFileError(f"{path} is not a jdt_pin results file ("
+                              + ("empty" if size == 0 else "not an .npz archive, or a truncated one") + ")")
     try:
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in (*ARRAY_KEYS, "joint_names", "independent_joints", "meta") if k not in data]
@@ -208,8 +212,10 @@ def load_result(path: str | Path) -> Result:
             if "urdf_xml" in data and meta.robot is not None:
                 meta = meta.updated(robot=replace(meta.robot, urdf_xml=str(data["urdf_xml"])))
             tau_g = np.asarray(data["tau_g"], dtype=float) if "tau_g" in data else None
-    except ResultFileError:
-        raise
+    except ResultFileError as exc:
+        if str(path) in str(exc):
+            raise
+        raise ResultFileError(f"{path}: {exc}") from exc
     except (OSError, ValueError, TypeError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise ResultFileError(f"cannot read results file {path}: {exc}") from exc
     return Result(**arrays, joint_names=names, independent_joints=independent, meta=meta, tau_g=tau_g)
