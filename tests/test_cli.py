@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PLANAR3_URDF, base_toml, write_toml
+from conftest import PLANAR3_TOML, PLANAR3_URDF, base_toml, write_toml
 
 from jdt_pin.app.cli import main
 from jdt_pin.errors import (
@@ -207,3 +207,26 @@ def test_every_reader_refuses_a_malformed_results_file_in_one_line(coarse_result
             assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
             assert f"{name}.npz" in err and ("not a jdt_pin results file" in err or "metadata" in err), err
     assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.html").exists()
+
+
+def test_an_output_never_destroys_an_input_and_is_checked_before_work(coarse_results, tmp_path, capsys):
+    good = coarse_results["disturbance"].save(tmp_path / "b.npz")
+    before = good.read_bytes()
+    (tmp_path / "link.npz").symlink_to(good)
+    refused = [
+        ["export", str(good), "--csv", str(good)],  # a CSV named .npz
+        ["simulate", str(good), "-o", str(good)],  # the input itself
+        ["simulate", str(tmp_path / "link.npz"), "-o", str(good)],  # the input through a link
+        ["animate", str(good), "--html", str(good)],
+        ["export", str(good), "--csv", str(good / "x.csv")],  # a file on the way
+        ["export", str(good), "--csv", "/proc/x.csv"],  # a folder where nothing can be created
+        ["export", str(good), "--csv", str(tmp_path / "a\x00b.csv")],
+        ["solve", PLANAR3_TOML.as_posix(), "--preset", "default", "-o", PLANAR3_TOML.as_posix(), "--quiet"],
+    ]
+    for args in refused:
+        assert main(args) == EXIT_BAD_INPUT, args
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert good.read_bytes() == before
+    assert main(["export", str(good), "--csv", str(tmp_path / "ok.csv")]) == 0
+    assert (tmp_path / "ok.csv").exists()

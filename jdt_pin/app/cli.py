@@ -34,6 +34,7 @@ import logging
 import math
 import os
 import sys
+import tempfile
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -198,6 +199,42 @@ def _cmd_robot(args) -> int:
     return 0
 
 
+def check_output(path, inputs=(), suffixes=(), what: str = "output") -> Path:
+    """``path`` as an output file, checked before any long work; returns it as a Path.
+
+    Refused (:class:`~jdt_pin.errors.ArgumentError`, naming the file): a NUL
+    byte in the name; a suffix other than ``suffixes`` (when given); one of
+    the ``inputs`` (the same file, also through links); an existing folder;
+    a place where no file can be created (a file on the way, a read-only or
+    virtual folder: probed by creating and removing a temporary file).
+    """
+    text = str(path)
+    if "\x00" in text:
+        raise ArgumentError(f"{what} {text!r}: a file name cannot contain a NUL byte")
+    out = Path(text)
+    if suffixes and out.suffix.lower() not in suffixes:
+        raise ArgumentError(f"{what} {out} must end in {' or '.join(suffixes)}")
+    for source in inputs:
+        source = Path(source)
+        same = out.exists() and source.exists() and os.path.samefile(out, source)
+        if same or out.resolve() == source.resolve():
+            raise ArgumentError(f"{what} {out} is the input {source}: writing it would destroy the input; "
+                                "choose another name")
+    if out.is_dir():
+        raise ArgumentError(f"{what} {out} is a folder; give a file name")
+    existing = out.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ArgumentError(f"{what} {out}: {existing} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise ArgumentError(f"{what} {out}: cannot create files in {existing} ({exc.strerror or exc})") from None
+    return out
+
+
 def _cmd_solve(args) -> int:
     from ..dp.driver import solve
     from ..problem.file import load_problem
@@ -210,7 +247,8 @@ def _cmd_solve(args) -> int:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
     default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
-    output = Path(args.output) if args.output else default_output
+    output = check_output(args.output or default_output, inputs=[args.problem] if Path(args.problem).exists() else [],
+                          what="results file")
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective
@@ -260,8 +298,9 @@ def _cmd_export(args) -> int:
 
     if args.csv is None:
         raise ArgumentError("choose an export format: --csv [FILE]")
+    target = check_output(args.csv or Path(args.result).with_suffix(".csv"), inputs=[args.result],
+                          suffixes=(".csv",), what="CSV file")
     result = load_result(args.result)
-    target = Path(args.csv) if args.csv else Path(args.result).with_suffix(".csv")
     print(f"wrote {result.to_csv(target)}")
     return 0
 
@@ -291,9 +330,11 @@ def _cmd_animate(args) -> int:
         raise ArgumentError(f"--speed must be a positive playback factor, got {args.speed:g}")
     if args.loops is not None and args.loops < 0:
         raise ArgumentError(f"--loops must be a non-negative number of repetitions, got {args.loops}")
+    html = check_output(args.html, inputs=args.results, suffixes=(".html", ".htm"), what="HTML file") \
+        if args.html else None
     results = _load_results(args.results)
-    if args.html:
-        print(f"wrote {viewer.write_html(results, args.html)}")
+    if html:
+        print(f"wrote {viewer.write_html(results, html)}")
         return 0
 
     def ready(url, pid):
@@ -330,6 +371,8 @@ def _cmd_simulate(args) -> int:
     from ..results.result import load_result
     from ..viz.plots import tracking_figure
 
+    out = check_output(args.output or simulation_path(args.result), inputs=[args.result], suffixes=(".npz",),
+                       what="simulation file")
     result = load_result(args.result)
     if not result.ok:
         raise ResultError(f"{args.result} holds no motion to simulate (status {result.status})")
@@ -343,7 +386,6 @@ def _cmd_simulate(args) -> int:
                             f"and 1 s; got --wn {args.wn}, --zeta {args.zeta}, --dt {args.dt:g}")
     gains = ServoGains(np.array(args.wn), np.array(args.zeta), args.ki, args.saturate)
     sim = simulate(result, gains, dt=args.dt)
-    out = Path(args.output or simulation_path(args.result))
     print(sim.summary())
     print(f"saved: {sim.save(out)}")
     label = result.meta.criterion.name if result.meta.criterion else ""
