@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import PLANAR3_TOML, PLANAR3_URDF, base_toml, write_toml
+from conftest import PLANAR3_TOML, PLANAR3_URDF, TINY_GRID, base_toml, write_toml
 
 from jdt_pin.app.cli import main
 from jdt_pin.errors import (
@@ -230,3 +230,29 @@ def test_an_output_never_destroys_an_input_and_is_checked_before_work(coarse_res
     assert good.read_bytes() == before
     assert main(["export", str(good), "--csv", str(tmp_path / "ok.csv")]) == 0
     assert (tmp_path / "ok.csv").exists()
+
+
+def test_readers_of_an_infeasible_result_say_so(tmp_path, capsys):
+    infeasible = write_toml(tmp_path, base_toml(TINY_GRID.replace("control = [-10.0, 10.0, 0.5]",
+                                                                  "control = [-0.01, 0.01, 0.005]")))
+    out = tmp_path / "inf.npz"
+    assert main(["solve", str(infeasible), "--preset", "tiny", "-o", str(out), "--quiet"]) == EXIT_INFEASIBLE
+    capsys.readouterr()
+    for args in (["export", str(out), "--csv", str(tmp_path / "x.csv")], ["plot", str(out)],
+                 ["animate", str(out), "--html", str(tmp_path / "x.html")]):
+        assert main(args) == EXIT_INFEASIBLE, args
+        err = capsys.readouterr().err
+        assert "is an infeasible result" in err and "Traceback" not in err, err
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.html").exists()
+    assert main(["compare", str(out), str(out)]) == EXIT_BAD_INPUT  # the same file twice
+    assert "same file" in capsys.readouterr().err
+
+
+def test_compare_keeps_one_column_per_file(coarse_results, tmp_path, capsys):
+    for run in ("run1", "run2"):
+        (tmp_path / run).mkdir()
+        coarse_results["disturbance"].save(tmp_path / run / "res.npz")
+    assert main(["compare", str(tmp_path / "run1" / "res.npz"), str(tmp_path / "run2" / "res.npz"),
+                 "--figure", str(tmp_path / "c.png")]) == 0
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "run1/res" in header and "run2/res" in header

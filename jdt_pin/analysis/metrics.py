@@ -11,9 +11,15 @@ from .simulate import load_simulation, simulation_path
 
 
 def metrics(result: Result) -> dict:
-    """Scalar figures of one result (SI units)."""
+    """Scalar figures of one result (SI units); NaN throughout for a result without motion (infeasible)."""
     dt = float(result.t[1] - result.t[0]) if len(result.t) > 1 else 0.0
     timings = result.meta.timings
+    if len(result.t) == 0:
+        nan = float("nan")
+        none = np.full(len(result.joint_names), nan)
+        return {"integral_P1": nan, "integral_P2": nan, "peak_P1": nan, "peak_P2": nan, "peak_abs_tau_d": none,
+                "peak_abs_tau": none, "excursion": none, "solve_time": float(sum(timings.values())),
+                "gravity_share": nan, "final_speed": nan}
     return {
         "integral_P1": float(np.sum(result.P1[:-1]) * dt),
         "integral_P2": float(np.sum(result.P2[:-1]) * dt),
@@ -25,6 +31,7 @@ def metrics(result: Result) -> dict:
         "solve_time": float(sum(timings.values())),
         "gravity_share": float(np.sum(result.tau_g[:-1] ** 2) / max(np.sum(result.tau_d[:-1] ** 2), 1e-300))
         if result.tau_g is not None else float("nan"),
+        "final_speed": float(np.max(np.abs(result.qd[-1]))),
     }
 
 
@@ -59,7 +66,7 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
     if any(np.isfinite(stats[k]["gravity_share"]) and stats[k]["gravity_share"] > 0 for k in labels):
         rows.append(("gravity share of τd: Σ‖g‖² / Σ‖τd‖²", [f"{stats[k]['gravity_share']:.3g}" for k in labels]))
     rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
-    rows.append(("largest joint speed at T [rad/s]", [f"{np.max(np.abs(results[k].qd[-1])):.3g}" for k in labels]))
+    rows.append(("largest joint speed at T [rad/s]", [f"{stats[k]['final_speed']:.3g}" for k in labels]))
     rows.append(("status", [results[k].status for k in labels]))
     if simulations:
         sims = {k: simulation_path(p) for k, p in simulations.items()}
@@ -73,7 +80,7 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
             rows.append(("end effector off path RMS [mm]", row(lambda s: f"{s['ee_rms'] * 1e3:.3g}")))
             rows.append(("end effector off path max [mm]", row(lambda s: f"{s['ee_max'] * 1e3:.3g}")))
     lines = ["| | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
-    lines += [f"| {name} | " + " | ".join(values) + " |" for name, values in rows]
+    lines += [f"| {name} | " + " | ".join("—" if v == "nan" else v for v in values) + " |" for name, values in rows]
     return "\n".join(lines)
 
 

@@ -301,8 +301,19 @@ def _cmd_export(args) -> int:
     target = check_output(args.csv or Path(args.result).with_suffix(".csv"), inputs=[args.result],
                           suffixes=(".csv",), what="CSV file")
     result = load_result(args.result)
+    if _without_motion("export", [(args.result, result)]):
+        return EXIT_INFEASIBLE
     print(f"wrote {result.to_csv(target)}")
     return 0
+
+
+def _without_motion(command: str, results) -> bool:
+    """Say so (stderr) when a result holds no motion (an infeasible solve); True if one does not."""
+    empty = [(path, r) for path, r in results if len(r.t) == 0]
+    for path, r in empty:
+        print(f"jdt {command}: {path} is an infeasible result ({r.status}): {r.reason or 'no motion'}",
+              file=sys.stderr)
+    return bool(empty)
 
 
 def _load_results(paths):
@@ -315,6 +326,8 @@ def _cmd_plot(args) -> int:
     from ..viz.plots import write_figures
 
     results = _load_results(args.results)
+    if _without_motion("plot", list(zip(args.results, results))):
+        return EXIT_INFEASIBLE
     out = Path(args.out) if args.out else Path(args.results[0]).parent / (Path(args.results[0]).stem + "_figures")
     for path in write_figures(results, out):
         print(f"wrote {path}")
@@ -333,6 +346,8 @@ def _cmd_animate(args) -> int:
     html = check_output(args.html, inputs=args.results, suffixes=(".html", ".htm"), what="HTML file") \
         if args.html else None
     results = _load_results(args.results)
+    if _without_motion("animate", list(zip(args.results, results))):
+        return EXIT_INFEASIBLE
     if html:
         print(f"wrote {viewer.write_html(results, html)}")
         return 0
@@ -397,10 +412,19 @@ def _cmd_compare(args) -> int:
     from ..analysis.metrics import comparison_table
     from ..viz.plots import p1_overlay_figure
 
+    paths = [Path(p) for p in args.results]
+    for i, a in enumerate(paths):
+        for b in paths[:i]:
+            if a.exists() and b.exists() and os.path.samefile(a, b):
+                raise ArgumentError(f"{a} and {b} are the same file: give each result once")
+    stems = [p.stem for p in paths]
+    # a column per file: its name, or with its folder where names repeat (run1/res, run2/res)
+    labels = [p.stem if stems.count(p.stem) == 1 else f"{p.parent.name or '.'}/{p.stem}" for p in paths]
+    if len(set(labels)) < len(labels):
+        labels = [str(p) for p in paths]
     results = {}
-    for path in args.results:
+    for label, path in zip(labels, args.results):
         (res,) = _load_results([path])
-        label = f"{Path(path).stem}"
         results[label] = res
     print(comparison_table(results, simulations={k: p for k, p in zip(results, args.results)}))
     figure = Path(args.figure) if args.figure else Path(args.results[0]).with_name("compare_P1.png")
