@@ -99,11 +99,11 @@ def build(folder: Path, case, index: int):
 def scaled_default(problem):
     """The shipped planar3 default preset scaled to this problem's duration."""
     base = load_problem("planar3").grid("default")
-    T, factor = problem.task.duration, 1.01 / problem.task.duration
+    factor = 1.01 / problem.task.duration
     g = base.joints["joint3"]
     joint = JointGrid(g.position, Range(g.velocity.lower * factor, g.velocity.upper * factor, g.velocity.step * factor),
                       g.control)
-    return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor) if T else base
+    return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
 
 
 def local_best(problem, grid, objective="samples"):

@@ -77,7 +77,6 @@ class _Model:
                  x_range: np.ndarray, control_range: np.ndarray, objective: str = "samples"):
         robot = problem.robot
         self.problem, self.table = problem, table
-        self.times = times
         self.N = len(times) - 1
         self.dt = float(times[1] - times[0])
         self.r = table.r
@@ -92,7 +91,6 @@ class _Model:
         # evaluation points: the samples (constraints; the objective's left rectangles), then for the
         # continuous objective 3 Gauss-Legendre nodes per interval, where x, w follow the constant
         # acceleration a_k; per point its maps from a, its acceleration's index (-1: at rest), its weight
-        self.objective = objective
         lx, lw, index, weight, at = [self.Lx], [self.Lw], [np.append(np.arange(N), -1)], [], [times]
         sample = [np.arange(N + 1)]
         if objective == "continuous":
@@ -125,8 +123,6 @@ class _Model:
         self.corridor = np.broadcast_to(x_range, (len(times), *x_range.shape))  # (N + 1, r, 2), see _corridor
         self.control_range = control_range  # (r, 2)
         self.torque_control = problem.control_type == "torque"
-        self.terminal = problem.terminal_position
-        self.terminal_tol = None
         span = np.where(self.q_finite, upper - lower, 1.0)
         self.row_scale = self._rows(span, np.where(self.v_finite, self.vlim, 1.0))
 
@@ -247,6 +243,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         and the time [s]), or ``result`` itself with ``meta.polish`` saying why
         the polish was not taken.
     """
+    if objective not in OBJECTIVES:
+        raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
     if result.status not in REPAIRABLE or len(result.t) == 0:
         raise ResultError(f"cannot polish a result with status {result.status}")
     if len(result.t) < 3:
@@ -262,16 +260,15 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                               grid.knot_dt)
     ind = np.asarray(rmap.independent_index)
     times = result.t
-    if objective not in OBJECTIVES:
-        raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
     model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range,
                    objective)
     N, r = model.N, model.r
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
     if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
         model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
-    # equality rows: rest at T; inequality rows: terminal position, then the per-sample rows of the working set
-    eq_A = np.kron(model.Lw[N][None, :], np.eye(r)).reshape(r, N, r)
+    # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
+    E = np.kron(model.Lw[N][None, :], np.eye(r))
+    Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
     terminal = problem.terminal_position
     tol = problem.terminal_tolerance or min(g.position.step for g in joints)
     J0, G0, *_ = model.evaluate(a0, derivatives=False)
@@ -279,8 +276,6 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     working = np.zeros(G0.shape, dtype=bool)
     cache: dict = {}
     slopes: dict = {}
-    E = eq_A.reshape(r, -1)
-    Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
     # v = origin + T z: z is scaled so that the Gauss-Newton Hessian is the identity (SLSQP's BFGS starts there)
     frame = {}
 
@@ -324,11 +319,10 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             rows.append(np.vstack([-Jx, Jx]))
         return np.vstack(rows) @ frame["T"]
 
-    constraints = [{"type": "eq", "fun": lambda z: E @ (frame["origin"] + frame["T"] @ z),
-                    "jac": lambda z: E @ frame["T"]},
+    constraints = [{"type": "eq", "fun": lambda z: E @ point(z), "jac": lambda z: E @ frame["T"]},
                    {"type": "ineq", "fun": ineq, "jac": ineq_jac}]
     v = a0.ravel().copy()
-    rounds, iterations, message, success = 0, 0, "", False
+    rounds, iterations, message, success, kkt = 0, 0, "", False, None
     while rounds < MAX_ROUNDS:
         rounds += 1
         _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
@@ -344,16 +338,16 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         v = frame["origin"] + frame["T"] @ res.x
         a = v.reshape(N, r)
         J, G, dJ, dG, _, ok = model.evaluate(a)
+        kkt = None
         if np.any(G[~working] < 0.0):
             continue  # rows outside the working set were violated: add them and go on
-        kkt = _kkt_residual(dJ.ravel(), dG, G, eq_A.reshape(r, -1), model, terminal, tol, a)
+        kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
         if kkt < CONVERGED and np.all(G > -MARGIN):
             success, message = True, f"first-order conditions met (residual {kkt:.2g} < {CONVERGED:g})"
         if success or iterations >= maxiter:
             break
-    a = v.reshape(N, r)
-    J, G, dJ, dG, _, ok = model.evaluate(a)
-    kkt = _kkt_residual(dJ.ravel(), dG, G, eq_A.reshape(r, -1), model, terminal, tol, a)
+    if kkt is None:  # the last round ended outside its working set: measure the point it reached
+        kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
     x, w = model.states(a)
     w[N] = 0.0
     accels = np.vstack([a, np.zeros((1, r))])
@@ -364,7 +358,6 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     reason = ""
     if not ok.all():
         reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
-        polished = None
     else:
         meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
         polished = evaluate_motion(problem, times, x, w, accels, meta)
@@ -434,14 +427,16 @@ def _preconditioner(dY: np.ndarray, scale: float) -> np.ndarray:
     return solve_triangular(L.T, np.eye(n), lower=False)
 
 
-def _kkt_residual(grad, dG, G, eq, model, terminal, tol, a) -> float:
-    """‖∇J − Aᵀλ − Eᵀμ‖ / ‖∇J‖ over the active rows A (λ >= 0) and the equalities E (μ free)."""
+def _kkt_residual(grad, dG, G, eq, model, Jx, terminal, tol, a) -> float:
+    """‖∇J − Aᵀλ − Eᵀμ‖ / ‖∇J‖ over the active rows A (λ >= 0) and the equalities E (μ free).
+
+    ``Jx``: the map from the accelerations to x_N - x_0 (rows of the terminal condition).
+    """
     N, r = a.shape
     active = G < ACTIVE
     rows = [dG[active].reshape(-1, N * r)]
     if terminal is not None:
         xN = model.states(a)[0][N]
-        Jx = np.kron(model.Lx[N][None, :], np.eye(r))
         for sign, slack in ((-1.0, tol - (xN - terminal)), (1.0, tol + (xN - terminal))):
             rows.append((sign * Jx)[slack < ACTIVE * max(tol, 1e-12) * 10])
     A = np.vstack(rows)
