@@ -1,8 +1,18 @@
-"""Atomic file writing: a reader never sees a half-written file under the final name."""
+"""Atomic file writing: a reader never sees a half-written file under the final name.
+
+A file is written as ``.NAME.<pid>.XXXX.tmp`` beside its final ``NAME`` and
+renamed over it when complete. The temporary file is removed on every exit
+path Python sees (an exception, Ctrl-C, SIGTERM through the CLI's handler);
+one left behind by a process that was killed outright (SIGKILL, power loss)
+is recognised by its pid no longer running and removed by the next write to
+the same ``NAME``. Its name never ends in the final suffix, so it is never
+mistaken for a result.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -10,18 +20,50 @@ from pathlib import Path
 from typing import IO
 
 
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # another user's process, or no way to tell: leave its file alone
+        return True
+    return True
+
+
+def stale_temporaries(path: str | Path) -> list[Path]:
+    """Temporary files of writes to ``path`` whose writing process no longer runs."""
+    path = Path(path)
+    pattern = re.compile(re.escape(f".{path.name}.") + r"(\d+)\.[^.]+\.tmp\Z")
+    try:
+        candidates = list(path.parent.iterdir())
+    except OSError:
+        return []
+    stale = []
+    for candidate in candidates:
+        match = pattern.match(candidate.name)
+        if match and int(match.group(1)) != os.getpid() and not _running(int(match.group(1))):
+            stale.append(candidate)
+    return stale
+
+
 @contextmanager
 def atomic_write(path: str | Path, mode: str = "wb", encoding: str | None = None) -> Iterator[IO]:
     """Open a temporary file beside ``path`` for writing; rename it to ``path`` on success.
 
-    The temporary file (``.NAME.XXXX.tmp`` in the same folder, so the rename
-    is atomic) is removed on every exit path Python sees — an exception,
-    Ctrl-C included — and the previous file under ``path``, if any, is left
-    intact. The folder must exist. New files get the permissions the user's
-    umask gives (not the 0600 of :func:`tempfile.mkstemp`).
+    The temporary file is removed on every exit path Python sees — an
+    exception, Ctrl-C included — and the previous file under ``path``, if
+    any, is left intact; stale temporary files of killed writers are removed
+    first (see the module docstring). The folder must exist. New files get
+    the permissions the user's umask gives (not the 0600 of
+    :func:`tempfile.mkstemp`).
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    for stale in stale_temporaries(path):
+        try:
+            stale.unlink()
+        except OSError:
+            pass
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         umask = os.umask(0)
         os.umask(umask)

@@ -54,6 +54,11 @@ def test_knots_on_the_initial_branch(paper):
         assert rmap.branch(q) == branch
     nd = table.nodes(0.0, [[q0[2]]])
     np.testing.assert_allclose(nd.coords[0], q0, atol=1e-5)  # q0's joint 3 lies between knots
+    rng = np.random.default_rng(5)
+    ts, xs = rng.uniform(0.0, task.duration, 5000), rng.uniform(-2.0, 2.0, (5000, 1))  # > POINTS_CHUNK; some outside
+    feasible = table.feasible(ts, xs)
+    assert 0 < feasible.sum() < len(ts)
+    np.testing.assert_array_equal(feasible, table.points(ts, xs).ok)
 
 
 @pytest.mark.parametrize("r", [1, 2])

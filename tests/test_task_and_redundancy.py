@@ -167,6 +167,16 @@ def test_unreachable_node_is_a_status_not_nans(planar3):
     sol = rmap.solve([0.0], 1.0, planar3.configuration(np.deg2rad([0, 30, 30])))
     assert sol.status == "unreachable" and "did not converge" in sol.reason
     assert np.all(np.isfinite(sol.q))
+    assert sol.iterations < rmap.max_iterations  # a stagnating error ends Newton early
+
+
+def test_sigma_min_is_a_lower_bound_certifying_regular_nodes(paper, panda_pose_map, panda):
+    _, planar_map, q0 = paper
+    for m, q in ((planar_map, q0), (panda_pose_map, panda.configuration(PANDA_Q))):
+        sol = m.solve(m.independent_coordinates(q), 0.0, q)
+        assert sol.ok
+        exact = np.linalg.svd(m.task.jacobian(sol.q)[:, m.dependent_index], compute_uv=False)[-1]
+        assert m.singular_threshold <= sol.sigma_min <= exact * (1 + 1e-12)
 
 
 def test_singular_dependent_jacobian_is_reported(planar3):

@@ -395,7 +395,7 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
         m = len(axis)
         points = np.repeat(x, m, axis=0)
         points[:, d] = np.tile(axis, n)
-        ok = table.points(np.repeat(times, m), points).ok.reshape(n, m)
+        ok = table.feasible(np.repeat(times, m), points).reshape(n, m)
         for k in range(n):
             good = np.flatnonzero(ok[k])
             if len(good) == 0:

@@ -26,6 +26,10 @@ import pinocchio as pin
 from ..redundancy.map import RedundancyMap
 from ..redundancy.polynomial import NodePolynomial
 
+#: Inverse-kinematics tolerance at the knots [m; rad]: far below the O(h^4)
+#: interpolation error between knots, and one Newton iteration fewer than 1e-12.
+KNOT_TOLERANCE = 1e-9
+
 #: Points interpolated at once by :meth:`DynamicsTable.points` (its memory grows as 4^(r+1) per point).
 POINTS_CHUNK = 4096
 
@@ -141,6 +145,8 @@ class DynamicsTable:
         seed_q = q0
         max_jump = max(0.3, 10 * max(a.h for a in self.axes))
         branch = rmap.branch(q0)
+        model = rmap.robot.model
+        previous: dict[tuple, np.ndarray] = {}  # the solutions at the previous time knot
         for tk in t_order:
             t = self.time_axis.knots[tk]
             guess = seed_q
@@ -151,13 +157,9 @@ class DynamicsTable:
                 done += 1
                 if warm is None:  # parent infeasible: this branch of the sweep is cut
                     continue
-                grandparent = self._parent(parent, seed) if parent is not None else None
-                if grandparent is not None and grandparent in solutions:
-                    # linear predictor along the sweep direction
-                    model = rmap.robot.model
-                    warm = pin.integrate(model, warm, pin.difference(model, solutions[grandparent], warm))
+                warm = self._predict(model, idx, parent, warm, solutions, previous, seed)
                 x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
-                sol = rmap.solve(x, t, warm, max_jump=max_jump, branch=branch)
+                sol = rmap.solve(x, t, warm, max_jump=max_jump, branch=branch, tolerance=KNOT_TOLERANCE)
                 self.iterations += sol.iterations
                 if sol.ok:
                     solutions[idx] = sol.q
@@ -170,8 +172,26 @@ class DynamicsTable:
                     self.data[(tk, *k)] = f
             if seed in solutions:
                 seed_q = solutions[seed]
+            previous = solutions
             if progress is not None:
                 progress(done, total)
+
+    def _predict(self, model, idx, parent, warm, solutions, previous, seed) -> np.ndarray:
+        """Warm start for knot ``idx`` from its solved ``parent`` (``warm``).
+
+        Where the previous time knot solved both ``idx`` and ``parent``, the
+        parallelogram q(t, x_p) + [q(t-, x) - q(t-, x_p)]: its error is of the
+        order of the mixed derivative times both steps. Otherwise the secant
+        along the sweep, q(x_p) + [q(x_p) - q(x_gp)].
+        """
+        if parent is None:
+            return warm
+        if idx in previous and parent in previous:
+            return pin.integrate(model, warm, pin.difference(model, previous[parent], previous[idx]))
+        grandparent = self._parent(parent, seed)
+        if grandparent is not None and grandparent in solutions:
+            return pin.integrate(model, warm, pin.difference(model, solutions[grandparent], warm))
+        return warm
 
     @staticmethod
     def _parent(idx: tuple, seed: tuple) -> tuple | None:
@@ -228,20 +248,40 @@ class DynamicsTable:
                      for i in range(0, len(ts), POINTS_CHUNK)]
             return NodeData(np.concatenate([p.ok for p in parts]), np.concatenate([p.coords for p in parts]),
                             NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))))
+        index, (t_weights, weights) = self._stencils(ts, x)
+        w = t_weights.T[self._offsets[:, 0]]
+        for d in range(self.r):
+            w = w * weights[d].T[self._offsets[:, 1 + d]]
+        out = np.einsum("sn,snf->nf", w, self.data[index])
+        return self._unpack(out, self._feasible(index, x))
+
+    def feasible(self, ts: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Whether :meth:`points` would call each point feasible (n,), without interpolating any data."""
+        ts = np.asarray(ts, dtype=float)
+        x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
+        return np.concatenate([self._feasible(self._stencils(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])[0],
+                                              x[i:i + POINTS_CHUNK])
+                               for i in range(0, len(ts), POINTS_CHUNK)] or [np.zeros(0, dtype=bool)])
+
+    @property
+    def _offsets(self) -> np.ndarray:
+        """(4^(r+1), r + 1) stencil offsets: time, then space."""
+        return np.array(list(np.ndindex(*([4] * (self.r + 1)))))
+
+    def _stencils(self, ts: np.ndarray, x: np.ndarray):
+        """Every stencil knot of every point in one gather: (4^(r+1), n) indices, and the axes' weights."""
         t_cell, t_weights = self.time_axis.locate(ts)
         cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
-        # every stencil knot of every point in one gather: (4^(r+1), n) indices and weights
-        offsets = np.array(list(np.ndindex(*([4] * (self.r + 1)))))  # (S, r + 1): time, then space
+        offsets = self._offsets
         index = (t_cell[None, :] + offsets[:, :1],) + tuple(c[None, :] + offsets[:, 1 + d:2 + d]
                                                             for d, c in enumerate(cells))
-        w = t_weights.T[offsets[:, 0]]
-        for d in range(self.r):
-            w = w * weights[d].T[offsets[:, 1 + d]]
-        out = np.einsum("sn,snf->nf", w, self.data[index])
+        return index, (t_weights, weights)
+
+    def _feasible(self, index, x: np.ndarray) -> np.ndarray:
         good = np.all(self.ok[index], axis=0)
         for d, a in enumerate(self.axes):
             good &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
-        return self._unpack(out, good)
+        return good
 
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeData:
         return NodeData(ok, flat[:, : self.nv], NodePolynomial.unpack(flat[:, self.nv :], self.nv, self.r))

@@ -50,7 +50,10 @@ class IKSolution:
         reason: Human-readable explanation ("" when ok).
         residual: Final task error norm [m; rad].
         iterations: Newton iterations used.
-        sigma_min: Smallest singular value of the dependent Jacobian at ``q``.
+        sigma_min: Smallest singular value of the dependent Jacobian J_dep at
+            ``q`` when it is near ``singular_threshold`` (an SVD); elsewhere the
+            lower bound |det J_dep| / |J_dep|_F^(m-1), which is cheaper and
+            already certifies a regular node.
     """
 
     q: np.ndarray
@@ -64,6 +67,10 @@ class IKSolution:
     def ok(self) -> bool:
         """True when the node is feasible."""
         return self.status == "ok"
+
+
+#: Newton iterations without halving the best task error after which a target is unreachable.
+STAGNATION_ITERATIONS = 6
 
 
 @dataclass
@@ -154,7 +161,7 @@ class RedundancyMap:
         return float(np.sign(np.linalg.det(J[:, self.dependent_index])))
 
     def solve(self, q_ind, t: float, q_guess: np.ndarray, max_jump: float | None = None,
-              branch: float | None = None) -> IKSolution:
+              branch: float | None = None, tolerance: float | None = None) -> IKSolution:
         """Dependent joints for independent coordinates ``q_ind`` at time ``t`` [s].
 
         Damped Newton on the task error, started from ``q_guess`` (nq,) with
@@ -169,6 +176,8 @@ class RedundancyMap:
                 than this [rad or m] from the warm start is a ``branch_jump``.
             branch: If given (+1 or -1, see :meth:`branch`), a solution on the
                 other side of a singularity is a ``branch_jump``.
+            tolerance: Convergence threshold on the task error norm [m; rad]
+                for this call (default: the map's ``tolerance``).
         """
         model = self.robot.model
         dep = self.dependent_index
@@ -178,14 +187,24 @@ class RedundancyMap:
         err_norm = np.inf
         converged = False
         it = 0
+        tolerance = self.tolerance if tolerance is None else float(tolerance)
+        best, since_best = np.inf, 0
         for it in range(1, self.max_iterations + 2):
             err, J = self.task.residual(q, t)
-            step, err_norm = damped_newton_step(J[:, dep], err, self.max_newton_step, self.tolerance)
-            if err_norm < self.tolerance:
+            step, err_norm = damped_newton_step(J[:, dep], err, self.max_newton_step, tolerance)
+            if err_norm < tolerance:
                 converged = True
                 break
             if not (math.isfinite(err_norm) and math.isfinite(step[0])) or it > self.max_iterations:
                 break
+            # Newton converging (even with capped steps) halves the error within a few
+            # iterations; an error that does not is an unreachable target, not a slow one.
+            if err_norm < 0.5 * best:
+                best, since_best = err_norm, 0
+            else:
+                since_best += 1
+                if since_best >= STAGNATION_ITERATIONS:
+                    break
             dq[dep] = step
             q = pin.integrate(model, q, dq)
         it = min(it, self.max_iterations)
@@ -193,18 +212,23 @@ class RedundancyMap:
             return IKSolution(
                 q,
                 "unreachable",
-                f"inverse kinematics did not converge in {self.max_iterations} iterations "
+                f"inverse kinematics did not converge in {it} iterations "
                 f"(task error {err_norm:.3g}) at t = {t:.6g} s, q_ind = {np.atleast_1d(q_ind).tolist()}",
                 err_norm,
                 it,
             )
-        sigma_min = float(np.linalg.svd(J[:, dep], compute_uv=False)[-1])
+        J_dep = J[:, dep]
+        det = float(np.linalg.det(J_dep))
+        # sigma_min >= |det| / sigma_max^(m-1) >= |det| / |J_dep|_F^(m-1): an SVD only near the threshold
+        sigma_min = abs(det) / max(float(np.linalg.norm(J_dep)), 1e-300) ** (len(dep) - 1)
+        if sigma_min < self.singular_threshold:
+            sigma_min = float(np.linalg.svd(J_dep, compute_uv=False)[-1])
         if sigma_min < self.singular_threshold:
             return IKSolution(
                 q, "singular", f"dependent Jacobian is singular (sigma_min = {sigma_min:.3g}) at t = {t:.6g} s",
                 err_norm, it, sigma_min,
             )
-        if branch is not None and np.sign(np.linalg.det(J[:, dep])) != branch:
+        if branch is not None and np.sign(det) != branch:
             return IKSolution(
                 q, "branch_jump", f"the solution at t = {t:.6g} s is on another IK branch (det J_dep changed sign)",
                 err_norm, it, sigma_min,

@@ -125,13 +125,14 @@ class EndEffectorTask:
         """
         model, data = self.robot.model, self.robot.data
         ref = self.reference(t)
-        J = pin.computeFrameJacobian(model, data, q, self.frame_id, _WORLD)
+        J = pin.computeFrameJacobian(model, data, q, self.frame_id, _WORLD)  # a fresh (6, nv) array
         oMf = data.oMf[self.frame_id]
-        n_pos = 2 if self.kind == "planar" else 3
-        err_pos = oMf.translation[:n_pos] - ref.position[:n_pos]
         if self.kind != "pose":
-            return err_pos, J[:n_pos]
+            n_pos = self.dim
+            return oMf.translation[:n_pos] - ref.position[:n_pos], J[:n_pos]
         E = oMf.rotation @ ref.rotation.T
-        err_rot = pin.log3(E)
-        J_rot = pin.Jlog3(E) @ E.T @ J[3:]
-        return np.concatenate([err_pos, err_rot]), np.vstack([J[:3], J_rot])
+        err = np.empty(6)
+        err[:3] = oMf.translation - ref.position
+        err[3:] = pin.log3(E)
+        J[3:] = pin.Jlog3(E) @ (E.T @ J[3:])  # in place: this call's rows only
+        return err, J
