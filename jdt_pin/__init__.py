@@ -12,70 +12,95 @@ The pipeline, one subpackage a step (imports only go down this list)::
 
 The names below are the public API; everything else is reached through its
 subpackage (``jdt_pin.analysis.refine``, ``jdt_pin.viz.viewer``, ...).
+They are imported on first use, so that ``import jdt_pin`` (and the ``jdt``
+command's start-up) does not load Pinocchio, numba and scipy before it needs
+them.
 """
 
-from .dp.driver import solve
-from .errors import (
-    ArgumentError,
-    CriterionError,
-    FrameNotFoundError,
-    InertiaError,
-    InternalError,
-    JdtPinError,
-    JointNotFoundError,
-    ProblemError,
-    RedundancyError,
-    ResultError,
-    ResultFileError,
-    RobotFileError,
-    RobotOptionError,
-    TaskError,
-    UnsupportedJointError,
-)
-from .model.dynamics import DisturbanceTerms, constant_inertia
-from .model.robot import Robot, load_robot, load_robot_from_urdf_string
-from .problem.file import load_problem
-from .problem.grid import Grid
-from .problem.problem import Problem, build_problem
-from .redundancy.map import RedundancyMap
-from .results.meta import ResultMeta, Status
-from .results.result import Result, load_result
-from .task.end_effector import EndEffectorTask
-from .task.path import CartesianPath
-from .version import __version__
+from __future__ import annotations
 
-__all__ = [
-    "ArgumentError",
-    "CartesianPath",
-    "CriterionError",
-    "DisturbanceTerms",
-    "EndEffectorTask",
-    "FrameNotFoundError",
-    "Grid",
-    "InertiaError",
-    "InternalError",
-    "JdtPinError",
-    "JointNotFoundError",
-    "Problem",
-    "ProblemError",
-    "RedundancyError",
-    "RedundancyMap",
-    "Result",
-    "ResultError",
-    "ResultFileError",
-    "ResultMeta",
-    "Robot",
-    "RobotFileError",
-    "RobotOptionError",
-    "Status",
-    "TaskError",
-    "UnsupportedJointError",
-    "__version__",
-    "build_problem",
-    "constant_inertia",
-    "load_problem",
-    "load_result",
-    "load_robot",
-    "load_robot_from_urdf_string",
-    "solve",
-]
+import importlib
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "ArgumentError": ".errors",
+    "CartesianPath": ".task.path",
+    "CriterionError": ".errors",
+    "DisturbanceTerms": ".model.dynamics",
+    "EndEffectorTask": ".task.end_effector",
+    "FrameNotFoundError": ".errors",
+    "Grid": ".problem.grid",
+    "InertiaError": ".errors",
+    "InternalError": ".errors",
+    "JdtPinError": ".errors",
+    "JointNotFoundError": ".errors",
+    "Problem": ".problem.problem",
+    "ProblemError": ".errors",
+    "RedundancyError": ".errors",
+    "RedundancyMap": ".redundancy.map",
+    "Result": ".results.result",
+    "ResultError": ".errors",
+    "ResultFileError": ".errors",
+    "ResultMeta": ".results.meta",
+    "Robot": ".model.robot",
+    "RobotFileError": ".errors",
+    "RobotOptionError": ".errors",
+    "Status": ".results.meta",
+    "TaskError": ".errors",
+    "UnsupportedJointError": ".errors",
+    "__version__": ".version",
+    "build_problem": ".problem.problem",
+    "constant_inertia": ".model.dynamics",
+    "load_problem": ".problem.file",
+    "load_result": ".results.result",
+    "load_robot": ".model.robot",
+    "load_robot_from_urdf_string": ".model.robot",
+    "solve": ".dp.driver",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jdt_pin' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # static analysers see the eager imports
+    from .dp.driver import solve
+    from .errors import (
+        ArgumentError,
+        CriterionError,
+        FrameNotFoundError,
+        InertiaError,
+        InternalError,
+        JdtPinError,
+        JointNotFoundError,
+        ProblemError,
+        RedundancyError,
+        ResultError,
+        ResultFileError,
+        RobotFileError,
+        RobotOptionError,
+        TaskError,
+        UnsupportedJointError,
+    )
+    from .model.dynamics import DisturbanceTerms, constant_inertia
+    from .model.robot import Robot, load_robot, load_robot_from_urdf_string
+    from .problem.file import load_problem
+    from .problem.grid import Grid
+    from .problem.problem import Problem, build_problem
+    from .redundancy.map import RedundancyMap
+    from .results.meta import ResultMeta, Status
+    from .results.result import Result, load_result
+    from .task.end_effector import EndEffectorTask
+    from .task.path import CartesianPath
+    from .version import __version__

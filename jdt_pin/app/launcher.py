@@ -1,0 +1,35 @@
+"""The ``jdt`` executable: Ctrl-C stops it quietly in every phase, start-up included.
+
+The command line (:mod:`jdt_pin.app.cli`) imports Pinocchio, numba and scipy,
+which takes about a second; a Ctrl-C or SIGTERM in that second would
+otherwise end in a traceback. This module imports only the standard library
+before it catches them.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Sequence
+
+from ..errors import EXIT_INTERRUPTED
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``jdt`` command line; returns its exit status."""
+    signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops like Ctrl-C: temporary files are removed
+    try:
+        from .cli import main as cli_main
+
+        return cli_main(argv)  # handles Ctrl-C itself once running; this catches the rest
+    except KeyboardInterrupt:
+        print("jdt: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

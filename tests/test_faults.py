@@ -1,0 +1,114 @@
+"""Fault injection: SIGKILL and SIGINT at random moments of writes and solves never lose or half-write a file."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+from conftest import ROOT, base_toml, write_toml
+
+from jdt_pin.files import atomic_write, stale_temporaries
+from jdt_pin.results import load_result
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
+def _temporaries(folder):
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
+
+
+def test_a_killed_writer_leaves_the_old_file_and_its_temporary_is_removed_by_the_next_write(tmp_path):
+    target = tmp_path / "data.bin"
+    target.write_bytes(b"old")
+    # a slow writer, killed outright in the middle of its write
+    script = textwrap.dedent(f"""
+        import sys, time
+        from jdt_pin.files import atomic_write
+        with atomic_write({str(target)!r}) as fh:
+            fh.write(b"new-partial")
+            fh.flush()
+            print("writing", flush=True)
+            time.sleep(60)
+            fh.write(b"-rest")
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, env=ENV)
+    assert proc.stdout.readline().strip() == b"writing"
+    proc.kill()
+    proc.wait(timeout=10)
+    assert target.read_bytes() == b"old"  # never the half-written content
+    left = _temporaries(tmp_path)
+    assert len(left) == 1 and left[0].startswith(".data.bin.") and not left[0].endswith(".bin")
+    assert [p.name for p in stale_temporaries(target)] == left
+    with atomic_write(target) as fh:  # the next write replaces the file and clears the stale temporary
+        fh.write(b"new")
+    assert target.read_bytes() == b"new" and _temporaries(tmp_path) == []
+
+
+def test_a_running_writers_temporary_is_not_stale(tmp_path):
+    target = tmp_path / "x.npz"
+    mine = tmp_path / f".x.npz.{os.getpid()}.abcd.tmp"
+    mine.write_bytes(b"")
+    assert stale_temporaries(target) == []
+
+
+def test_results_killed_at_random_moments_of_saving_are_old_or_new_and_complete(tmp_path, coarse_results):
+    result = coarse_results["disturbance"]
+    npz, csv = tmp_path / "r.npz", tmp_path / "r.csv"
+    result.save(npz)
+    result.to_csv(csv)
+    rows = csv.read_text().count("\n")
+    script = textwrap.dedent(f"""
+        from jdt_pin.results import load_result
+        r = load_result({str(npz)!r})
+        print("ready", flush=True)
+        while True:
+            r.save({str(npz)!r})
+            r.to_csv({str(csv)!r})
+    """)
+    rng = np.random.default_rng(11)
+    for delay in rng.uniform(0.0, 0.4, 5):
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, env=ENV)
+        assert proc.stdout.readline().strip() == b"ready"
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        again = load_result(npz)  # complete, whichever write it came from
+        np.testing.assert_array_equal(again.q, result.q)
+        assert csv.read_text().count("\n") == rows
+    result.save(npz)  # the next write of each file clears what the killed writers left
+    result.to_csv(csv)
+    assert _temporaries(tmp_path) == []
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_output(tmp_path, signum):
+    problem = write_toml(tmp_path, base_toml())
+    out = tmp_path / "out.npz"
+    command = [sys.executable, "-m", "jdt_pin", "solve", str(problem), "--preset", "tiny", "--quiet", "-o", str(out)]
+    first = subprocess.run(command, capture_output=True, text=True, env=ENV, timeout=300)
+    assert first.returncode == 0, first.stderr
+    before = out.read_bytes()
+    rng = np.random.default_rng(5)
+    codes = []
+    for delay in (0.05, *rng.uniform(0.2, 3.0, 3)):  # imports, problem building and the solve itself
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        time.sleep(delay)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=300)
+        codes.append(proc.returncode)
+        assert proc.returncode in (0, 130), err
+        assert "Traceback" not in err
+        if proc.returncode == 130:
+            assert "interrupted" in err
+            assert out.read_bytes() == before
+        assert load_result(out).ok
+        assert _temporaries(tmp_path) == []
+    assert 130 in codes, codes
