@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,3 +106,54 @@ def test_live_viewer_renders_and_its_server_stops_on_ctrl_c(two_results, tmp_pat
     assert proc.returncode == 0
     with pytest.raises(ProcessLookupError):
         os.kill(server_pid, 0)
+
+
+def _listening(pid: int) -> list[tuple[str, int]]:
+    """(address, port) of the TCP sockets process ``pid`` listens on (Linux /proc)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        target = os.readlink(fd)
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for row in Path(table).read_text().splitlines()[1:]:
+            fields = row.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN
+                address, port = fields[1].split(":")
+                out.append((address, int(port, 16)))
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_meshcat_server_listens_on_loopback_only_and_dies_with_its_parent(tmp_path):
+    script = (
+        "from jdt_pin.viz import server\n"
+        "s = server.start()\n"
+        "print(s.process.pid, s.web_url, flush=True)\n"
+        "import time; time.sleep(120)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        pid, url = parent.stdout.readline().split()
+        pid = int(pid)
+        assert url.startswith("http://127.0.0.1:")
+        sockets = _listening(pid)
+        assert len(sockets) == 2, sockets  # the web port and the ZeroMQ port
+        assert all(address == "0100007F" for address, _ in sockets), sockets  # 127.0.0.1, no 0.0.0.0 or [::]
+    finally:
+        parent.kill()  # SIGKILL: no cleanup code of the parent runs
+        parent.wait()
+    deadline = time.time() + 10
+    while _alive(pid) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid), "the meshcat server outlived its parent"
+
+
+def _alive(pid: int) -> bool:
+    """Running, not a zombie waiting for a reaper (a container's init may not reap)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in status

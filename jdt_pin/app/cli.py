@@ -117,6 +117,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     animate.add_argument("--html", default=None, metavar="FILE", help="write a standalone offline HTML file instead")
     animate.add_argument("--loops", type=int, default=None, help="stop after this many loops (default: until Ctrl-C)")
     animate.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1: real time)")
+    animate.add_argument("--host", default="127.0.0.1",
+                         help="address the meshcat server listens on (default 127.0.0.1: this machine only)")
     animate.set_defaults(handler=_cmd_animate)
 
     study = sub.add_parser("study", help="a robot's study: both criteria, table, figures, animation")
@@ -364,7 +366,7 @@ def _cmd_animate(args) -> int:
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
 
-    viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready)
+    viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready, host=args.host)
     print("viewer stopped; meshcat server ended", flush=True)
     return 0
 

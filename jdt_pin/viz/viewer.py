@@ -1,6 +1,7 @@
 """Results in the browser with MeshCat: live playback and standalone offline HTML.
 
-* :func:`play` starts a local meshcat server (loopback only), draws one or two
+* :func:`play` starts a local meshcat server (loopback unless asked, see
+  :mod:`jdt_pin.viz.server`), draws one or two
   results side by side with their desired end-effector paths, and plays the
   motion in real time, looping, until interrupted (or ``loops`` times). The
   server process it started is ended on exit, Ctrl-C included.
@@ -28,6 +29,7 @@ import pinocchio as pin
 from ..files import atomic_write
 from ..model.robot import lock_configuration
 from ..results.result import Result
+from . import server
 
 logger = logging.getLogger(__name__)
 
@@ -183,16 +185,17 @@ def _labels(results: Sequence[Result], labels: Sequence[str] | None) -> list[str
 
 
 @contextmanager
-def meshcat_server():
-    """A meshcat visualizer on a server started here (loopback), ended on exit."""
+def meshcat_server(host: str = "127.0.0.1"):
+    """A meshcat visualizer on a server started here (see :mod:`jdt_pin.viz.server`), ended on exit."""
     import contextlib
     import io
 
     meshcat = _import_meshcat()
-    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL; callers report it
-        vis = meshcat.Visualizer()
-    proc = getattr(vis.window, "server_proc", None)
+    running = server.start(host)
+    proc = running.process
     try:
+        with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL; callers report it
+            vis = meshcat.Visualizer(zmq_url=running.zmq_url)
         yield vis, proc
     finally:
         if proc is not None and proc.poll() is None:
@@ -222,12 +225,14 @@ def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str
 
 
 def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: int | None = None,
-         speed: float = 1.0, on_ready=None) -> None:
+         speed: float = 1.0, on_ready=None, host: str = "127.0.0.1") -> None:
     """Play ``results`` live in the browser, looping (``loops`` times, or until Ctrl-C).
 
-    ``on_ready(url, server_pid)`` is called once the scene is drawn.
+    ``on_ready(url, server_pid)`` is called once the scene is drawn. The
+    server listens on ``host`` only (the loopback interface by default; e.g.
+    ``"0.0.0.0"`` to show the viewer to other machines).
     """
-    with meshcat_server() as (vis, proc):
+    with meshcat_server(host) as (vis, proc):
         scene = _Scene(vis, results, _labels(results, labels))
         scene.show(0.0)
         if on_ready is not None:
