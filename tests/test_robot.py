@@ -44,8 +44,9 @@ def test_example_robot_data_panda_with_locked_fingers():
     assert robot.locked_joints == {name: 0.0 for name in FINGERS}
     with pytest.raises(JointNotFoundError, match="it is locked"):
         robot.joint_index("panda_finger_joint1")
-    full = jdt_pin.load_robot("panda", "panda_hand")
-    assert full.nv == 9
+    # the second finger mimics the first: free fingers would break the coupling
+    with pytest.raises(UnsupportedJointError, match="'panda_finger_joint2' mimics joint 'panda_finger_joint1'"):
+        jdt_pin.load_robot("panda", "panda_hand")
 
 
 def test_lock_values_are_applied():
@@ -143,3 +144,18 @@ def test_massless_fixed_tool_link_is_fine(planar3):
 def test_base_exception_catches_everything():
     for exc in (RobotFileError, FrameNotFoundError, JointNotFoundError, UnsupportedJointError, InertiaError):
         assert issubclass(exc, jdt_pin.JdtPinError)
+
+
+def test_mimic_joints_are_refused_unless_locked_consistently(tmp_path):
+    xml = PLANAR3_URDF.read_text().replace(
+        '<joint name="joint3" type="revolute">',
+        '<joint name="joint3" type="revolute">\n    <mimic joint="joint2" multiplier="0.5" offset="0.1"/>', 1)
+    path = tmp_path / "mimic.urdf"
+    path.write_text(xml)
+    for locks in ((), ["joint3"], {"joint2": 0.2}):  # the follower, its leader, or both free
+        with pytest.raises(UnsupportedJointError, match=r"'joint3' mimics joint 'joint2'.*lock both"):
+            jdt_pin.load_robot(path, "tool", locked_joints=locks)
+    with pytest.raises(UnsupportedJointError, match=r"must be 0.5 \* 0.2 \+ 0.1 = 0.2"):
+        jdt_pin.load_robot(path, "tool", locked_joints={"joint2": 0.2, "joint3": 0.0})
+    robot = jdt_pin.load_robot(path, "tool", locked_joints={"joint2": 0.2, "joint3": 0.2})
+    assert list(robot.joint_names) == ["joint1"]

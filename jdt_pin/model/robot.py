@@ -313,7 +313,7 @@ def load_robot_from_urdf_string(
 
 
 def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source) -> Robot:
-    links_without_inertial = _check_urdf_text(xml, where)
+    links_without_inertial, mimics = _check_urdf_text(xml, where)
     try:
         full = pin.buildModelFromXML(xml)
     except Exception as exc:  # Pinocchio raises plain RuntimeError / ValueError
@@ -322,6 +322,7 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
     gravity_vector = _gravity_vector(gravity)
     locks = _locked_joint_values(locked_joints)
     model = _lock_joints(full, locks)
+    _check_mimic_joints(mimics, locks)
     model.gravity = pin.Motion(gravity_vector, np.zeros(3))
     _check_inertias(model, links_without_inertial)
     frame_id(model, ee_frame)  # clear error before anything else uses it
@@ -378,10 +379,11 @@ def _package_dirs(given, default: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(str(Path(p).expanduser()) for p in given)
 
 
-def _check_urdf_text(xml: str, where: str) -> set[str]:
+def _check_urdf_text(xml: str, where: str) -> tuple[set[str], dict[str, tuple[str, float, float]]]:
     """Reject text that is not URDF (yourdfpy parses the structure).
 
-    Returns the names of the links that have no ``<inertial>`` element.
+    Returns the names of the links that have no ``<inertial>`` element, and
+    the mimic couplings ``{follower: (leader, multiplier, offset)}``.
     """
     try:
         root = ElementTree.fromstring(xml)
@@ -397,7 +399,35 @@ def _check_urdf_text(xml: str, where: str) -> set[str]:
         urdf = yourdfpy.URDF.load(io.BytesIO(xml.encode()), build_scene_graph=False, load_meshes=False)
     except Exception as exc:
         raise RobotFileError(f"{where} is not a valid URDF: {exc}") from exc
-    return {link.name for link in urdf.robot.links if link.inertial is None}
+    mimics = {
+        joint.name: (joint.mimic.joint, float(joint.mimic.multiplier or 1.0), float(joint.mimic.offset or 0.0))
+        for joint in urdf.robot.joints if joint.mimic is not None
+    }
+    return {link.name for link in urdf.robot.links if link.inertial is None}, mimics
+
+
+def _check_mimic_joints(mimics: Mapping[str, tuple[str, float, float]], locks: Mapping[str, float]) -> None:
+    """Refuse a mimic coupling (URDF ``<mimic>``) that the model would not honour.
+
+    jdt_pin treats every moving joint as an independent coordinate, so a
+    follower and its leader must both be locked, at values that satisfy
+    follower = multiplier * leader + offset.
+    """
+    for follower, (leader, multiplier, offset) in mimics.items():
+        free = [name for name in (follower, leader) if name not in locks]
+        if free:
+            raise UnsupportedJointError(
+                f"joint {follower!r} mimics joint {leader!r} (URDF <mimic>, {follower} = {multiplier:g} * "
+                f"{leader} + {offset:g}); jdt_pin models every joint as independent, so the coupling would be "
+                f"violated: lock both (locked_joints = {{ {leader} = VALUE, {follower} = {multiplier:g} * VALUE + "
+                f"{offset:g} }}), or remove the <mimic> element and list the joint as an ordinary one"
+            )
+        expected = multiplier * locks[leader] + offset
+        if abs(locks[follower] - expected) > 1e-9 * max(1.0, abs(expected)):
+            raise UnsupportedJointError(
+                f"locked joint {follower!r} = {locks[follower]:g} breaks its mimic coupling with {leader!r} "
+                f"= {locks[leader]:g}: it must be {multiplier:g} * {locks[leader]:g} + {offset:g} = {expected:g}"
+            )
 
 
 def _check_joint_types(model: pin.Model) -> None:
