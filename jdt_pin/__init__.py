@@ -58,7 +58,41 @@ _EXPORTS = {
     "solve": ".dp.driver",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "ArgumentError",
+    "CartesianPath",
+    "CriterionError",
+    "DisturbanceTerms",
+    "EndEffectorTask",
+    "FrameNotFoundError",
+    "Grid",
+    "InertiaError",
+    "InternalError",
+    "JdtPinError",
+    "JointNotFoundError",
+    "Problem",
+    "ProblemError",
+    "RedundancyError",
+    "RedundancyMap",
+    "Result",
+    "ResultError",
+    "ResultFileError",
+    "ResultMeta",
+    "Robot",
+    "RobotFileError",
+    "RobotOptionError",
+    "Status",
+    "TaskError",
+    "UnsupportedJointError",
+    "__version__",
+    "build_problem",
+    "constant_inertia",
+    "load_problem",
+    "load_result",
+    "load_robot",
+    "load_robot_from_urdf_string",
+    "solve",
+]
 
 
 def __getattr__(name: str):

@@ -80,6 +80,10 @@ class ProblemError(JdtPinError, ValueError):
     """The problem (or its file) is inconsistent."""
 
 
+class ResourceError(ProblemError):
+    """A solve would need more memory than is available (or than the user allows)."""
+
+
 # -------------------------------------------------------------------- results
 class ResultFileError(JdtPinError, ValueError):
     """A results file is missing keys or cannot be read."""

@@ -41,7 +41,7 @@ def test_wheel_carries_the_shipped_problems(wheel):
     assert not any(n.startswith(("tests/", "scripts/", "robots/")) for n in names)
     (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
     scripts = zipfile.ZipFile(wheel).read(entry_points).decode()
-    assert "jdt = jdt_pin.app.cli:main" in scripts
+    assert "jdt = jdt_pin.app.launcher:main" in scripts
 
 
 def test_installed_wheel_solves_a_shipped_problem_by_name(wheel, tmp_path):

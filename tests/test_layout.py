@@ -176,3 +176,13 @@ def test_public_api(name):
     import jdt_pin
 
     assert name in jdt_pin.__all__ and getattr(jdt_pin, name) is not None
+
+
+def test_the_lazy_public_api_matches_all():
+    import jdt_pin
+
+    assert sorted(jdt_pin.__all__) == sorted(jdt_pin._EXPORTS)
+    for name in jdt_pin.__all__:
+        assert getattr(jdt_pin, name) is not None
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        jdt_pin.nonexistent  # noqa: B018

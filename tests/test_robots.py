@@ -21,7 +21,7 @@ def test_robot_problem_loads_and_checks(name, capsys):
     preset = "coarse" if "coarse" in problem.grids else "default"
     lines, good = check_problem(problem, preset)
     assert good, "\n".join(lines)
-    assert any("estimated solve time" in line for line in lines)
+    assert any(line.strip().startswith("needs about") and "MiB beyond the running process" in line for line in lines)
 
 
 @pytest.mark.parametrize("name", ["panda", "xarm7"])

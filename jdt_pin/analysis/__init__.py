@@ -1,7 +1,7 @@
 """After a solve: the continuous motion, smooth refinement, local baselines, simulation, metrics, checks."""
 
 from .baselines import METHODS, run_baseline
-from .check import check_problem, grid_size
+from .check import check_problem
 from .metrics import comparison_table, metrics, paper_verdict
 from .motion import annotate, continuous_integrals, independent_motion, torque_jumps
 from .refine import refine
@@ -15,7 +15,6 @@ __all__ = [
     "check_problem",
     "comparison_table",
     "continuous_integrals",
-    "grid_size",
     "independent_motion",
     "load_simulation",
     "metrics",

@@ -3,42 +3,24 @@
 Loads the robot and the problem (every validation of :mod:`jdt_pin.problem.file`),
 lists joints and frames, confirms the initial configuration lies on the task
 path at t = 0, probes the reachability of the path over a coarse sample of
-the independent joints' grid, and prints the grid size, the policy's memory
-and an estimated solve time.
+the independent joints' grid, and prints the grid size with the memory and
+time a solve will need (:mod:`jdt_pin.dp.resources`, computed before
+anything is allocated: a grid that does not fit is a problem found).
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 import time
 
 import numpy as np
 
 from ..dp.discretisation import discretise
+from ..dp.resources import available_memory, estimate, format_bytes
 from ..problem.problem import Problem
 
-#: Backward-pass cost used for the estimate (measured on a 2-core machine, docs/benchmarks.md):
-#: r = 1 spends 2.1e-7 s (paper grid) to 5.1e-7 s (planar3 default) per node on its real-valued control.
-SECONDS_PER_NODE_R1 = 3e-7
-INTERPOLATIONS_PER_SECOND_ND = 4e7
-
-
-def grid_size(problem: Problem, preset: str) -> dict:
-    """Nodes, controls per node, knots and policy bytes of a preset."""
-    grid = problem.grid(preset)
-    lattice = discretise(problem, grid)
-    n_pos, n_vel = lattice.shape
-    knots_space = 1
-    for name in problem.redundancy.independent_joints:
-        g = grid.joints[name]
-        knots_space *= math.ceil((g.position.upper - g.position.lower) / grid.knot_position_step) + 3
-    knots = knots_space * (max(3, math.ceil(problem.task.duration / grid.knot_dt)) + 1)
-    return {
-        "stages": lattice.n_steps + 1, "dt": lattice.dt, "positions": n_pos, "velocities": n_vel,
-        "controls": lattice.n_controls, "nodes": (lattice.n_steps + 1) * n_pos * n_vel, "knots": knots,
-        "policy_bytes": 2 * lattice.n_steps * n_pos * n_vel,
-    }
+#: Estimated solve time above which ``jdt check`` warns [s].
+TIME_BUDGET = 600.0
 
 
 def probe_reachability(problem: Problem, preset: str, samples: int = 9, times: int = 9) -> tuple[np.ndarray, float]:
@@ -102,6 +84,40 @@ def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
     return speed, float(when), dx / lattice.dt
 
 
+def start_effort_problem(problem: Problem) -> str:
+    """Why the start state breaks an effort limit whatever the independent acceleration ("" if it does not).
+
+    At t = 0 the arm is at rest at ``q0``; with effort limits each joint's
+    torque tau0 + tau_u u must stay within its limit. For r = 1 the allowed
+    accelerations u form one interval per joint; when their intersection is
+    empty no solve can start (the DP would report the same at once).
+    """
+    if not problem.effort_limits or problem.redundancy.r != 1:
+        return ""
+    poly = problem.redundancy.dynamics_polynomial(problem.q0, 0.0)
+    tau0, tau_u = poly.tau0, poly.tau_u[:, 0]
+    effort, names = problem.robot.effort_limits(), problem.robot.joint_names
+    bounds = []
+    for k in range(len(effort)):
+        if abs(tau_u[k]) < 1e-12:
+            if abs(tau0[k]) > effort[k]:
+                return (f"at the start (rest, t = 0) joint {names[k]!r} needs {tau0[k]:.4g} N·m, beyond its effort "
+                        f"limit {effort[k]:.4g}, whatever the independent acceleration")
+            continue
+        bounds.append((k, *sorted(((-effort[k] - tau0[k]) / tau_u[k], (effort[k] - tau0[k]) / tau_u[k]))))
+    if not bounds:
+        return ""
+    low = max(bounds, key=lambda b: b[1])  # the joint that sets the smallest allowed acceleration
+    high = min(bounds, key=lambda b: b[2])  # ... and the largest
+    if low[1] <= high[2]:
+        return ""
+    k = int(np.argmax(np.abs(tau0) / effort))
+    return (f"at the start (rest, t = 0) no independent acceleration keeps every torque within the effort limits: "
+            f"joint {names[low[0]]!r} needs an independent acceleration of at least {low[1]:.4g} and joint "
+            f"{names[high[0]]!r} at most {high[2]:.4g} (rad/s^2 or m/s^2); at zero acceleration joint "
+            f"{names[k]!r} needs {tau0[k]:.4g} N·m (limit {effort[k]:.4g})")
+
+
 def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str], bool]:
     """Report lines, and whether the problem looks solvable (every check passed)."""
     robot, task, rmap = problem.robot, problem.task, problem.redundancy
@@ -118,21 +134,45 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     lines.append(f"task: {task.kind} (m = {task.dim}) with frame {task.frame!r}, {task.duration:g} s; "
                  f"initial configuration on the path at t = 0 (error {err:.2g})")
     good = True
+    start_problem = start_effort_problem(problem)
+    if start_problem:
+        lines.append(f"PROBLEM: {start_problem}")
+        good = False
     for preset_name in [preset] if preset else problem.presets:
-        size = grid_size(problem, preset_name)
-        reach, ik_time = probe_reachability(problem, preset_name)
+        grid = problem.grid(preset_name)
+        needs = estimate(problem, grid)
+        n_steps, dt = grid.stages(task.duration)
+        lines.append(f"grid {preset_name!r}: {needs.stages} stages (dt {dt:.4g} s) x {needs.positions} "
+                     f"positions x {needs.velocities} velocities = {needs.nodes:.4g} nodes, "
+                     + (f"{needs.controls} controls per node" if needs.controls else "real-valued control")
+                     + f"; knots: {needs.knots:.4g}")
+        lines.append(f"  needs {needs.describe()}")
+        available = available_memory()
+        if available is not None and needs.total_memory > available:
+            lines.append(f"  PROBLEM: that is more than the {format_bytes(available)} available: `jdt solve` will "
+                         "refuse it; use larger steps or narrower ranges")
+            good = False
+            continue  # nothing below may allocate what this grid would need
+        lattice = discretise(problem, grid)  # the grid's own checks (control combinations, steps): ProblemError
+        if problem.terminal_position is not None:
+            tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+            for name, x, axis in zip(rmap.independent_joints, np.atleast_1d(problem.terminal_position),
+                                     lattice.position_axes):
+                if not axis[0] - tol <= x <= axis[-1] + tol:
+                    lines.append(f"  PROBLEM: the terminal position {name} = {x:.4g} is outside the grid's position "
+                                 f"range [{axis[0]:.4g}, {axis[-1]:.4g}]: no motion can end there")
+                    good = False
+        if needs.total_seconds > TIME_BUDGET:
+            lines.append(f"  WARNING: the estimated solve time is above {TIME_BUDGET:g} s")
+        reach, _ = probe_reachability(problem, preset_name)
         frac = float(reach.mean())
         per_time = reach.mean(axis=0)
-        lines.append(f"grid {preset_name!r}: {size['stages']} stages (dt {size['dt']:.4g} s) x {size['positions']} "
-                     f"positions x {size['velocities']} velocities = {size['nodes']:.4g} nodes, "
-                     + (f"{size['controls']} controls per node" if size["controls"] else "real-valued control"))
         lines.append(f"  reachability probe: {frac:.0%} of {reach.size} (q_ind, t) samples solve on the initial "
                      f"branch; per time: " + " ".join(f"{p:.0%}" for p in per_time))
         if frac == 0.0 or np.any(per_time == 0.0):
             lines.append("  PROBLEM: at some time no sampled independent position reaches the path: the task "
                          "leaves the workspace or the grid bounds exclude every solution")
             good = False
-        lines.append(f"  policy memory: {size['policy_bytes'] / 2**20:.1f} MiB; knots: {size['knots']}")
         if rmap.r == 1:
             speed, when, resolved = boundary_speed(problem, preset_name)
             if speed > resolved:
@@ -140,12 +180,5 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
                              f"moves at up to {speed:.3g} rad/s (t = {when:.3g} s), faster than the grid's position "
                              f"step per time step ({resolved:.3g} rad/s): a corridor along it may be found only "
                              "coarsely or lost; use a smaller time step or a larger position step")
-        if rmap.r == 1:
-            backward = size["nodes"] * SECONDS_PER_NODE_R1
-        else:
-            backward = size["nodes"] * size["controls"] * 4**rmap.r / INTERPOLATIONS_PER_SECOND_ND
-        precompute = size["knots"] * 2.0 * ik_time
-        lines.append(f"  estimated solve time: about {precompute + backward:.3g} s "
-                     f"(precompute {precompute:.2g} s, backward pass {backward:.2g} s, on a 2-core machine)")
     lines.append("check: OK" if good else "check: problems found (see above)")
     return lines, good

@@ -90,6 +90,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--polish-objective", choices=("samples", "continuous"), default="samples",
                        help="what the polish minimises: the reported sum over the samples, or the integral along "
                             "the continuous motion [default: samples]")
+    solve.add_argument("--max-memory", type=float, default=None, metavar="GIB",
+                       help="refuse (before any work) a solve whose memory estimate exceeds this many GiB "
+                            "[default: the memory available on this machine]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -239,12 +242,19 @@ def check_output(path, inputs=(), suffixes=(), what: str = "output") -> Path:
 
 def _cmd_solve(args) -> int:
     from ..dp.driver import solve
+    from ..dp.resources import estimate, require_memory
     from ..problem.file import load_problem
 
     problem = load_problem(args.problem)
     if args.criterion is not None:
         problem = problem.with_criterion(args.criterion)
     problem.grid(args.preset)  # unknown preset: clear error before any work
+    max_memory = None
+    if args.max_memory is not None:
+        if not (math.isfinite(args.max_memory) and args.max_memory > 0):
+            raise ArgumentError(f"--max-memory must be a positive number of GiB, got {args.max_memory:g}")
+        max_memory = args.max_memory * 2**30
+    require_memory(estimate(problem, problem.grid(args.preset)), max_memory)  # before the output probe and work
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
@@ -254,7 +264,7 @@ def _cmd_solve(args) -> int:
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective
-    result = solve(problem, args.preset, progress=not args.quiet, polish=polish)
+    result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory)
     path = result.save(output)
     print(result.summary())
     print(f"saved: {path}")

@@ -123,16 +123,16 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     position_axes = tuple(g.position.aligned(anchor=x) for g, x in zip(joints, x0))
     velocity_axes = tuple(g.velocity.aligned(anchor=0.0) for g in joints)
+    n_controls = math.prod(g.control.count() for g in joints)  # counted before any control grid is built
+    if len(joints) > 1 and n_controls > MAX_CONTROLS:
+        raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
+                           "use a larger control step")
     if len(joints) == 1:  # real-valued control: only the range's end points
         control_axes = (np.array([joints[0].control.lower, joints[0].control.upper]),)
     else:
         control_axes = tuple(g.control.points() for g in joints)
     if any(len(a) < 2 for a in position_axes + velocity_axes):
         raise ProblemError("the position and velocity grids need at least 2 points per independent joint")
-    n_controls = math.prod(len(a) for a in control_axes)
-    if len(joints) > 1 and n_controls > MAX_CONTROLS:
-        raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
-                           "use a larger control step")
     n_steps, dt = grid.stages(problem.task.duration)
     if n_steps < MIN_STEPS:
         raise ProblemError(f"the time step {grid.dt:g} s gives {n_steps} step(s) over the {problem.task.duration:g} s "

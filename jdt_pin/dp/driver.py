@@ -58,10 +58,12 @@ from ..results.meta import Discretisation, Status
 from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
+from .diagnose import infeasibility_reason
 from .discretisation import StateGrid, discretise
 from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
+from .resources import estimate, require_memory
 from .stage import build_stage
 from .table import DynamicsTable
 
@@ -69,8 +71,8 @@ from .table import DynamicsTable
 COMPRESS_ABOVE = 256 * 2**20
 
 
-def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True
-          ) -> Result:
+def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True,
+          max_memory: float | None = None) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
 
     With ``polish`` (the default; ``True`` or ``"samples"``: the reported
@@ -81,13 +83,22 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     does not improve it). Never raises for an infeasible problem: the
     result's status says why.
 
+    Before anything is allocated, the memory the solve needs is estimated
+    from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
+    ``max_memory`` [bytes] or, when None, the memory available on the machine.
+
     Raises:
         ProblemError: Unknown preset or a malformed grid (checked before any long work).
-        ArgumentError: An unknown ``polish`` objective.
+        ResourceError: The solve would need more memory than allowed (the message gives the estimate).
+        ArgumentError: An unknown ``polish`` objective, or a ``max_memory`` that is not a positive number.
     """
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
+    if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, (int, float))
+                                   or not math.isfinite(max_memory) or max_memory <= 0):
+        raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     grid = problem.grid(preset)
+    require_memory(estimate(problem, grid), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"
     lattice = discretise(problem, grid)
     backend = (R1Backend if lattice.r == 1 else NDBackend)(problem, lattice)
@@ -145,10 +156,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         policy_compressed=policy.compressed,
     )
     if not np.isfinite(objective_dp):
-        where = (f"no feasible node at stage {infeasible_stage} (t = {times[infeasible_stage]:.4g} s)"
-                 if infeasible_stage is not None else "the initial state has no feasible path")
-        reason = (f"no motion reaches rest at T = {problem.task.duration:g} s within the bounds: {where}; "
-                  "widen the grid bounds or the control range, or check the joint limits")
+        reason = "no motion within the bounds: " + infeasibility_reason(problem, grid, lattice, table, backend, land,
+                                                                         infeasible_stage)
         return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=reason)), timings)
 
     # 3. forward -------------------------------------------------------------

@@ -74,7 +74,7 @@ class _Axis:
     """
 
     def __init__(self, lower: float, upper: float, step: float, ghost: bool = True):
-        count = max(3, math.ceil((upper - lower) / step - 1e-9))
+        count = self.cells(lower, upper, step)
         self.ghost = ghost
         self.h = step if ghost else (upper - lower) / count
         self.start = lower
@@ -83,6 +83,16 @@ class _Axis:
         n = count + 3 if ghost else count + 1
         self.knots = lower + self.h * (np.arange(n) - offset)
         self.lower, self.upper = (self.knots[1], self.knots[-2]) if ghost else (self.knots[0], self.knots[-1])
+
+    @staticmethod
+    def cells(lower: float, upper: float, step: float) -> int:
+        """Number of knot intervals between ``lower`` and ``upper`` (at least 3)."""
+        return max(3, math.ceil((upper - lower) / step - 1e-9))
+
+    @classmethod
+    def knot_count(cls, lower: float, upper: float, step: float, ghost: bool = True) -> int:
+        """Number of knots of the axis, without building it."""
+        return cls.cells(lower, upper, step) + (3 if ghost else 1)
 
     def locate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Index of each stencil's first knot, and the 4 cubic weights."""
@@ -130,6 +140,12 @@ class DynamicsTable:
     def knot_count(self) -> int:
         """Number of knots."""
         return self.ok.size
+
+    @staticmethod
+    def count_knots(bounds, duration: float, position_step: float, dt: float) -> int:
+        """The :attr:`knot_count` of a table of these arguments (see the class), without building anything."""
+        spatial = math.prod(_Axis.knot_count(lo, hi, position_step) for lo, hi in np.reshape(bounds, (-1, 2)))
+        return spatial * _Axis.knot_count(0.0, duration, dt, ghost=False)
 
     # ----------------------------------------------------------- building
     def _fill(self, q0, progress) -> None:

@@ -188,7 +188,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     # task
     ts = spec["task"]
     kind = ts.get("kind")
-    if kind is not None and kind not in TASK_KINDS:
+    if kind is not None and (not isinstance(kind, str) or kind not in TASK_KINDS):
         raise ProblemError(f"[task].kind must be one of {format_choices(TASK_KINDS)}, got {kind!r}")
     frame = ts.get("frame", robot.ee_frame)
     duration = _number(_require(ts, "duration", "[task]"), "[task].duration")

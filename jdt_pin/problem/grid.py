@@ -43,16 +43,34 @@ class Range:
             raise ProblemError(f"{what}: step {step:g} is larger than the range [{lower:g}, {upper:g}]")
         return cls(lower, upper, step)
 
+    def _aligned_span(self, anchor: float) -> tuple[int, int]:
+        return (math.ceil((self.lower - anchor) / self.step - 1e-9),
+                math.floor((self.upper - anchor) / self.step + 1e-9))
+
     def aligned(self, anchor: float = 0.0) -> np.ndarray:
         """Grid points ``anchor + k step`` inside [lower, upper] (``anchor`` is a point when inside)."""
-        lo = math.ceil((self.lower - anchor) / self.step - 1e-9)
-        hi = math.floor((self.upper - anchor) / self.step + 1e-9)
+        lo, hi = self._aligned_span(anchor)
         return anchor + self.step * np.arange(lo, hi + 1)
 
     def points(self) -> np.ndarray:
         """``lower, lower + step, ...`` up to ``upper`` (control grids)."""
-        n = int(math.floor((self.upper - self.lower) / self.step + 1e-9))
-        return self.lower + self.step * np.arange(n + 1)
+        return self.lower + self.step * np.arange(self.count())
+
+    def aligned_ends(self, anchor: float = 0.0) -> tuple[float, float]:
+        """First and last point of :meth:`aligned`, without building it."""
+        lo, hi = self._aligned_span(anchor)
+        return anchor + self.step * lo, anchor + self.step * hi
+
+    def count(self, anchor: float | None = None) -> int:
+        """Number of points of :meth:`aligned` (``anchor`` given) or :meth:`points`, without building them."""
+        if anchor is None:
+            return int(math.floor((self.upper - self.lower) / self.step + 1e-9)) + 1
+        lo, hi = self._aligned_span(anchor)
+        return max(0, hi - lo + 1)
+
+
+#: Most time steps a grid may have (far beyond any memory: each step holds a policy stage).
+MAX_STEPS = 1e9
 
 
 @dataclass(frozen=True)
@@ -90,7 +108,11 @@ class Grid:
 
     def stages(self, duration: float) -> tuple[int, float]:
         """Number of steps N and the adjusted step T / N [s]."""
-        n = max(1, int(round(duration / self.dt)))
+        ratio = duration / self.dt
+        if not math.isfinite(ratio) or ratio > MAX_STEPS:
+            raise ProblemError(f"the time step {self.dt:g} s gives {ratio:.3g} steps over the {duration:g} s task; "
+                               f"at most {MAX_STEPS:.0e} are supported")
+        n = max(1, int(round(ratio)))
         return n, duration / n
 
     def to_dict(self) -> dict:

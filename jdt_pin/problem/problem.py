@@ -13,6 +13,7 @@ a range (lower, upper, step) for position, velocity and control, and a time step
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -152,9 +153,19 @@ def build_problem(
         parsed[key] = grid
     term = None
     if terminal_position is not None:
+        values = terminal_position if isinstance(terminal_position, (list, tuple, np.ndarray)) else [terminal_position]
+        if any(isinstance(v, bool) or not isinstance(v, (int, float, np.number)) for v in np.ravel(values)):
+            raise ProblemError(f"terminal_position must be 'free' or {rmap.r} number(s) [rad or m], "
+                               f"got {terminal_position!r}")
         term = np.atleast_1d(np.asarray(terminal_position, dtype=float))
-        if term.shape != (rmap.r,):
-            raise ProblemError(f"terminal_position needs {rmap.r} value(s), got {terminal_position!r}")
+        if term.shape != (rmap.r,) or not np.all(np.isfinite(term)):
+            raise ProblemError(f"terminal_position needs {rmap.r} finite value(s), got {terminal_position!r}")
+    if terminal_tolerance is not None:
+        if isinstance(terminal_tolerance, bool) or not isinstance(terminal_tolerance, (int, float, np.number)) \
+                or not (math.isfinite(terminal_tolerance) and terminal_tolerance > 0.0):
+            raise ProblemError(f"terminal_tolerance must be a positive number [rad or m], got {terminal_tolerance!r}")
+        if term is None:
+            raise ProblemError("terminal_tolerance is given but terminal_position is 'free': give a terminal position")
     return Problem(
         rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source
     )

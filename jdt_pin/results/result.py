@@ -218,7 +218,35 @@ def load_result(path: str | Path) -> Result:
         raise ResultFileError(f"{path}: {exc}") from exc
     except (OSError, ValueError, TypeError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise ResultFileError(f"cannot read results file {path}: {exc}") from exc
+    _check_shapes(path, arrays, names, independent, tau_g)
     return Result(**arrays, joint_names=names, independent_joints=independent, meta=meta, tau_g=tau_g)
+
+
+def _check_shapes(path: Path, arrays: dict, names: tuple, independent: tuple, tau_g) -> None:
+    """Refuse arrays whose shapes disagree (rows, joints, task coordinates) before anything reads them."""
+    t = arrays["t"]
+    problems = []
+    if t.ndim != 1:
+        problems.append(f"t has shape {t.shape}, expected (N,)")
+    n, nv = len(t) if t.ndim == 1 else -1, len(names)
+    expected = {"q": None, "qd": nv, "qdd": nv, "tau": nv, "tau_d": nv, "P1": 0, "P2": 0, "x_des": None, "x": None}
+    for key, columns in expected.items():
+        a = arrays[key]
+        if columns == 0:
+            ok = a.shape == (n,)
+        else:
+            ok = a.ndim == 2 and a.shape[0] == n and (columns is None or a.shape[1] == columns)
+        if not ok:
+            problems.append(f"{key} has shape {a.shape}, expected ({n}," + ("" if columns == 0 else
+                            f" {columns if columns is not None else 'k'}") + ")")
+    if not problems and arrays["x"].shape != arrays["x_des"].shape:
+        problems.append(f"x has shape {arrays['x'].shape} but x_des {arrays['x_des'].shape}")
+    if tau_g is not None and tau_g.shape != (n, nv):
+        problems.append(f"tau_g has shape {tau_g.shape}, expected ({n}, {nv})")
+    if not set(independent) <= set(names):
+        problems.append(f"independent joints {list(independent)} are not among the joints {list(names)}")
+    if problems:
+        raise ResultFileError(f"{path} is not a consistent jdt_pin results file: {'; '.join(problems)}")
 
 
 def _json_default(obj):

@@ -113,7 +113,7 @@ def time_scaling(spec: str | TimeScaling) -> TimeScaling:
     """A :class:`TimeScaling` from its name (``"quintic"``, ``"cubic"``, ``"trapezoidal"``) or itself."""
     if isinstance(spec, TimeScaling):
         return spec
-    if spec not in TIME_SCALINGS:
+    if not isinstance(spec, str) or spec not in TIME_SCALINGS:
         raise TaskError(
             f"unknown time scaling {spec!r}; valid choices: {format_choices(TIME_SCALINGS)}"
         )

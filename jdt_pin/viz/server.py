@@ -88,6 +88,7 @@ def _die_with_parent(parent: int) -> None:
 
 
 def main(argv=None) -> None:
+    """Run the server (``python -m jdt_pin.viz.server --host HOST --parent PID``) until interrupted."""
     parser = argparse.ArgumentParser(description="meshcat server bound to one address, ended with its parent")
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--parent", type=int, required=True)

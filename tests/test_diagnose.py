@@ -1,0 +1,78 @@
+"""Infeasible problems: the reason names the constraint that removed the nodes, and `jdt check` sees it first."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import PLANAR3_URDF, base_toml, write_toml
+
+import jdt_pin
+from jdt_pin.app.cli import main
+
+WITH_OPTIMISATION = 'independent_joints = ["joint3"]\n[optimisation]\n'
+
+
+def _problem(tmp_path, edit=lambda t: t, urdf=None):
+    text = edit(base_toml())
+    if urdf is not None:
+        path = tmp_path / "arm.urdf"
+        path.write_text(urdf(PLANAR3_URDF.read_text()))
+        text = text.replace(str(PLANAR3_URDF), str(path))
+    return write_toml(tmp_path, text)
+
+
+def _reason(path) -> str:
+    result = jdt_pin.solve(jdt_pin.load_problem(path), "tiny", polish=False)
+    assert result.status == "infeasible"
+    return result.reason
+
+
+def test_an_unreachable_waypoint_is_an_inverse_kinematics_failure_with_its_time(tmp_path):
+    reason = _reason(_problem(tmp_path, lambda t: t.replace("[1.36, 1.32]", "[2.5, 0.5]")))  # 2.55 m > 2.3 m
+    assert reason.startswith("no motion within the bounds: inverse kinematics: at t = 0.")
+    assert "unreachable waypoint" in reason
+
+
+def test_a_terminal_position_outside_the_grid_is_named_and_check_refuses_it(tmp_path, capsys):
+    path = _problem(tmp_path, lambda t: t.replace('independent_joints = ["joint3"]',
+                                                  WITH_OPTIMISATION + "terminal_position = 2.5"))
+    assert "terminal position is outside the grid (joint3 = 2.5 outside [-1.496, 1.484])" in _reason(path)
+    assert main(["check", str(path), "--preset", "tiny"]) == 1
+    assert "PROBLEM: the terminal position joint3 = 2.5 is outside" in capsys.readouterr().out
+
+
+def test_gravity_beyond_an_effort_limit_at_the_start_is_named_and_check_refuses_it(tmp_path, capsys):
+    path = _problem(
+        tmp_path,
+        lambda t: t.replace("gravity = false", "gravity = [0.0, -9.81, 0.0]").replace(
+            'independent_joints = ["joint3"]', WITH_OPTIMISATION + "effort_limits = true"),
+        urdf=lambda u: u.replace('velocity="10.0" effort="500.0"', 'velocity="10.0" effort="5.0"', 1))
+    reason = _reason(path)
+    assert "effort limit of joint 'joint1' (5): at t = 0 s (the start)" in reason
+    assert "at rest it needs at least 225.6 > 5" in reason
+    assert main(["check", str(path), "--preset", "tiny"]) == 1
+    out = capsys.readouterr().out
+    assert "PROBLEM: at the start (rest, t = 0)" in out and "'joint1'" in out
+
+
+def test_a_position_limit_that_every_configuration_violates_is_named(tmp_path):
+    # joint 1 starts at 0, but every configuration reaching the end point has joint 1 >= 0.07 rad
+    limit = '<limit lower="-3.14159265" upper="3.14159265" velocity="10.0" effort="500.0"/>'
+    tight = '<limit lower="-3.14159265" upper="0.05" velocity="10.0" effort="500.0"/>'
+    reason = _reason(_problem(tmp_path, urdf=lambda text: text.replace(limit, tight, 1)))
+    assert "position limit of joint 'joint1' [-3.142, 0.05]: at t = " in reason
+    assert "every configuration that reaches the path violates it" in reason
+
+
+def test_a_control_range_too_narrow_to_stop_says_so(tmp_path):
+    reason = _reason(_problem(tmp_path, lambda t: t.replace("control = [-10.0, 10.0, 0.5]",
+                                                            "control = [-0.01, 0.01, 0.005]")))
+    assert "every stage has feasible nodes, but no motion joins the start to rest at T = 1.01 s" in reason
+    assert "control [-0.01, 0.01]" in reason
+
+
+@pytest.mark.parametrize("value", ["-0.01", "0.0"])
+def test_a_non_positive_terminal_tolerance_is_refused(tmp_path, value):
+    path = _problem(tmp_path, lambda t: t.replace('independent_joints = ["joint3"]', WITH_OPTIMISATION
+                                                  + f"terminal_position = 0.5\nterminal_tolerance = {value}"))
+    with pytest.raises(jdt_pin.ProblemError, match="terminal_tolerance"):
+        jdt_pin.load_problem(path)
