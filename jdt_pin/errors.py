@@ -84,6 +84,10 @@ class ResourceError(ProblemError):
     """A solve would need more memory than is available (or than the user allows)."""
 
 
+class SimulationError(JdtPinError, ValueError):
+    """A servo simulation's settings make it diverge (gains too stiff for the step)."""
+
+
 # -------------------------------------------------------------------- results
 class ResultFileError(JdtPinError, ValueError):
     """A results file is missing keys or cannot be read."""

@@ -54,7 +54,7 @@ def test_exit_0_done_and_1_infeasible(tmp_path):
     bad = write_toml(tmp_path, base_toml(line), "infeasible.toml")
     code, _, err = _jdt("solve", bad, "--preset", "tiny", "-o", tmp_path / "x.npz", "--quiet")
     assert code == EXIT_INFEASIBLE
-    assert "infeasible: no motion reaches rest" in err and "Traceback" not in err
+    assert "infeasible: no motion within the bounds: every stage has feasible nodes" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("gravity", ["[0.0, 0.0]", '"down"', "[0.0, 0.0, 1e400]"])
@@ -77,6 +77,12 @@ def test_exit_2_bad_input_is_one_line_before_any_work(tmp_path, gravity):
     ("[1.36, 1.32]", "[nan, 1.32]", "[task].waypoints[1] must be finite numbers"),
     ("[1.36, 1.32]", '["a", 1.32]', "[task].waypoints[1] must be"),
     ("[task]", '[task]\nkind = "orientation"', "[task].kind must be one of"),
+    ("[task]", "[task]\nkind = []", "[task].kind must be one of"),
+    ("duration = 1.01", 'duration = 1.01\nscaling = ["quintic"]', "unknown time scaling"),
+    ("dt = 0.0505", "dt = 0.0505\nknot_dt = inf", "knot_dt must be a positive finite number"),
+    ("dt = 0.0505", "dt = 0.5", "grid.tiny.dt = 0.5 s gives 2 step(s)"),
+    ("duration = 1.01", "duration = 1e308", "steps over the 1e+308 s task"),
+    ("effort_limits = false", 'terminal_position = ["a"]', "terminal_position must be 'free' or 1 number(s)"),
 ])
 def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, message):
     text = base_toml(extra="[optimisation]\neffort_limits = false")
@@ -91,13 +97,31 @@ def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, me
     ["simulate", "{r}", "--wn", "nan"], ["simulate", "{r}", "--zeta", "inf"], ["simulate", "{r}", "--dt", "inf"],
     ["simulate", "{r}", "--dt", "1e-9"], ["animate", "{r}", "--speed", "0", "--html", "{d}/a.html"],
     ["animate", "{r}", "--loops", "-1", "--html", "{d}/a.html"],
+    ["simulate", "{r}", "--wn", "1e308"], ["simulate", "{r}", "--wn", "3000"], ["simulate", "{r}", "--wn", "x"],
+    ["animate", "{r}", "--bogus"], ["frobnicate"],
 ])
-def test_numeric_options_are_range_checked(coarse_results, tmp_path, command):
+def test_numeric_options_are_range_checked_and_usage_errors_are_one_line(coarse_results, tmp_path, command):
     path = coarse_results["disturbance"].save(tmp_path / "r.npz")
     code, _, err = _jdt(*(c.format(r=path, d=tmp_path) for c in command))
     assert code == EXIT_BAD_INPUT, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "a.html").exists()
+
+
+def test_a_simulation_that_diverges_is_refused_not_saved_as_nan(coarse_results, tmp_path):
+    path = coarse_results["disturbance"].save(tmp_path / "r.npz")
+    code, _, err = _jdt("simulate", path, "--wn", "600", "-o", tmp_path / "s.npz")  # passes the pole pre-check
+    assert code == EXIT_BAD_INPUT, err
+    assert "the simulation diverged at t = " in err and "use a smaller dt or a lower wn" in err
+    assert not (tmp_path / "s.npz").exists()
+
+
+def test_solve_output_suffix(tmp_path):
+    path = write_toml(tmp_path, base_toml())
+    code, _, err = _jdt("solve", path, "--preset", "tiny", "--quiet", "-o", tmp_path / "a.txt")
+    assert code == EXIT_BAD_INPUT and "must end in .npz" in err
+    code, out, err = _jdt("solve", path, "--preset", "tiny", "--quiet", "-o", tmp_path / "plain")
+    assert code == EXIT_OK and (tmp_path / "plain.npz").is_file(), err
 
 
 def test_a_closed_stdout_ends_quietly():
@@ -256,3 +280,22 @@ def test_compare_keeps_one_column_per_file(coarse_results, tmp_path, capsys):
                  "--figure", str(tmp_path / "c.png")]) == 0
     header = capsys.readouterr().out.splitlines()[0]
     assert "run1/res" in header and "run2/res" in header
+
+
+@pytest.mark.parametrize("encode, message", [
+    (lambda text: text.encode("utf-16"), "is UTF-16 text: problem files are UTF-8"),
+    (lambda text: text.replace('name = "t"', 'name = ' + "[" * 100_000 + "]" * 100_000).encode(), "nested too deeply"),
+    (lambda text: text.encode("latin-1").replace(b'"t"', b'"\xe9"'), "is not UTF-8 text"),
+])
+def test_unreadable_problem_text_is_refused_in_one_line(tmp_path, encode, message):
+    path = tmp_path / "p.toml"
+    path.write_bytes(encode(base_toml()))
+    code, _, err = _jdt("check", path, "--preset", "tiny")
+    assert code == EXIT_BAD_INPUT and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + base_toml().encode())
+    code, out, err = _jdt("check", path, "--preset", "tiny")
+    assert code == EXIT_OK, err

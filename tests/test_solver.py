@@ -200,7 +200,7 @@ def test_callable_criterion_matches_builtin(coarse_problem, coarse_result):
 def test_infeasible_problem_is_a_status():
     result = solve(coarse_problem_from(control=(-0.05, 0.05), du=0.01), "test")
     assert result.status == Status.INFEASIBLE == "infeasible"
-    assert "no motion reaches rest" in result.reason
+    assert "no motion joins the start to rest" in result.reason and "control [-0.05, 0.05]" in result.reason
     assert len(result.t) == 0
 
 

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.interpolate import CubicHermiteSpline
 
-from ..errors import ResultFileError
+from ..errors import ArgumentError, ResultFileError, SimulationError
 from ..files import atomic_write
 from ..results.result import Result
 from ..task.path import CartesianPath
@@ -38,6 +38,12 @@ from .integrate import rk4_step
 #: Default servo bandwidth [rad/s] and damping ratio.
 DEFAULT_WN = 20.0
 DEFAULT_ZETA = 1.0
+
+
+#: A joint error [rad or m] beyond which the simulation has diverged.
+DIVERGED = 1e3
+#: Largest |pole| x step of the servo for which the fixed-step simulation is trusted (RK4 is stable to 2.78).
+MAX_POLE_STEP = 2.0
 
 
 @dataclass
@@ -61,7 +67,8 @@ class ServoGains:
         wn = np.broadcast_to(np.asarray(self.wn, dtype=float), (nv,))
         zeta = np.broadcast_to(np.asarray(self.zeta, dtype=float), (nv,))
         ki = np.broadcast_to(np.asarray(self.ki, dtype=float), (nv,))
-        return wn**2, 2.0 * zeta * wn, ki.copy()
+        with np.errstate(over="ignore"):  # absurd bandwidths give inf, which simulate() refuses
+            return wn**2, 2.0 * zeta * wn, ki.copy()
 
 
 @dataclass
@@ -161,6 +168,16 @@ def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, 
     ref = reference(result)
     sample_dt = float(result.t[1] - result.t[0])
     dt = sample_dt / max(1, int(np.ceil(sample_dt / dt - 1e-9)))
+    # fastest closed-loop pole of the servo s^2 + kd s + kp (per unit inertia): explicit steps need |lambda| dt small
+    with np.errstate(over="ignore", invalid="ignore"):
+        disc = 0.25 * kd**2 - kp
+        pole = float(np.max(np.where(disc >= 0.0, 0.5 * kd + np.sqrt(np.maximum(disc, 0.0)), np.sqrt(kp))))
+    if not np.isfinite(pole):
+        raise ArgumentError(f"the servo gains are not finite numbers (wn = {gains.wn}, zeta = {gains.zeta})")
+    if pole * dt > MAX_POLE_STEP:
+        raise ArgumentError(f"the servo's fastest pole ({pole:.3g} rad/s) is too fast for the integration step "
+                            f"{dt:.3g} s: the simulation would diverge; use a step below {MAX_POLE_STEP / pole:.3g} s "
+                            "(dt) or a lower bandwidth wn")
     n_steps = int(round(float(result.t[-1]) / dt))
     times = dt * np.arange(n_steps + 1)
     coords = np.empty((n_steps + 1, nv))
@@ -196,6 +213,11 @@ def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, 
                          np.concatenate([x, v]), dt, nudge=1e-9)
         integral += e * dt
         x, v = state[:nv], state[nv:]
+        if not (np.all(np.isfinite(state)) and np.max(np.abs(x - q_r)) < DIVERGED):
+            raise SimulationError(
+                f"the simulation diverged at t = {t + dt:.4g} s (joint error beyond {DIVERGED:g} rad or m): the "
+                f"servo (wn up to {float(np.max(gains.wn)):g} rad/s) is too stiff for the step {dt:.3g} s against "
+                "the arm's actual inertia; use a smaller dt or a lower wn")
     ee_error = _path_error(robot, result, times, coords)
     err = refs - coords
     metrics = {

@@ -58,14 +58,21 @@ MIN_SIM_STEP = 1e-5
 PRESET_HELP = "grid preset of the problem file, or auto (derived from the problem) [default: default]"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error on one line (``jdt solve: error: ...; see jdt solve --help``), exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}; see {self.prog} --help\n")
+
+
 def get_argument_parser() -> argparse.ArgumentParser:
     """The ``jdt`` argument parser."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="jdt",
         description="Redundancy resolution by global minimisation of joint disturbance torque.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     robot = sub.add_parser("robot", help="load a robot and print its joints, frames and constant inertia")
     robot.add_argument("source", help="URDF path or example-robot-data name (e.g. panda)")
@@ -259,8 +266,11 @@ def _cmd_solve(args) -> int:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
     default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
-    output = check_output(args.output or default_output, inputs=[args.problem] if Path(args.problem).exists() else [],
-                          what="results file")
+    requested = Path(args.output or default_output)
+    if not requested.suffix:  # `-o results/a` writes results/a.npz, as Result.save does
+        requested = requested.with_name(requested.name + ".npz")
+    output = check_output(requested, inputs=[args.problem] if Path(args.problem).exists() else [],
+                          suffixes=(".npz",), what="results file")
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective

@@ -16,7 +16,7 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import ProblemError
-from ..problem.grid import Grid
+from ..problem.grid import MIN_STEPS, Grid
 from ..problem.problem import Problem
 from .lattice import MAX_CONTROLS, cell
 
@@ -104,10 +104,6 @@ class StateGrid:
         for i, a in zip(indices, axes):
             index = index * len(a) + int(i)
         return index
-
-
-#: Fewest time steps a grid may have (the first and last steps are special: start and exact stop).
-MIN_STEPS = 3
 
 
 def discretise(problem: Problem, grid: Grid) -> StateGrid:

@@ -123,11 +123,21 @@ def load_problem(path: str | Path) -> Problem:
     """
     path = problem_path(path)
     try:
-        spec = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ProblemError(f"cannot read problem file {str(path)!r}: {exc}") from exc
+    if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise ProblemError(f"{path} is UTF-16 text: problem files are UTF-8 (TOML); save it as UTF-8")
+    try:
+        text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark is tolerated
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"{path} is not UTF-8 text (TOML files are): {exc}") from exc
+    try:
+        spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(f"{path}: malformed TOML: {exc}") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProblemError(f"cannot read problem file {str(path)!r}: {exc}") from exc
+    except RecursionError:
+        raise ProblemError(f"{path}: values nested too deeply to read") from None
     return problem_from_dict(spec, base_dir=path.parent, source=str(path))
 
 

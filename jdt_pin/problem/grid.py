@@ -69,6 +69,8 @@ class Range:
         return max(0, hi - lo + 1)
 
 
+#: Fewest time steps a grid may have (the first and last steps are special: start and exact stop).
+MIN_STEPS = 3
 #: Most time steps a grid may have (far beyond any memory: each step holds a policy stage).
 MAX_STEPS = 1e9
 
@@ -163,7 +165,8 @@ def parse_grid(spec: Mapping, independent: Sequence[str], where: str = "grid") -
     for key in ("knot_position_step", "knot_dt"):
         if key in spec:
             value = spec[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0.0:
-                raise ProblemError(f"{where}.{key} must be a positive number, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or not value > 0.0:
+                raise ProblemError(f"{where}.{key} must be a positive finite number, got {value!r}")
             extra[key] = float(value)
     return Grid(joints, dt, **extra)

@@ -24,7 +24,7 @@ from ..redundancy.map import RedundancyMap
 from ..task.end_effector import EndEffectorTask
 from .auto import auto_grid
 from .criteria import Criterion, get_criterion
-from .grid import Grid, parse_grid
+from .grid import MIN_STEPS, Grid, parse_grid
 
 #: Control types.
 CONTROL_TYPES = ("torque", "acceleration")
@@ -150,6 +150,10 @@ def build_problem(
                 )
             if not g.velocity.lower <= 0.0 <= g.velocity.upper:
                 raise ProblemError(f"grid.{key}.{name_j}.velocity must contain 0 (the arm starts and ends at rest)")
+        n_steps, _ = grid.stages(task.duration)
+        if n_steps < MIN_STEPS:
+            raise ProblemError(f"grid.{key}.dt = {grid.dt:g} s gives {n_steps} step(s) over the {task.duration:g} s "
+                               f"task; at least {MIN_STEPS} are needed (dt <= {task.duration / MIN_STEPS:g} s)")
         parsed[key] = grid
     term = None
     if terminal_position is not None:
