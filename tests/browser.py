@@ -54,3 +54,14 @@ def colour_pixels(image: np.ndarray, rgb, tolerance: int = 45) -> int:
     cosine = (img @ target) / (norm * np.linalg.norm(target))
     close = np.all(np.abs(img - target) <= tolerance, axis=2)
     return int(np.sum(close | ((cosine > 0.995) & (norm > 80))))
+
+
+def dump_dom(url: str, workdir: Path, budget_ms: int = 8000, timeout=120) -> str:
+    """The page's DOM after ``budget_ms`` of virtual time in a fresh headless Chromium profile (its scripts ran)."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    profile = workdir / "profile-dom"
+    env = dict(os.environ, HOME=str(workdir), XDG_CONFIG_HOME=str(workdir / "config"),
+               XDG_CACHE_HOME=str(workdir / "cache"), XDG_RUNTIME_DIR=str(workdir))
+    args = [chromium(), *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}",
+            "--dump-dom", url]
+    return subprocess.run(args, env=env, timeout=timeout, capture_output=True, text=True, check=False).stdout

@@ -299,3 +299,17 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
     path.write_bytes(b"\xef\xbb\xbf" + base_toml().encode())
     code, out, err = _jdt("check", path, "--preset", "tiny")
     assert code == EXIT_OK, err
+
+
+def test_robots_lists_example_robot_data_with_joints(capsys):
+    assert main(["robots"]) == 0
+    out = capsys.readouterr().out
+    panda = next(line for line in out.splitlines() if line.split()[:1] == ["panda"])
+    assert panda.split()[1] == "9" and "2 prismatic, 7 revolute" in panda and "1 mimic joint(s)" in panda
+
+
+def test_robot_without_ee_suggests_frames_and_shows_mimic_couplings(capsys):
+    assert main(["robot", "erd:panda"]) == 0
+    out = capsys.readouterr().out
+    assert "likely end effectors (frames on the last links): panda_leftfinger, panda_rightfinger" in out
+    assert "mimic: panda_finger_joint2 = 1 * panda_finger_joint1 + 0" in out

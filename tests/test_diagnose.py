@@ -76,3 +76,34 @@ def test_a_non_positive_terminal_tolerance_is_refused(tmp_path, value):
                                                   + f"terminal_position = 0.5\nterminal_tolerance = {value}"))
     with pytest.raises(jdt_pin.ProblemError, match="terminal_tolerance"):
         jdt_pin.load_problem(path)
+
+
+def test_check_notes_where_the_held_start_stops_reaching_the_path(tmp_path, capsys):
+    path = _problem(tmp_path, lambda t: t.replace("[1.36, 1.32]", "[2.5, 0.5]"))
+    main(["check", str(path), "--preset", "tiny"])
+    out = capsys.readouterr().out
+    assert "note: with the independent joint(s) held at their initial value(s), inverse kinematics fails from t = 0." \
+        in out
+
+
+def test_check_warns_above_two_independent_joints(tmp_path, capsys):
+    text = """
+name = "panda_position"
+[robot]
+example_robot_data = "panda"
+ee_frame = "panda_hand"
+locked_joints = { panda_finger_joint1 = 0.0, panda_finger_joint2 = 0.0 }
+[initial]
+joints = { panda_joint2 = -0.3, panda_joint4 = -2.2, panda_joint6 = 1.9, panda_joint7 = 0.785 }
+[task]
+kind = "position"
+waypoints = ["initial", { offset = [0.0, 0.2, 0.0] }]
+duration = 2.0
+[redundancy]
+independent_joints = ["panda_joint1", "panda_joint3", "panda_joint5", "panda_joint7"]
+"""
+    path = write_toml(tmp_path, text)
+    code = main(["check", str(path)])
+    out = capsys.readouterr().out
+    assert "WARNING: r = 4 independent joints" in out and "lock 3 of them" in out
+    assert code in (0, 1)

@@ -98,7 +98,8 @@ def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_ou
     before = out.read_bytes()
     rng = np.random.default_rng(5)
     codes = []
-    for delay in (0.05, *rng.uniform(0.2, 3.0, 3)):  # imports, problem building and the solve itself
+    # 0.15 s: inside the imports (the interpreter start-up before them, ~0.03 s, is Python's own)
+    for delay in (0.15, *rng.uniform(0.2, 3.0, 3)):  # imports, problem building and the solve itself
         proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
         time.sleep(delay)
         proc.send_signal(signum)

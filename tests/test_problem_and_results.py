@@ -87,6 +87,7 @@ def test_result_round_trip_and_csv(tmp_path, coarse_results):
     assert back.meta.status == "ok" and back.meta.version
     csv = back.to_csv(tmp_path / "out.csv")
     header = csv.read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t", "q_joint1", "q_joint2", "q_joint3"]  # columns named by joints
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert data.shape == (len(res.t), len(header))
     np.testing.assert_allclose(data[:, header.index("P1")], res.P1, rtol=1e-11)

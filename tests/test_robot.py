@@ -75,7 +75,7 @@ def test_continuous_and_prismatic_joints(tmp_path):
     "source, match",
     [
         ("/no/such/robot.urdf", "does not exist"),
-        ("not_a_robot_name", "neither an existing URDF file nor an example-robot-data robot.*'panda'"),
+        ("not_a_robot_name", "neither an existing URDF file nor an example-robot-data robot.*'a1'.*jdt robots"),
     ],
 )
 def test_missing_source(source, match):
@@ -159,3 +159,25 @@ def test_mimic_joints_are_refused_unless_locked_consistently(tmp_path):
         jdt_pin.load_robot(path, "tool", locked_joints={"joint2": 0.2, "joint3": 0.0})
     robot = jdt_pin.load_robot(path, "tool", locked_joints={"joint2": 0.2, "joint3": 0.2})
     assert list(robot.joint_names) == ["joint1"]
+
+
+def test_a_folder_named_like_a_robot_does_not_shadow_it_and_prefixes_decide(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "panda").mkdir()
+    robot = jdt_pin.load_robot("panda", "panda_hand", locked_joints=FINGERS)
+    assert robot.nv == 7
+    assert jdt_pin.load_robot("erd:panda", "panda_hand", locked_joints=FINGERS).nv == 7
+    with pytest.raises(RobotFileError, match="robot file 'panda' is a folder, not a robot file"):
+        jdt_pin.load_robot("file:panda", "panda_hand")
+    with pytest.raises(RobotFileError, match="`jdt robots` lists them all"):
+        jdt_pin.load_robot("pandaa", "panda_hand")
+
+
+def test_leaf_frames_suggest_end_effectors():
+    from jdt_pin.model.robot import leaf_frames
+
+    robot = jdt_pin.load_robot("panda", "panda_hand", locked_joints=FINGERS)
+    leaves = leaf_frames(robot.model)
+    assert "panda_hand" in leaves and "panda_hand_tcp" in leaves and "panda_link3" not in leaves
+    planar = jdt_pin.load_robot(PLANAR3_URDF, "tool")
+    assert leaf_frames(planar.model)[-1] == "tool"

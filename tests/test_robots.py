@@ -95,10 +95,14 @@ def test_missing_meshes_do_not_stop_a_solve_and_the_viewer_warns(tmp_path):
     problem = build_problem(task, ["j2"], q0, control_type="acceleration", grids={"g": grid})
     result = solve(problem, "g")
     assert result.ok
+    from jdt_pin.analysis.check import check_problem
+
+    lines, good = check_problem(problem, "g")
+    assert good and any(line.startswith("WARNING (viewer only; a solve needs no meshes)") for line in lines)
     from jdt_pin.viz.viewer import visual_model, write_html
 
-    with pytest.warns(UserWarning, match="cannot load the visual geometry"):
+    with pytest.warns(UserWarning, match="visual meshes of .* cannot be loaded .*package:// URIs are looked up"):
         assert visual_model(robot) is None
-    with pytest.warns(UserWarning, match="stick figure"):
+    with pytest.warns(UserWarning, match="drawing a sphere at every joint instead"):
         html = write_html([result], tmp_path / "anim.html")
     assert "MeshCat.Viewer" in html.read_text()

@@ -157,3 +157,20 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return "\nState:\tZ" not in status
+
+
+@needs_chromium
+def test_live_viewer_honours_loops_with_a_browser_connected(two_results, tmp_path):
+    path = str(two_results["disturbance"][1])
+    proc = subprocess.Popen([sys.executable, "-m", "jdt_pin", "animate", path, "--loops", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        line = proc.stdout.readline()
+        match = re.search(r"(http://127\.0\.0\.1:\d+/static/)", line)
+        assert match, f"no viewer URL printed: {line!r}"
+        screenshot(match.group(1), tmp_path / "loops.png", tmp_path, budget_ms=2000, timeout=60)  # a browser connects
+        proc.wait(timeout=60)  # two loops of a ~1 s motion, then it ends by itself
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0

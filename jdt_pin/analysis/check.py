@@ -17,6 +17,7 @@ import numpy as np
 
 from ..dp.discretisation import discretise
 from ..dp.resources import available_memory, estimate, format_bytes
+from ..errors import RobotFileError
 from ..problem.problem import Problem
 
 #: Estimated solve time above which ``jdt check`` warns [s].
@@ -30,6 +31,8 @@ def probe_reachability(problem: Problem, preset: str, samples: int = 9, times: i
     """
     grid = problem.grid(preset)
     rmap = problem.redundancy
+    if rmap.r > 2:  # about 81 points in all, as for r = 2
+        samples = max(2, round(81 ** (1.0 / rmap.r)))
     axes = [np.linspace(grid.joints[n].position.lower, grid.joints[n].position.upper, samples)
             for n in rmap.independent_joints]
     ts = np.linspace(0.0, problem.task.duration, times)
@@ -84,6 +87,22 @@ def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
     return speed, float(when), dx / lattice.dt
 
 
+def held_start_failure(problem: Problem, samples: int = 41) -> str:
+    """Where inverse kinematics fails along the path with the independent joints held at their start ("" if never).
+
+    Not a problem by itself (the motion moves the independent joints), but it
+    says when the start's redundancy choice stops reaching the path.
+    """
+    rmap, task = problem.redundancy, problem.task
+    times = np.linspace(0.0, task.duration, samples)
+    x0 = rmap.independent_coordinates(problem.q0)
+    for t, sol in zip(times, rmap.trace(times, np.tile(x0, (samples, 1)), problem.q0)):
+        if not sol.ok:
+            return (f"with the independent joint(s) held at their initial value(s), inverse kinematics fails from "
+                    f"t = {t:.3g} s ({sol.status}: {sol.reason}); the motion must move them there")
+    return ""
+
+
 def start_effort_problem(problem: Problem) -> str:
     """Why the start state breaks an effort limit whatever the independent acceleration ("" if it does not).
 
@@ -134,6 +153,18 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     lines.append(f"task: {task.kind} (m = {task.dim}) with frame {task.frame!r}, {task.duration:g} s; "
                  f"initial configuration on the path at t = 0 (error {err:.2g})")
     good = True
+    if rmap.r > 2:
+        lines.append(f"WARNING: r = {rmap.r} independent joints ({', '.join(rmap.independent_joints)}): the DP's work "
+                     "grows with the r-th power of the nodes and controls per joint, and r > 2 is rarely solvable in "
+                     f"minutes; lock {rmap.r - 1} of them (locked_joints) or use a larger task (pose instead of "
+                     "position) to bring r to 1")
+    try:
+        robot.visual_geometry()
+    except RobotFileError as exc:
+        lines.append(f"WARNING (viewer only; a solve needs no meshes): {exc}")
+    held = held_start_failure(problem)
+    if held:
+        lines.append(f"note: {held}")
     start_problem = start_effort_problem(problem)
     if start_problem:
         lines.append(f"PROBLEM: {start_problem}")

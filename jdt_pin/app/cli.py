@@ -2,8 +2,11 @@
 
 Subcommands:
 
-* ``jdt robot SOURCE --ee FRAME``: load a URDF or example-robot-data robot,
-  list its joints and frames, and print its constant inertia D-hat.
+* ``jdt robots``: the example-robot-data robots, with their joints, inertias and mimic joints.
+* ``jdt robot SOURCE [--ee FRAME]``: load a URDF or example-robot-data robot
+  (``erd:NAME`` or ``file:PATH`` to say which), list its joints and frames
+  (without ``--ee``: the frames on the last links, likely end effectors), and
+  print its constant inertia D-hat.
 * ``jdt solve PROBLEM [--criterion C] [--preset P] [-o OUT.npz] [--quiet]``:
   solve a problem file (or a shipped problem by name, e.g. ``planar3``) with
   the global DP and save the result.
@@ -36,6 +39,7 @@ import os
 import sys
 import tempfile
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -74,9 +78,14 @@ def get_argument_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    robots = sub.add_parser("robots", help="list the example-robot-data robots with their joints")
+    robots.set_defaults(handler=_cmd_robots)
+
     robot = sub.add_parser("robot", help="load a robot and print its joints, frames and constant inertia")
-    robot.add_argument("source", help="URDF path or example-robot-data name (e.g. panda)")
-    robot.add_argument("--ee", required=True, help="end-effector frame")
+    robot.add_argument("source", help="URDF path or example-robot-data name (e.g. panda); erd:NAME or file:PATH "
+                                      "to say which")
+    robot.add_argument("--ee", default=None,
+                       help="end-effector frame (default: none; the frames on the last links are suggested)")
     robot.add_argument("--lock", nargs="*", default=[], metavar="JOINT[=VALUE]", help="joints to lock [rad or m]")
     robot.add_argument("--no-gravity", action="store_true", help="disable gravity")
     robot.add_argument("--package-dir", action="append", default=None, help="directory resolving package:// URIs")
@@ -182,15 +191,39 @@ def _parse_locks(items: Sequence[str]) -> dict[str, float]:
     return locks
 
 
+def _cmd_robots(args) -> int:
+    from ..model.robot import example_robot_data_names, robot_summary
+
+    names = example_robot_data_names()
+    print(f"{len(names)} example-robot-data robots (use the name as the source, or erd:NAME):")
+    print(f"  {'name':<24} {'joints':>6}  {'kinds':<34} inertias")
+    for name in progress_names(names):
+        summary = robot_summary(name)
+        print(f"  {name:<24} {summary}")
+    return 0
+
+
+def progress_names(names):
+    """``names``, with a progress bar on stderr when it is a terminal."""
+    from ..progress import progress_bar
+
+    bar = progress_bar(sys.stderr.isatty(), len(names), "loading")
+    for name in names:
+        yield name
+        bar.update(1)
+    bar.close()
+
+
 def _cmd_robot(args) -> int:
-    from ..model.robot import load_robot
+    from ..model.robot import leaf_frames, load_robot
 
     robot = load_robot(
         args.source,
-        args.ee,
+        args.ee or "universe",
         locked_joints=_parse_locks(args.lock),
         gravity=not args.no_gravity,
         package_dirs=args.package_dir,
+        refuse_mimic=False,
     )
     print(f"robot {robot.model.name!r} from {robot.urdf_path or robot.source}")
     print(f"  nq = {robot.nq}, nv = {robot.nv}, gravity = {robot.gravity.tolist()} m/s^2")
@@ -205,9 +238,19 @@ def _cmd_robot(args) -> int:
             f"{robot.effort_limits()[i]:>8.4g} {d_hat[i]:>12.6g}"
         )
     print("  units: rad, rad/s, N·m, kg·m^2 (prismatic joints: m, m/s, N, kg)")
+    for follower, (leader, multiplier, offset) in robot.mimic_joints.items():
+        print(f"  mimic: {follower} = {multiplier:g} * {leader} + {offset:g} (URDF <mimic>); a problem must lock "
+              f"both (--lock {leader}=V {follower}={multiplier:g}*V+{offset:g})")
+    if any(kind == "continuous" for kind in robot.joint_kinds):
+        print("  continuous joints have no limits; their positions are read modulo 2π (wrapped to (-π, π]): give "
+              "initial values and grid ranges in that interval")
     frames = [f.name for f in robot.model.frames]
     print(f"  frames ({len(frames)}): {', '.join(frames)}")
-    print(f"  end-effector frame: {robot.ee_frame!r}")
+    if args.ee:
+        print(f"  end-effector frame: {robot.ee_frame!r}")
+    else:
+        print(f"  likely end effectors (frames on the last links): {', '.join(leaf_frames(robot.model)) or 'none'}; "
+              "choose one with --ee (or ee_frame in a problem file)")
     return 0
 
 
@@ -473,6 +516,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = get_argument_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
+    warnings.formatwarning = _one_line_warning
     np.set_printoptions(precision=6, suppress=True)
     try:
         return int(args.handler(args) or EXIT_OK)
@@ -495,6 +539,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"jdt {args.command}: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
         return _internal_error(args)
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings on the command line: ``jdt: warning: ...`` without the source line (debug logging shows it)."""
+    if logging.getLogger().isEnabledFor(logging.DEBUG):
+        return f"jdt: warning: {message} ({category.__name__} at {filename}:{lineno})\n"
+    return f"jdt: warning: {message}\n"
 
 
 def _interrupted(exc: BaseException) -> bool:

@@ -3,7 +3,8 @@
 The command line (:mod:`jdt_pin.app.cli`) imports Pinocchio, numba and scipy,
 which takes about a second; a Ctrl-C or SIGTERM in that second would
 otherwise end in a traceback. This module imports only the standard library
-before it catches them.
+before it catches them. (The interpreter's own start-up, the first few
+hundredths of a second before any of jdt_pin runs, is Python's.)
 """
 
 from __future__ import annotations
@@ -27,8 +28,28 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return cli_main(argv)  # handles Ctrl-C itself once running; this catches the rest
     except KeyboardInterrupt:
-        print("jdt: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted()
+    except ImportError as exc:  # an import cut short by Ctrl-C (numpy reports it as an ImportError)
+        if _caused_by_interrupt(exc):
+            return _interrupted()
+        raise
+
+
+def _interrupted() -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not turn the exit into a traceback
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    print("jdt: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import logging
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 from xml.etree import ElementTree
 
 import numpy as np
@@ -70,6 +71,8 @@ class Robot:
         locked_joints: Locked joint names and the coordinate they are locked at.
         source: What the user passed to :func:`load_robot`: a URDF path or an
             example-robot-data name.
+        mimic_joints: Mimic couplings of moving joints ``{follower: (leader,
+            multiplier, offset)}``: empty unless loaded with ``refuse_mimic=False``.
     """
 
     def __init__(
@@ -89,6 +92,7 @@ class Robot:
         self.package_dirs = tuple(package_dirs)
         self.locked_joints = dict(locked_joints or {})
         self.source = source or str(urdf_path)
+        self.mimic_joints: dict[str, tuple[str, float, float]] = {}
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.joint_kinds: tuple[str, ...] = tuple(joint_kind(model, j) for j in range(1, model.njoints))
         self.ee_frame = ee_frame
@@ -185,6 +189,37 @@ class Robot:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return pin.SE3(self.data.oMf[fid])
 
+    def visual_geometry(self) -> pin.GeometryModel:
+        """The visual geometry (locked joints removed), for the viewer.
+
+        Read from the robot's URDF file when it is still there and unchanged
+        (meshes given relative to it resolve), else from the URDF text the
+        robot was built from, with meshes looked for in :attr:`package_dirs`.
+
+        Raises:
+            RobotFileError: A mesh cannot be found or read; the message names
+                the folders that were searched.
+        """
+        path = self.urdf_path
+        try:
+            full = pin.buildModelFromXML(self.urdf_xml)
+            if path is not None and path.is_file() and path.read_text() == self.urdf_xml:
+                geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL,
+                                             package_dirs=list(self.package_dirs))
+            else:
+                geom = pin.buildGeomFromUrdfString(full, self.urdf_xml, pin.GeometryType.VISUAL,
+                                                   package_dirs=list(self.package_dirs))
+        except (RuntimeError, ValueError, OSError) as exc:  # Pinocchio: a missing mesh, an unresolvable package://
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise RobotFileError(
+                f"the visual meshes of {self.source} cannot be loaded ({first}); package:// URIs are looked up in "
+                f"the folders {list(self.package_dirs) or 'none'} — each must contain the package named in the "
+                "URI (package_dirs in the problem file, --package-dir on the command line)") from exc
+        if self.locked_joints:
+            ids, q_ref = lock_configuration(full, self.locked_joints)
+            _, geom = pin.buildReducedModel(full, geom, ids, q_ref)
+        return geom
+
     def joint_points(self, q: np.ndarray) -> np.ndarray:
         """World positions (N, njoints + 1, 3) [m] of the base, every joint and the end-effector frame.
 
@@ -257,6 +292,7 @@ def load_robot(
     locked_joints: Iterable[str] | Mapping[str, float] = (),
     gravity: GravityLike = True,
     package_dirs: Sequence[str | Path] | str | Path | None = None,
+    refuse_mimic: bool = True,
 ) -> Robot:
     r"""Load a fixed-base arm from a URDF file or an example-robot-data name.
 
@@ -272,6 +308,10 @@ def load_robot(
         package_dirs: Directories that resolve ``package://`` URIs. Needed only
             for meshes (the viewer); dynamics use inertials alone. Defaults to
             the URDF's folder and its parents (example-robot-data: its model dir).
+        refuse_mimic: Refuse mimic joints that are not locked consistently
+            (see :func:`_check_mimic_joints`); False only to inspect a robot
+            (``jdt robot``): the couplings are then listed in ``mimic_joints``
+            but not enforced.
 
     Returns:
         The validated :class:`Robot`.
@@ -291,7 +331,7 @@ def load_robot(
     except (OSError, UnicodeDecodeError) as exc:
         raise RobotFileError(f"cannot read robot file {str(urdf_path)!r}: {exc}") from exc
     return _build(xml, str(urdf_path), ee_frame, locked_joints, gravity,
-                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source))
+                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic)
 
 
 def load_robot_from_urdf_string(
@@ -312,7 +352,8 @@ def load_robot_from_urdf_string(
                   gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source)
 
 
-def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source) -> Robot:
+def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source,
+           refuse_mimic: bool = True) -> Robot:
     links_without_inertial, mimics = _check_urdf_text(xml, where)
     try:
         full = pin.buildModelFromXML(xml)
@@ -322,25 +363,90 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
     gravity_vector = _gravity_vector(gravity)
     locks = _locked_joint_values(locked_joints)
     model = _lock_joints(full, locks)
-    _check_mimic_joints(mimics, locks)
+    if refuse_mimic:
+        _check_mimic_joints(mimics, locks)
     model.gravity = pin.Motion(gravity_vector, np.zeros(3))
     _check_inertias(model, links_without_inertial)
     frame_id(model, ee_frame)  # clear error before anything else uses it
     robot = Robot(model, ee_frame, urdf_path, xml, dirs, locks, source=source or where)
+    robot.mimic_joints = {k: v for k, v in mimics.items() if k not in locks}
     logger.debug("loaded %r", robot)
     return robot
 
 
 # ---------------------------------------------------------------- internals
 def _resolve_source(source: str | Path) -> tuple[Path, tuple[str, ...]]:
-    """URDF path and default package dirs for a path or an example-robot-data name."""
-    path = Path(source).expanduser()
-    if path.suffix.lower() in (".urdf", ".xml") or path.exists() or "/" in str(source):
+    """URDF path and default package dirs for a path or an example-robot-data name.
+
+    ``erd:NAME`` is always an example-robot-data name and ``file:PATH`` always
+    a file. Without a prefix, a source is a file when it names an existing
+    file, ends in ``.urdf``/``.xml`` or contains a ``/``; otherwise a name (a
+    folder called ``panda`` in the working directory does not shadow the
+    robot ``panda``).
+    """
+    text = str(source)
+    if text.startswith("erd:"):
+        return _example_robot_data_urdf(text[4:])
+    forced_file = text.startswith("file:")
+    path = Path(text[5:] if forced_file else text).expanduser()
+    if forced_file or path.suffix.lower() in (".urdf", ".xml") or path.is_file() or "/" in text:
         if not path.is_file():
-            raise RobotFileError(f"robot file {str(path)!r} does not exist")
+            what = "is a folder, not a robot file" if path.is_dir() else "does not exist"
+            raise RobotFileError(f"robot file {str(path)!r} {what}")
         path = path.resolve()
         return path, tuple(str(p) for p in [path.parent, *path.parents][:6])
-    return _example_robot_data_urdf(str(source))
+    return _example_robot_data_urdf(text)
+
+
+def example_robot_data_names() -> list[str]:
+    """The names example-robot-data can load (``jdt robots`` lists them with their joints)."""
+    from example_robot_data.robots_loader import ROBOTS
+
+    return sorted(ROBOTS)
+
+
+class RobotSummary(NamedTuple):
+    """What ``jdt robots`` shows of a robot without loading it fully: its moving joints and inertias."""
+
+    joints: int
+    kinds: dict
+    inertias: bool
+    mimic: int
+    problem: str = ""
+
+    def __str__(self) -> str:
+        if self.problem:
+            return f"{'-':>6}  cannot be loaded: {self.problem}"
+        kinds = ", ".join(f"{n} {k}" for k, n in sorted(self.kinds.items()))
+        note = "yes" if self.inertias else "no (some moving link lacks mass or inertia)"
+        return f"{self.joints:>6}  {kinds:<34} {note}" + (f"; {self.mimic} mimic joint(s)" if self.mimic else "")
+
+
+def robot_summary(source: str) -> RobotSummary:
+    """A :class:`RobotSummary` of a URDF path or example-robot-data name (never raises)."""
+    try:
+        path, _ = _resolve_source(source)
+        xml = path.read_text()
+        model = pin.buildModelFromXML(xml)
+        _, mimics = _check_urdf_text(xml, str(path))
+    except Exception as exc:  # a listing must go on past a robot it cannot read
+        return RobotSummary(0, {}, False, 0, str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__)
+    kinds: dict[str, int] = {}
+    for j in range(1, model.njoints):
+        short = model.joints[j].shortname()
+        kind = joint_kind(model, j) if short in SUPPORTED_JOINTS else short.removeprefix("JointModel").lower()
+        kinds[kind] = kinds.get(kind, 0) + 1
+    inertias = all(model.inertias[j].mass > 0.0 and np.any(model.inertias[j].inertia > 0.0)
+                   for j in range(1, model.njoints))
+    return RobotSummary(model.nv, kinds, bool(inertias), len(mimics))
+
+
+def leaf_frames(model: pin.Model) -> list[str]:
+    """Frames on the links at the ends of the kinematic tree (likely end effectors), most distal last."""
+    parents = {model.parents[j] for j in range(1, model.njoints)}
+    leaves = {j for j in range(1, model.njoints) if j not in parents}
+    kinds = (pin.FrameType.BODY, pin.FrameType.OP_FRAME)
+    return [f.name for f in model.frames if f.parentJoint in leaves and f.type in kinds]
 
 
 def _example_robot_data_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
@@ -348,8 +454,9 @@ def _example_robot_data_urdf(name: str) -> tuple[Path, tuple[str, ...]]:
 
     if name not in ROBOTS:
         raise RobotFileError(
-            f"{name!r} is neither an existing URDF file nor an example-robot-data "
-            f"robot; the example-robot-data robots are: {format_choices(sorted(ROBOTS))}"
+            f"{name!r} is neither an existing URDF file nor an example-robot-data robot "
+            f"({len(ROBOTS)} names, e.g. {format_choices(sorted(ROBOTS), limit=8)}; `jdt robots` lists them "
+            "all); write erd:NAME or file:PATH to say which you mean"
         )
     loader_cls = ROBOTS[name]
     from example_robot_data.utils import getModelPath

@@ -160,7 +160,8 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     for key in ("urdf", "example_robot_data", "ee_frame"):
         if key in rs and not isinstance(rs[key], str):
             raise ProblemError(f"[robot].{key} must be a string, got {rs[key]!r}")
-    source_robot = str((base_dir / rs["urdf"]).resolve()) if "urdf" in rs else rs["example_robot_data"]
+    source_robot = ("file:" + str((base_dir / rs["urdf"]).resolve())) if "urdf" in rs else (
+        "erd:" + rs["example_robot_data"])
     gravity = rs.get("gravity", True)
     if not (isinstance(gravity, bool) or (isinstance(gravity, list) and len(gravity) == 3 and all(
             isinstance(g, (int, float)) and not isinstance(g, bool) for g in gravity))):

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ResultFileError
+from ..errors import JdtPinError, ResultFileError
 from ..files import atomic_write
 from .meta import ResultMeta, Status
 
@@ -162,12 +162,29 @@ class Result:
             np.savez_compressed(fh, **arrays)
         return path
 
+    def _coordinate_labels(self) -> list[str]:
+        """``q_<joint>`` per coordinate; a continuous joint's two are ``q_<joint>_cos`` and ``q_<joint>_sin``."""
+        nq = self.q.shape[1]
+        if nq == len(self.joint_names):
+            return [f"q_{n}" for n in self.joint_names]
+        try:
+            model = self.robot.model
+            labels = []
+            for j in range(1, model.njoints):
+                name = model.names[j]
+                labels += [f"q_{name}"] if model.joints[j].nq == 1 else [f"q_{name}_cos", f"q_{name}_sin"]
+            if len(labels) == nq:
+                return labels
+        except (JdtPinError, OSError, RuntimeError, ValueError):  # no robot here: positional labels still do
+            pass
+        return [f"q[{i}]" for i in range(nq)]
+
     def to_csv(self, path: str | Path) -> Path:
         """Write the time series as CSV (one row per sample, one column per scalar), atomically."""
         path = Path(path)
         cols, names = [self.t[:, None]], ["t"]
         for key, labels in (
-            ("q", [f"q[{i}]" for i in range(self.q.shape[1])]),
+            ("q", self._coordinate_labels()),
             ("qd", [f"qd_{n}" for n in self.joint_names]),
             ("qdd", [f"qdd_{n}" for n in self.joint_names]),
             ("tau", [f"tau_{n}" for n in self.joint_names]),

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..analysis.simulate import Simulation
+from ..errors import JdtPinError
 from ..results.result import Result
 
 _UNITS = {"revolute": ("rad", "rad/s", "N·m"), "continuous": ("rad", "rad/s", "N·m"), "prismatic": ("m", "m/s", "N")}
@@ -48,9 +49,21 @@ def _label_of(result: Result) -> str:
     return result.meta.criterion.name if result.meta.criterion else "result"
 
 
+def _effort_unit(result: Result) -> str:
+    """The torque axis unit: N·m, N, or both when revolute and prismatic joints are mixed."""
+    try:
+        kinds = set(result.robot.joint_kinds)
+    except JdtPinError:  # the robot cannot be rebuilt: the usual case, revolute joints
+        return "N·m"
+    if kinds == {"prismatic"}:
+        return "N"
+    return "N·m; N for prismatic joints" if "prismatic" in kinds else "N·m"
+
+
 def torque_figure(result: Result, label: str, path: Path) -> Path:
     """τ, τd and P1/P2 vs time."""
     plt = _pyplot()
+    unit = _effort_unit(result)
     fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     gravity = result.tau_g is not None and np.any(result.tau_g != 0.0)
     for i, name in enumerate(result.joint_names):
@@ -59,8 +72,8 @@ def torque_figure(result: Result, label: str, path: Path) -> Path:
         if gravity:
             axes[1].plot(result.t, result.tau_g[:, i], "--", color=line.get_color(), lw=1,
                          label=f"{name}: gravity part" if i == 0 else f"{name}: gravity")
-    axes[0].set_ylabel("joint torque τ [N·m]")
-    axes[1].set_ylabel("disturbance torque τd [N·m]" + ("\n(dashed: gravity part g)" if gravity else ""))
+    axes[0].set_ylabel(f"joint torque τ [{unit}]")
+    axes[1].set_ylabel(f"disturbance torque τd [{unit}]" + ("\n(dashed: gravity part g)" if gravity else ""))
     axes[2].plot(result.t, result.P1, label="P1 = |τd|²")
     axes[2].plot(result.t, result.P2, label="P2 = |τ|²")
     axes[2].set_ylabel("P [N²·m²]")
@@ -180,7 +193,7 @@ def tracking_figure(simulation: Simulation, path: Path, label: str = "") -> Path
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for i, name in enumerate(simulation.metrics["joint_names"]):
         axes[0].plot(simulation.t, simulation.q_ref[:, i] - simulation.q[:, i], label=name)
-    axes[0].set_ylabel("tracking error e = q_ref − q [rad]")
+    axes[0].set_ylabel("tracking error e = q_ref − q [rad; m for prismatic joints]")
     axes[1].plot(simulation.t, simulation.ee_error * 1e3)
     axes[1].set_ylabel("end effector off the path [mm]")
     axes[1].set_xlabel("time [s]")

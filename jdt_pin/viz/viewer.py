@@ -16,7 +16,9 @@ Pinocchio's ``MeshcatVisualizer`` places the robot's visual geometry;
 
 from __future__ import annotations
 
+import base64
 import logging
+import re
 import time
 import warnings
 from collections.abc import Sequence
@@ -26,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from ..errors import InternalError, RobotFileError
 from ..files import atomic_write
-from ..model.robot import lock_configuration
 from ..results.result import Result
 from . import server
 
@@ -43,7 +45,7 @@ _SEEK_SCRIPT = """
     var m = /[#&]t=([0-9.eE+-]+)/.exec(window.location.hash);
     if (!m) { return; }
     var animator = viewer.animator;
-    if (!animator || animator.actions.length === 0) { setTimeout(seekFromHash, 50); return; }
+    if (!window.jdtSceneReady || !animator || animator.actions.length === 0) { setTimeout(seekFromHash, 50); return; }
     animator.pause();
     animator.seek(parseFloat(m[1]));
   }
@@ -52,6 +54,46 @@ _SEEK_SCRIPT = """
 })();
 </script>
 """
+
+#: meshcat's static page fetches each command from its own data: URL and applies it when that fetch
+#: resolves, so out of order; and it lists the animation (stored at the scene's root) before the
+#: meshes. A mesh that replaces its placeholder after the animation bound to the placeholder never
+#: moves: the robot in detached pieces, depending on load timing. This runs the commands in order,
+#: the animation last, shows a loading note meanwhile, and sets ``window.jdtSceneReady`` at the end.
+_ORDERED_COMMANDS = """
+<div id="jdt-loading" style="position:fixed;left:12px;top:8px;font:14px sans-serif;color:#fff;
+  background:rgba(0,0,0,0.55);padding:4px 8px;border-radius:4px;z-index:10">loading the scene ...</div>
+<script>
+(async function () {
+  var commands = __COMMANDS__;
+  for (var i = 0; i < commands.length; i++) {
+    var response = await fetch("data:application/octet-binary;base64," + commands[i]);
+    viewer.handle_command_bytearray(new Uint8Array(await response.arrayBuffer()));
+  }
+  window.jdtSceneReady = true;
+  document.getElementById("jdt-loading").remove();
+})();
+</script>
+"""
+_COMMAND = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)\s*'
+                      r"\.then\(res => res\.arrayBuffer\(\)\)\s*"
+                      r"\.then\(buffer => viewer\.handle_command_bytearray\(new Uint8Array\(buffer\)\)\);")
+
+
+#: How a msgpack'd meshcat command says it is an animation: its type, a 13-byte string.
+_ANIMATION_TAG = b"\xadset_animation"
+
+
+def ordered_commands(html: str) -> str:
+    """meshcat's static ``html`` with its drawing commands applied in order (see :data:`_ORDERED_COMMANDS`)."""
+    payloads = _COMMAND.findall(html)
+    if not payloads:
+        raise InternalError("meshcat's static page has no drawing commands in the expected form")
+    animation = [p for p in payloads if _ANIMATION_TAG in base64.b64decode(p)[:64]]
+    payloads = [p for p in payloads if p not in animation] + animation
+    stripped = _COMMAND.sub("", html)
+    script = _ORDERED_COMMANDS.replace("__COMMANDS__", "[" + ",".join(f'"{p}"' for p in payloads) + "]")
+    return stripped.replace("</body>", script + "</body>", 1)
 
 
 def _import_meshcat():
@@ -63,29 +105,29 @@ def _import_meshcat():
     return meshcat
 
 
-def visual_model(robot) -> pin.GeometryModel | None:
-    """The robot's visual geometry (locked joints removed), or None with a warning if it cannot be loaded.
+#: Mesh formats the browser is not given as files: three.js's loaders place COLLADA (up-axis and
+#: scene transforms) and OBJ meshes differently from Pinocchio, which drew robots in detached pieces.
+TRIANGULATED_FORMATS = (".dae", ".obj")
 
-    The geometry is read from the robot's URDF file when it is still there and
-    unchanged (meshes given relative to it resolve), else from the URDF text
-    the robot was built from, with meshes looked for in its package folders.
+
+def visual_model(robot) -> pin.GeometryModel | None:
+    """The robot's visual geometry for the browser, or None with a one-line warning.
+
+    :meth:`~jdt_pin.Robot.visual_geometry`, with every COLLADA and OBJ mesh
+    sent as the triangles Pinocchio itself loaded (coal, through assimp:
+    scale and file transforms applied), so the browser shows each link where
+    Pinocchio places it. STL files are sent as they are. DAE colours and
+    textures are lost: the URDF's material colour is used.
     """
-    path = robot.urdf_path
     try:
-        full = pin.buildModelFromXML(robot.urdf_xml)
-        if path is not None and path.is_file() and path.read_text() == robot.urdf_xml:
-            geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL,
-                                         package_dirs=list(robot.package_dirs))
-        else:
-            geom = pin.buildGeomFromUrdfString(full, robot.urdf_xml, pin.GeometryType.VISUAL,
-                                               package_dirs=list(robot.package_dirs))
-    except Exception as exc:  # missing meshes, unresolvable package://
-        warnings.warn(f"cannot load the visual geometry of {robot.source}: {exc}; drawing the robot as a stick figure",
-                      stacklevel=2)
+        geom = robot.visual_geometry()
+    except RobotFileError as exc:
+        warnings.warn(f"{exc}; drawing a sphere at every joint instead", stacklevel=2)
         return None
-    if robot.locked_joints:
-        ids, q_ref = lock_configuration(full, robot.locked_joints)
-        _, geom = pin.buildReducedModel(full, geom, ids, q_ref)
+    for obj in geom.geometryObjects:
+        if Path(obj.meshPath).suffix.lower() in TRIANGULATED_FORMATS and hasattr(obj.geometry, "num_vertices"):
+            obj.meshPath = ""  # Pinocchio's MeshcatVisualizer then sends the loaded triangles
+            obj.meshScale = np.ones(3)  # already applied to the triangles
     return geom
 
 
@@ -218,7 +260,7 @@ def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str
                 scene.show(frame_index / fps, viewer=frame)
         vis.set_animation(anim, play=True, repetitions=1000)
         html = vis.static_html()
-    html = html.replace("</body>", _SEEK_SCRIPT + "</body>", 1)
+    html = ordered_commands(html).replace("</body>", _SEEK_SCRIPT + "</body>", 1)
     with atomic_write(path, "w", encoding="utf-8") as fh:
         fh.write(html)
     return path

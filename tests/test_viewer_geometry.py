@@ -1,0 +1,140 @@
+"""The browser shows every link where Pinocchio places it: world boxes of the meshes read back from the page.
+
+For the shipped Panda (COLLADA meshes) and a URDF with OBJ meshes, the
+offline HTML is loaded in headless Chromium with a script that seeks the
+animation to a time and writes the world-space bounding box of every
+visual mesh into the page; each is compared with the box of the same mesh's
+triangles placed by Pinocchio at that time (<= 1e-4 m).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from browser import chromium, dump_dom
+from conftest import ROBOTS, write_urdf
+
+import jdt_pin
+from jdt_pin.viz import viewer
+
+pytestmark = pytest.mark.skipif(chromium() is None, reason="needs Debian's chromium (apt-get install chromium)")
+
+STATE_SCRIPT = """
+<script>
+(function () {
+  function dump() {
+    var animator = viewer.animator;
+    if (!window.jdtSceneReady || !animator || animator.actions.length === 0) { setTimeout(dump, 50); return; }
+    var t = parseFloat(/[#&]t=([0-9.eE+-]+)/.exec(window.location.hash)[1]);
+    animator.pause();
+    animator.seek(t);
+    viewer.scene.updateMatrixWorld(true);
+    var THREE = MeshCat.THREE, out = {};
+    var robots = viewer.scene_tree.find(["meshcat", "jdt"]).children;
+    for (var label in robots) {
+      var visuals = robots[label].children["visuals"];
+      if (!visuals) { continue; }
+      for (var name in visuals.children) {
+        var box = new THREE.Box3(), v = new THREE.Vector3();
+        visuals.children[name].object.traverse(function (o) {  // the vertices themselves, in world coordinates
+          var position = o.geometry && o.geometry.attributes && o.geometry.attributes.position;
+          if (!position) { return; }
+          for (var k = 0; k < position.count; k++) {
+            box.expandByPoint(v.fromBufferAttribute(position, k).applyMatrix4(o.matrixWorld));
+          }
+        });
+        out[label + "/" + name] = [box.min.x, box.min.y, box.min.z, box.max.x, box.max.y, box.max.z];
+      }
+      out[label + "/"] = Array.from(robots[label].object.matrixWorld.elements);
+    }
+    var pre = document.createElement("pre");
+    pre.id = "jdt-state";
+    pre.textContent = JSON.stringify(out);
+    document.body.appendChild(pre);
+  }
+  window.addEventListener("load", function () { setTimeout(dump, 100); });
+})();
+</script>
+"""
+
+
+def _page_boxes(html, t, tmp_path) -> dict:
+    page = tmp_path / f"state_{t:g}.html"
+    page.write_text(html.read_text().replace("</body>", STATE_SCRIPT + "</body>", 1))
+    dom = dump_dom(f"file://{page}#t={t:g}", tmp_path / "chromium")
+    match = re.search(r'<pre id="jdt-state">(.*?)</pre>', dom, re.S)
+    assert match, "the page did not report its scene"
+    return json.loads(match.group(1).replace("&quot;", '"'))
+
+
+def _pinocchio_boxes(result, t) -> dict:
+    robot = result.robot
+    geom = viewer.visual_model(robot)
+    data, gdata = robot.model.createData(), geom.createData()
+    q = result.q[int(np.clip(np.searchsorted(result.t, t), 0, len(result.t) - 1))]
+    pin.forwardKinematics(robot.model, data, robot.configuration(q))
+    pin.updateGeometryPlacements(robot.model, data, geom, gdata)
+    boxes = {}
+    for i, obj in enumerate(geom.geometryObjects):
+        mesh = obj.geometry
+        vertices = np.asarray(mesh.vertices())
+        world = vertices @ gdata.oMg[i].rotation.T + gdata.oMg[i].translation
+        boxes[obj.name] = np.concatenate([world.min(axis=0), world.max(axis=0)])
+    return boxes
+
+
+def _in_robot_frame(box, root) -> np.ndarray:
+    """A page box (world of three.js) in the robot root's frame: meshcat's scene is Y-up, a signed axis
+    permutation of the robot's Z-up world, so boxes map to boxes exactly."""
+    inverse = np.linalg.inv(root)
+    corners = np.array([[x, y, z, 1.0] for x in box[0::3] for y in box[1::3] for z in box[2::3]]) @ inverse.T
+    return np.concatenate([corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)])
+
+
+def _compare(result, label, html, tmp_path, times):
+    for t in times:
+        page = _page_boxes(html, t, tmp_path)
+        root = np.array(page[label + "/"]).reshape(4, 4).T  # three.js matrices are column-major
+        expected = _pinocchio_boxes(result, t)
+        shown = {k.split("/", 1)[1]: np.array(v) for k, v in page.items() if k.startswith(label + "/") and k != label + "/"}
+        assert set(expected) == set(shown)
+        worst = max(float(np.max(np.abs(_in_robot_frame(shown[name], root) - box))) for name, box in expected.items())
+        assert worst <= 1e-4, f"t = {t}: a link is {worst:.3g} m from where Pinocchio places it"
+
+
+def test_panda_collada_meshes_are_where_pinocchio_places_them(tmp_path):
+    problem = jdt_pin.load_problem(ROBOTS / "panda.toml")
+    result = jdt_pin.solve(problem, "coarse", polish=False)
+    assert result.ok
+    html = viewer.write_html([result], tmp_path / "panda.html", labels=["p1"])
+    _compare(result, "p1", html, tmp_path, (0.0, 1.0, 2.0))
+
+
+def test_obj_meshes_are_where_pinocchio_places_them(tmp_path):
+    import example_robot_data
+
+    meshes = Path(example_robot_data.getModelPath("laikago_description")) / "laikago_description" / "meshes"
+    assert (meshes / "thigh.obj").is_file()
+    inertial = ('<inertial><origin xyz="0.1 0 0"/><mass value="1.0"/>'
+                '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>')
+    visuals = [f'<visual><origin xyz="0.1 0 0" rpy="0.3 0 0.2"/><geometry><mesh filename="{meshes / name}" '
+               f'scale="1.5 1 1"/></geometry></visual>' for name in ("thigh.obj", "calf.obj", "hip.obj")]
+    urdf = write_urdf(tmp_path / "obj_arm.urdf", [("revolute", "0 0 1", "0 0 0"), ("revolute", "0 0 1", "0.5 0 0"),
+                                                  ("revolute", "0 0 1", "0.4 0 0")],
+                      inertials=[inertial + v for v in visuals])
+    robot = jdt_pin.load_robot(urdf, "tip", gravity=False)
+    q0 = robot.configuration(np.array([0.0, 0.6, 0.6]))
+    start = robot.frame_placement(q0).translation[:2]
+    task = jdt_pin.EndEffectorTask(robot, jdt_pin.CartesianPath.line(start, start + [-0.1, 0.1], 1.0))
+    grid = {"dt": 0.1, "knot_position_step": 0.1, "knot_dt": 0.1,
+            "j2": {"position": [-0.4, 1.6, 0.05], "velocity": [-2.0, 2.0, 0.2], "control": [-20.0, 20.0, 2.0]}}
+    problem = jdt_pin.build_problem(task, ["j2"], q0, control_type="acceleration", grids={"g": grid})
+    result = jdt_pin.solve(problem, "g")
+    assert result.ok
+    html = viewer.write_html([result], tmp_path / "obj.html", labels=["arm"])
+    _compare(result, "arm", html, tmp_path, (0.0, 0.5, 1.0))
