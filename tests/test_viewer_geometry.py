@@ -90,7 +90,8 @@ def _pinocchio_boxes(result, t) -> dict:
 
 def _in_robot_frame(box, root) -> np.ndarray:
     """A page box (world of three.js) in the robot root's frame: meshcat's scene is Y-up, a signed axis
-    permutation of the robot's Z-up world, so boxes map to boxes exactly."""
+    permutation of the robot's Z-up world, so boxes map to boxes exactly.
+    """
     inverse = np.linalg.inv(root)
     corners = np.array([[x, y, z, 1.0] for x in box[0::3] for y in box[1::3] for z in box[2::3]]) @ inverse.T
     return np.concatenate([corners[:, :3].min(axis=0), corners[:, :3].max(axis=0)])
@@ -101,7 +102,8 @@ def _compare(result, label, html, tmp_path, times):
         page = _page_boxes(html, t, tmp_path)
         root = np.array(page[label + "/"]).reshape(4, 4).T  # three.js matrices are column-major
         expected = _pinocchio_boxes(result, t)
-        shown = {k.split("/", 1)[1]: np.array(v) for k, v in page.items() if k.startswith(label + "/") and k != label + "/"}
+        shown = {k.split("/", 1)[1]: np.array(v) for k, v in page.items()
+                 if k.startswith(label + "/") and k != label + "/"}
         assert set(expected) == set(shown)
         worst = max(float(np.max(np.abs(_in_robot_frame(shown[name], root) - box))) for name, box in expected.items())
         assert worst <= 1e-4, f"t = {t}: a link is {worst:.3g} m from where Pinocchio places it"

@@ -85,7 +85,7 @@ _ANIMATION_TAG = b"\xadset_animation"
 
 
 def ordered_commands(html: str) -> str:
-    """meshcat's static ``html`` with its drawing commands applied in order (see :data:`_ORDERED_COMMANDS`)."""
+    """Meshcat's static ``html`` with its drawing commands applied in order (see :data:`_ORDERED_COMMANDS`)."""
     payloads = _COMMAND.findall(html)
     if not payloads:
         raise InternalError("meshcat's static page has no drawing commands in the expected form")
