@@ -89,8 +89,9 @@ def _pinocchio_boxes(result, t) -> dict:
 
 
 def _in_robot_frame(box, root) -> np.ndarray:
-    """A page box (world of three.js) in the robot root's frame: meshcat's scene is Y-up, a signed axis
-    permutation of the robot's Z-up world, so boxes map to boxes exactly.
+    """A page box (three.js world) in the robot root's frame, exactly.
+
+    meshcat's scene is Y-up, a signed axis permutation of the robot's Z-up world: boxes map to boxes.
     """
     inverse = np.linalg.inv(root)
     corners = np.array([[x, y, z, 1.0] for x in box[0::3] for y in box[1::3] for z in box[2::3]]) @ inverse.T
