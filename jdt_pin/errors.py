@@ -109,3 +109,14 @@ def format_choices(choices: Iterable[str], limit: int = 60) -> str:
     if len(names) > limit:
         shown += f", ... ({len(names) - limit} more)"
     return shown
+
+
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """True when ``exc`` is or wraps a KeyboardInterrupt (through its cause or context chain)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False

@@ -55,6 +55,7 @@ from ..errors import (
     InternalError,
     JdtPinError,
     ResultError,
+    caused_by_interrupt,
 )
 
 #: Smallest integration step `jdt simulate` accepts [s] (a 1 s motion is then 1e5 steps).
@@ -535,7 +536,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"jdt {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as exc:  # a bug: show where (unless Ctrl-C surfaced through a compiled kernel)
-        if _interrupted(exc):
+        if caused_by_interrupt(exc):  # numba reports Ctrl-C inside a kernel as a SystemError
             print(f"jdt {args.command}: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
         return _internal_error(args)
@@ -546,17 +547,6 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
     if logging.getLogger().isEnabledFor(logging.DEBUG):
         return f"jdt: warning: {message} ({category.__name__} at {filename}:{lineno})\n"
     return f"jdt: warning: {message}\n"
-
-
-def _interrupted(exc: BaseException) -> bool:
-    """True when ``exc`` wraps a KeyboardInterrupt (numba reports one raised inside a kernel as SystemError)."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 def _internal_error(args) -> int:

@@ -13,7 +13,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from ..errors import EXIT_INTERRUPTED
+from ..errors import EXIT_INTERRUPTED, caused_by_interrupt
 
 
 def _interrupt(signum, frame):
@@ -30,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return _interrupted()
     except ImportError as exc:  # an import cut short by Ctrl-C (numpy reports it as an ImportError)
-        if _caused_by_interrupt(exc):
+        if caused_by_interrupt(exc):
             return _interrupted()
         raise
 
@@ -40,16 +40,6 @@ def _interrupted() -> int:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     print("jdt: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
-
-
-def _caused_by_interrupt(exc: BaseException) -> bool:
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 if __name__ == "__main__":
