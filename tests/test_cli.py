@@ -313,3 +313,35 @@ def test_robot_without_ee_suggests_frames_and_shows_mimic_couplings(capsys):
     out = capsys.readouterr().out
     assert "likely end effectors (frames on the last links): panda_leftfinger, panda_rightfinger" in out
     assert "mimic: panda_finger_joint2 = 1 * panda_finger_joint1 + 0" in out
+
+
+KINOVA = """
+name = "k"
+[robot]
+example_robot_data = "kinova"
+ee_frame = "j2s6s200_end_effector"
+[initial]
+joints = {{ j2s6s200_joint_1 = {start}, j2s6s200_joint_2 = 3.0, j2s6s200_joint_3 = 1.0, j2s6s200_joint_5 = 2.0 }}
+[task]
+kind = "position"
+waypoints = ["initial", {{ offset = [0.0, 0.1, 0.0] }}]
+duration = 1.0
+[redundancy]
+independent_joints = ["j2s6s200_joint_1", "j2s6s200_joint_4", "j2s6s200_joint_6"]
+{grid}
+"""
+
+
+def test_continuous_joints_are_explained_where_their_wrap_matters(tmp_path):
+    path = write_toml(tmp_path, KINOVA.format(start=4.2, grid=""))
+    code, _, err = _jdt("check", path)
+    assert code == EXIT_BAD_INPUT and "write -2.08319 rad, the same configuration" in err, err
+    grid = """[grid.g]
+dt = 0.1
+j2s6s200_joint_1 = { position = [0.0, 3.0, 0.1], velocity = [-1.0, 1.0, 0.1], control = [-5.0, 5.0, 1.0] }
+j2s6s200_joint_4 = { position = [-3.0, 3.0, 0.1], velocity = [-1.0, 1.0, 0.1], control = [-5.0, 5.0, 1.0] }
+j2s6s200_joint_6 = { position = [-3.0, 3.0, 0.1], velocity = [-1.0, 1.0, 0.1], control = [-5.0, 5.0, 1.0] }
+"""
+    path = write_toml(tmp_path, KINOVA.format(start=-2.08, grid=grid), name="g.toml")
+    code, _, err = _jdt("check", path, "--preset", "g")
+    assert code == EXIT_BAD_INPUT and "is a continuous joint: its coordinate is read modulo 2π" in err, err

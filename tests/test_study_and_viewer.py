@@ -64,6 +64,8 @@ def test_offline_html_renders_the_robot_and_animates(two_results, tmp_path):
     assert main(["animate", *paths, "--html", str(html)]) == 0
     text = html.read_text()
     assert "MeshCat.Viewer" in text and "http://" not in text.split("<script>")[0]
+    legend = text[text.index('id="jdt-legend"'):]
+    assert "</span>disturbance</div>" in legend and "</span>torque</div>" in legend  # which robot is which
     early = screenshot(f"file://{html}#t=0.05", tmp_path / "early.png", tmp_path)
     late = screenshot(f"file://{html}#t=0.9", tmp_path / "late.png", tmp_path)
     for image in (early, late):

@@ -194,6 +194,12 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         i = robot.joint_index(name)
         value = _number(value, f"[initial].joints.{name}")
         coords[i] = np.deg2rad(value) if unit == "deg" and robot.joint_kinds[i] != "prismatic" else value
+        if robot.joint_kinds[i] == "continuous" and not -math.pi < coords[i] <= math.pi:
+            same = math.atan2(math.sin(coords[i]), math.cos(coords[i]))
+            raise ProblemError(
+                f"[initial].joints.{name} = {value:g} {unit}: {name} is a continuous joint, whose coordinate is "
+                f"read modulo 2π in (-π, π]; write {same if unit == 'rad' else math.degrees(same):.6g} {unit}, "
+                "the same configuration (grid ranges are in that interval too)")
     q0 = robot.configuration(coords)
 
     # task

@@ -144,9 +144,12 @@ def build_problem(
         for name_j, x in zip(rmap.independent_joints, rmap.independent_coordinates(q0)):
             g = grid.joints[name_j]
             if not g.position.lower <= x <= g.position.upper:
+                kind = rmap.robot.joint_kinds[rmap.robot.joint_index(name_j)]
+                wrapped = (f" ({name_j} is a continuous joint: its coordinate is read modulo 2π, in (-π, π], so "
+                           "give the grid and the initial value in that interval)") if kind == "continuous" else ""
                 raise ProblemError(
                     f"grid.{key}.{name_j}.position [{g.position.lower:g}, {g.position.upper:g}] does not "
-                    f"contain the initial coordinate {x:g}"
+                    f"contain the initial coordinate {x:g}{wrapped}"
                 )
             if not g.velocity.lower <= 0.0 <= g.velocity.upper:
                 raise ProblemError(f"grid.{key}.{name_j}.velocity must contain 0 (the arm starts and ends at rest)")

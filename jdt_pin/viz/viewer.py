@@ -23,6 +23,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from contextlib import contextmanager
+from html import escape as html_escape
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +85,17 @@ _COMMAND = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9
 _ANIMATION_TAG = b"\xadset_animation"
 
 
+def _legend_html(entries: list[tuple[str, str]]) -> str:
+    """A fixed legend naming each robot by its result and the colour of its desired path."""
+    items = "".join(f'<div><span style="display:inline-block;width:18px;height:4px;background:{colour};'
+                    f'vertical-align:middle;margin-right:6px"></span>{html_escape(label)}</div>'
+                    for label, colour in entries)
+    where = "robots side by side along +y, in this order" if len(entries) > 1 else "the desired path"
+    return ('<div id="jdt-legend" style="position:fixed;left:12px;bottom:12px;font:14px sans-serif;color:#fff;'
+            'background:rgba(0,0,0,0.55);padding:6px 10px;border-radius:4px;z-index:10">'
+            f'{items}<div style="opacity:0.7;font-size:12px">{where}</div></div>')
+
+
 def ordered_commands(html: str) -> str:
     """Meshcat's static ``html`` with its drawing commands applied in order (see :data:`_ORDERED_COMMANDS`)."""
     payloads = _COMMAND.findall(html)
@@ -140,6 +152,7 @@ class _Scene:
 
         self.vis = vis
         self.results = list(results)
+        self.labels = list(labels)
         self.drawers = []
         first = results[0].robot
         sweep = first.joint_points(results[0].q[:: max(1, len(results[0].q) // 40)])
@@ -189,6 +202,10 @@ class _Scene:
         e = self.extent
         position = [0.0, 1.1 * e + 0.8, -0.01] if planar else [1.1 * e + 0.6, 0.7 * e + 0.5, 0.9 * e + 0.4]
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", position)
+
+    def legend(self) -> list[tuple[str, str]]:
+        """(label, colour as #rrggbb) of each result's desired path, in the order the robots stand along +y."""
+        return [(label, f"#{PATH_COLOURS[k % len(PATH_COLOURS)]:06x}") for k, label in enumerate(self.labels)]
 
     def duration(self) -> float:
         return max(float(r.t[-1]) for r in self.results)
@@ -260,7 +277,8 @@ def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str
                 scene.show(frame_index / fps, viewer=frame)
         vis.set_animation(anim, play=True, repetitions=1000)
         html = vis.static_html()
-    html = ordered_commands(html).replace("</body>", _SEEK_SCRIPT + "</body>", 1)
+        legend = _legend_html(scene.legend())
+    html = ordered_commands(html).replace("</body>", legend + _SEEK_SCRIPT + "</body>", 1)
     with atomic_write(path, "w", encoding="utf-8") as fh:
         fh.write(html)
     return path
@@ -270,7 +288,8 @@ def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: 
          speed: float = 1.0, on_ready=None, host: str = "127.0.0.1") -> None:
     """Play ``results`` live in the browser, looping (``loops`` times, or until Ctrl-C).
 
-    ``on_ready(url, server_pid)`` is called once the scene is drawn. The
+    ``on_ready(url, server_pid, legend)`` is called once the scene is drawn
+    (``legend``: :meth:`_Scene.legend`, (label, path colour) per robot). The
     server listens on ``host`` only (the loopback interface by default; e.g.
     ``"0.0.0.0"`` to show the viewer to other machines).
     """
@@ -278,7 +297,7 @@ def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: 
         scene = _Scene(vis, results, _labels(results, labels))
         scene.show(0.0)
         if on_ready is not None:
-            on_ready(vis.url(), None if proc is None else proc.pid)
+            on_ready(vis.url(), None if proc is None else proc.pid, scene.legend())
         duration = scene.duration()
         frame_dt = 1.0 / 30.0
         count = 0
