@@ -345,3 +345,20 @@ j2s6s200_joint_6 = { position = [-3.0, 3.0, 0.1], velocity = [-1.0, 1.0, 0.1], c
     path = write_toml(tmp_path, KINOVA.format(start=-2.08, grid=grid), name="g.toml")
     code, _, err = _jdt("check", path, "--preset", "g")
     assert code == EXIT_BAD_INPUT and "is a continuous joint: its coordinate is read modulo 2π" in err, err
+
+
+def test_init_writes_a_starter_problem_that_checks(tmp_path, capsys):
+    out = tmp_path / "ur5.toml"
+    assert main(["init", "ur5", "--ee", "tool0", "--task", "position", "--by", "0.0", "0.2", "0.0",
+                 "-o", str(out)]) == 0
+    text = out.read_text()
+    assert "wrist_3_joint locked" in text and "wrist_2_joint locked" in text  # r brought from 3 to 1
+    assert 'independent_joints = ["wrist_1_joint"]' in text
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 0
+    assert "check: OK" in capsys.readouterr().out
+    assert main(["init", "ur5", "--ee", "tool0", "--by", "0.0", "0.2", "0.0", "-o", str(out)]) == 2  # no overwrite
+    assert "exists; give another -o or --force" in capsys.readouterr().err
+    assert main(["init", "erd:panda", "--ee", "panda_hand", "--task", "pose", "--by", "0.0", "0.2", "0.0",
+                 "-o", str(tmp_path / "panda.toml")]) == 0
+    assert "panda_finger_joint2 mimics panda_finger_joint1: both locked" in (tmp_path / "panda.toml").read_text()

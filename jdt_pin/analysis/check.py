@@ -113,7 +113,11 @@ def start_effort_problem(problem: Problem) -> str:
     """
     if not problem.effort_limits or problem.redundancy.r != 1:
         return ""
-    poly = problem.redundancy.dynamics_polynomial(problem.q0, 0.0)
+    try:
+        poly = problem.redundancy.dynamics_polynomial(problem.q0, 0.0)
+    except np.linalg.LinAlgError:
+        return ("the dependent joints' Jacobian is singular at the start: no independent motion is defined there; "
+                "choose another initial configuration or other independent joints")
     tau0, tau_u = poly.tau0, poly.tau_u[:, 0]
     effort, names = problem.robot.effort_limits(), problem.robot.joint_names
     bounds = []

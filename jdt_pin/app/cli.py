@@ -2,6 +2,8 @@
 
 Subcommands:
 
+* ``jdt init SOURCE --ee FRAME --task KIND --to X Y [Z]``: write a starter problem file,
+  every choice (locked joints, the independent joint, the start) explained in a comment.
 * ``jdt robots``: the example-robot-data robots, with their joints, inertias and mimic joints.
 * ``jdt robot SOURCE [--ee FRAME]``: load a URDF or example-robot-data robot
   (``erd:NAME`` or ``file:PATH`` to say which), list its joints and frames
@@ -78,6 +80,20 @@ def get_argument_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    init = sub.add_parser("init", help="write a starter problem file for a robot, every choice explained")
+    init.add_argument("source", help="URDF path or example-robot-data name (erd:NAME or file:PATH to say which)")
+    init.add_argument("--ee", required=True, help="end-effector frame (`jdt robot SOURCE` suggests some)")
+    init.add_argument("--task", choices=("planar", "position", "pose"), default="position", help="task kind")
+    target = init.add_mutually_exclusive_group(required=True)
+    target.add_argument("--to", type=float, nargs="+", metavar="X",
+                        help="the point the frame moves to [m]: X Y for planar, X Y Z otherwise")
+    target.add_argument("--by", type=float, nargs="+", metavar="DX",
+                        help="the frame's displacement from the start [m] (instead of --to)")
+    init.add_argument("--duration", type=float, default=2.0, help="task duration [s] (default 2)")
+    init.add_argument("-o", "--output", default=None, help="problem file to write (default NAME_TASK.toml)")
+    init.add_argument("--force", action="store_true", help="replace an existing file")
+    init.set_defaults(handler=_cmd_init)
 
     robots = sub.add_parser("robots", help="list the example-robot-data robots with their joints")
     robots.set_defaults(handler=_cmd_robots)
@@ -190,6 +206,24 @@ def _parse_locks(items: Sequence[str]) -> dict[str, float]:
         except ValueError:
             raise ArgumentError(f"--lock {item!r}: the value after '=' must be a number [rad or m]") from None
     return locks
+
+
+def _cmd_init(args) -> int:
+    from ..files import atomic_write
+    from ..problem.file import load_problem
+    from ..problem.starter import starter_problem
+
+    text = starter_problem(args.source, args.ee, args.task, args.to or args.by, args.duration,
+                           relative=args.to is None)
+    name = next(line.split('"')[1] for line in text.splitlines() if line.startswith("name = "))
+    output = check_output(args.output or f"{name}.toml", suffixes=(".toml",), what="problem file")
+    if output.exists() and not args.force:
+        raise ArgumentError(f"{output} exists; give another -o or --force to replace it")
+    with atomic_write(output, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    load_problem(output)  # what was written loads: every key valid, the start on the path
+    print(f"wrote {output}; next: jdt check {output}, then jdt solve {output}")
+    return EXIT_OK
 
 
 def _cmd_robots(args) -> int:
