@@ -27,8 +27,9 @@ from .table import DynamicsTable
 
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
 SECONDS_PER_NODE_R1 = 3e-7
-#: Backward-pass interpolations per second, r >= 2 (4^r per node and control).
-INTERPOLATIONS_PER_SECOND_ND = 4e7
+#: Backward-pass seconds per (node, control) pair for r = 2 (planar4 default: 5.7 s for 6.7e7 pairs on
+#: 2 threads); each further independent joint multiplies the interpolation corners by 4.
+SECONDS_PER_TRANSITION_R2 = 9e-8
 #: Knot-table seconds per knot (inverse kinematics and node polynomials: 0.25 to 0.3 ms measured).
 SECONDS_PER_KNOT = 3e-4
 #: Node arrays alive at once: the stage being solved and the one being built.
@@ -102,7 +103,7 @@ def estimate(problem: Problem, grid: Grid) -> Needs:
         backward = per_stage * (n_steps + 1) * SECONDS_PER_NODE_R1
     else:  # ... and the torques on the velocity grid, the controls' landing scratch
         node_bytes = 1 + 8 * (1 + r + r * r) + 8 * (r + 2 * nv) + 8 + 8 + 2
-        backward = per_stage * (n_steps + 1) * controls * 4**r / INTERPOLATIONS_PER_SECOND_ND
+        backward = per_stage * (n_steps + 1) * controls * SECONDS_PER_TRANSITION_R2 * 4 ** (r - 2)
     memory = {
         "knot_table": knots * (8 * width + 1),
         "policy": 2 * n_steps * per_stage,
