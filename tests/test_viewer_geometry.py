@@ -141,3 +141,18 @@ def test_obj_meshes_are_where_pinocchio_places_them(tmp_path):
     assert result.ok
     html = viewer.write_html([result], tmp_path / "obj.html", labels=["arm"])
     _compare(result, "arm", html, tmp_path, (0.0, 0.5, 1.0))
+
+
+def test_two_robots_stand_clear_of_each_other(tmp_path):
+    problem = jdt_pin.load_problem(ROBOTS / "panda.toml")
+    result = jdt_pin.solve(problem, "coarse", polish=False)
+    html = viewer.write_html([result, result], tmp_path / "two.html", labels=["a", "b"])
+    page = _page_boxes(html, 1.0, tmp_path)
+    rotation = np.array(page["a/"]).reshape(4, 4).T
+    rotation[:3, 3] = 0.0  # meshcat's Y-up turn only: boxes in the scene's world frame
+    spans = {}
+    for label in ("a", "b"):
+        boxes = [_in_robot_frame(np.array(v), rotation) for k, v in page.items()
+                 if k.startswith(label + "/") and k != label + "/"]
+        spans[label] = (min(b[1] for b in boxes), max(b[4] for b in boxes))  # the robot's extent along y
+    assert spans["a"][1] < spans["b"][0], spans  # side by side, no overlap

@@ -154,19 +154,26 @@ class _Scene:
         self.results = list(results)
         self.labels = list(labels)
         self.drawers = []
-        first = results[0].robot
-        sweep = first.joint_points(results[0].q[:: max(1, len(results[0].q) // 40)])
-        spacing = 1.3 * max(float(np.ptp(sweep[..., 1])), 0.5)  # side by side along world y
-        # Centre the whole scene on the world origin, where meshcat's camera looks.
-        lo, hi = sweep.reshape(-1, 3).min(axis=0), sweep.reshape(-1, 3).max(axis=0)
-        centre = 0.5 * (lo + hi) + np.array([0.0, 0.5 * spacing * (len(results) - 1), 0.0])
-        centre[2] = 0.0
-        self.extent = float(max(hi[0] - lo[0], hi[1] - lo[1] + spacing * (len(results) - 1)))
+        robots = [r.robot for r in results]
+        geoms = [visual_model(robot) for robot in robots]
+        # Side by side along world y, each robot's whole swept volume (meshes included) clear of the next;
+        # the scene centred on the world origin in x and y, where meshcat's camera looks.
+        boxes = [_swept_box(robot, geom, res) for robot, geom, res in zip(robots, geoms, results)]
+        gap = 0.15 * max(float(np.max(hi - lo)) for lo, hi in boxes)
+        shifts, y = [], 0.0
+        for k, box in enumerate(boxes):
+            if k:
+                y += boxes[k - 1][1][1] - box[0][1] + gap  # the previous robot's +y side to this one's -y side
+            shifts.append(y)
+        lo = np.min([b[0] + [0.0, s, 0.0] for b, s in zip(boxes, shifts)], axis=0)
+        hi = np.max([b[1] + [0.0, s, 0.0] for b, s in zip(boxes, shifts)], axis=0)
+        centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.0])
+        self.box = (lo - centre, hi - centre)  # the whole scene, as placed [m]
+        self.extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
         for k, (res, label) in enumerate(zip(results, labels)):
-            robot = first if k == 0 else res.robot
-            offset = np.array([0.0, spacing * k, 0.0]) - centre
+            robot, geom = robots[k], geoms[k]
+            offset = np.array([0.0, shifts[k], 0.0]) - centre
             root = f"jdt/{label}"
-            geom = visual_model(robot)
             drawer = None
             if geom is not None:
                 drawer = MeshcatVisualizer(robot.model, geom, geom)
@@ -194,13 +201,16 @@ class _Scene:
         self._camera()
 
     def _camera(self):
-        """Planar tasks: look straight down on the (centred) scene; others: an oblique view.
+        """Planar tasks: look straight down on the (centred) scene; others: an oblique view of all of it.
 
-        meshcat's camera frame is y-up, positions are (x, z, -y) in world terms.
+        The camera orbits the origin of ``/Cameras/default``, placed at the scene's centre (half its
+        height); meshcat's camera frame is y-up, positions are (x, z, -y) in world terms.
         """
         planar = all(r.meta.task is not None and r.meta.task.kind == "planar" for r in self.results)
-        e = self.extent
-        position = [0.0, 1.1 * e + 0.8, -0.01] if planar else [1.1 * e + 0.6, 0.7 * e + 0.5, 0.9 * e + 0.4]
+        lo, hi = self.box
+        size = float(np.linalg.norm(hi - lo))  # the scene's diagonal [m]
+        self.vis["/Cameras/default"].set_transform(_translation([0.0, 0.0, 0.5 * (lo[2] + hi[2])]))
+        position = [0.0, 1.2 * size + 0.3, -0.01] if planar else [0.75 * size, 0.45 * size, 0.75 * size]
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", position)
 
     def legend(self) -> list[tuple[str, str]]:
@@ -223,6 +233,25 @@ class _Scene:
                 drawer.viewer = viewer
             drawer.display(res.q[k])
             drawer.viewer = self.vis
+
+
+def _swept_box(robot, geom, result: Result, samples: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """World box [m] (lo, hi) that the robot fills over the motion: its mesh vertices, or its joints without meshes."""
+    qs = result.q[np.unique(np.linspace(0, len(result.q) - 1, samples).astype(int))]
+    points = [robot.joint_points(qs).reshape(-1, 3)]
+    if geom is not None:
+        data, gdata = robot.model.createData(), geom.createData()
+        vertices = [np.asarray(obj.geometry.vertices())[::20] if hasattr(obj.geometry, "vertices") else None
+                    for obj in geom.geometryObjects]
+        for q in qs:
+            pin.forwardKinematics(robot.model, data, robot.configuration(q))
+            pin.updateGeometryPlacements(robot.model, data, geom, gdata)
+            for i, v in enumerate(vertices):
+                if v is not None and len(v):
+                    M = gdata.oMg[i]
+                    points.append(v @ M.rotation.T + M.translation)
+    cloud = np.concatenate(points)
+    return cloud.min(axis=0), cloud.max(axis=0)
 
 
 def _translation(offset) -> np.ndarray:
