@@ -22,6 +22,7 @@ def test_robot_problem_loads_and_checks(name, capsys):
     lines, good = check_problem(problem, preset)
     assert good, "\n".join(lines)
     assert any(line.strip().startswith("needs about") and "MiB beyond the running process" in line for line in lines)
+    assert any(line.strip().startswith("measured on this machine: a solve") for line in lines)
 
 
 @pytest.mark.parametrize("name", ["panda", "xarm7"])

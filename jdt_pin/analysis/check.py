@@ -17,7 +17,7 @@ import numpy as np
 
 from ..dp.discretisation import discretise
 from ..dp.resources import available_memory, estimate, format_bytes
-from ..errors import RobotFileError
+from ..errors import ProblemError, RobotFileError
 from ..problem.problem import Problem
 
 #: Estimated solve time above which ``jdt check`` warns [s].
@@ -85,6 +85,74 @@ def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
     speed = float(np.percentile(speeds, 90))
     when = max(t for t, v in zip(times, speeds) if v >= speed)
     return speed, float(when), dx / lattice.dt
+
+
+#: The measured sample solve of ``jdt check`` may take about this long [s].
+SAMPLE_SOLVE_SECONDS = 1.5
+
+
+def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, float] | None:
+    """Time two smaller solves of the same problem on this machine and scale them up (None if none fits).
+
+    A sample grid has every knot step, the time step and the velocity step
+    ``f`` times larger and the position step ``f^2`` larger: the landing line of
+    a node then crosses as many grid lines as on the real grid (the same work
+    per node), with about ``f^(3r+1)`` fewer nodes. The knot table scales with
+    the knots; the forward pass and the evaluation with the stages; the
+    backward pass as ``a * stages + b * nodes`` (a per-stage overhead and a
+    per-node cost), fitted to the two samples. Returns (estimated seconds,
+    how many times smaller the larger sample was, its seconds).
+    """
+    from ..dp.driver import solve
+
+    samples = []
+    for f in (2, 3, 4, 6, 8):
+        small = _coarsened(grid, f)
+        try:
+            small_needs = estimate(problem, small)
+            discretise(problem, small)
+        except ProblemError:  # too coarse to be a grid (fewer than 3 steps, a step beyond its range)
+            break
+        if small_needs.total_seconds <= SAMPLE_SOLVE_SECONDS:
+            samples.append((small, small_needs))
+        if len(samples) == 2:
+            break
+    if not samples:
+        return None
+    solve(problem, samples[0][0], polish=False)  # loads the compiled kernels, warms the caches
+    measured = []
+    for small, small_needs in samples:
+        start = time.perf_counter()
+        timings = solve(problem, small, polish=False).meta.timings or {}
+        measured.append((time.perf_counter() - start, timings, small_needs))
+    (mini, t1, n1) = measured[0]
+    seconds = t1.get("precompute", 0.0) * needs.knots / max(n1.knots, 1)
+    seconds += (t1.get("forward", 0.0) + t1.get("evaluate", 0.0)) * needs.stages / max(n1.stages, 1)
+    if len(measured) == 2:
+        (_, t2, n2) = measured[1]
+        A = np.array([[n1.stages, n1.nodes], [n2.stages, n2.nodes]], dtype=float)
+        b = np.array([t1.get("backward", 0.0), t2.get("backward", 0.0)])
+        try:
+            per_stage, per_node = np.maximum(np.linalg.solve(A, b), 0.0)
+        except np.linalg.LinAlgError:
+            per_stage, per_node = 0.0, b[0] / max(n1.nodes, 1)
+        if per_stage == 0.0 and per_node == 0.0:
+            per_node = b[0] / max(n1.nodes, 1)
+        seconds += per_stage * needs.stages + per_node * needs.nodes
+    else:
+        seconds += t1.get("backward", 0.0) * needs.nodes / max(n1.nodes, 1)
+    return seconds, needs.nodes / max(n1.nodes, 1), mini
+
+
+def _coarsened(grid, f: int):
+    """``grid`` with knots, time and velocity steps x f and position steps x f^2 (see measured_solve_time)."""
+    import dataclasses
+
+    joints = {n: dataclasses.replace(g, position=dataclasses.replace(g.position, step=g.position.step * f * f),
+                                     velocity=dataclasses.replace(g.velocity, step=g.velocity.step * f))
+              for n, g in grid.joints.items()}
+    return dataclasses.replace(grid, joints=joints, dt=grid.dt * f, knot_dt=grid.knot_dt * f,
+                               knot_position_step=grid.knot_position_step * f)
 
 
 def held_start_failure(problem: Problem, samples: int = 41) -> str:
@@ -197,8 +265,16 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
                     lines.append(f"  PROBLEM: the terminal position {name} = {x:.4g} is outside the grid's position "
                                  f"range [{axis[0]:.4g}, {axis[-1]:.4g}]: no motion can end there")
                     good = False
-        if needs.total_seconds > TIME_BUDGET:
-            lines.append(f"  WARNING: the estimated solve time is above {TIME_BUDGET:g} s")
+        measured = measured_solve_time(problem, grid, needs)
+        if measured is not None:
+            seconds, factor, mini = measured
+            lines.append(f"  measured on this machine: a solve {factor:.3g}x smaller (same steps per cell) took "
+                         f"{mini:.2g} s, so this one takes about {seconds:.3g} s without the polish")
+        else:
+            seconds = needs.total_seconds
+        if seconds > TIME_BUDGET:
+            lines.append(f"  WARNING: the estimated solve time is above {TIME_BUDGET:g} s: use larger steps, "
+                         "narrower ranges or fewer independent joints")
         reach, _ = probe_reachability(problem, preset_name)
         frac = float(reach.mean())
         per_time = reach.mean(axis=0)
