@@ -156,3 +156,5 @@ def test_two_robots_stand_clear_of_each_other(tmp_path):
                  if k.startswith(label + "/") and k != label + "/"]
         spans[label] = (min(b[1] for b in boxes), max(b[4] for b in boxes))  # the robot's extent along y
     assert spans["a"][1] < spans["b"][0], spans  # side by side, no overlap
+    one = viewer.write_html([result], tmp_path / "one.html", labels=["a"])
+    assert html.stat().st_size < 1.2 * one.stat().st_size  # each mesh embedded once, however many robots use it

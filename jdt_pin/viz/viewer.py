@@ -66,16 +66,31 @@ _ORDERED_COMMANDS = """
   background:rgba(0,0,0,0.55);padding:4px 8px;border-radius:4px;z-index:10">loading the scene ...</div>
 <script>
 (async function () {
-  var commands = __COMMANDS__;
+  // each command: pieces that are base64 text or the index of a shared array (a mesh used by several robots)
+  var shared = __SHARED__, commands = __COMMANDS__;
+  async function bytes(text) {
+    var response = await fetch("data:application/octet-binary;base64," + text);
+    return new Uint8Array(await response.arrayBuffer());
+  }
+  for (var k = 0; k < shared.length; k++) { shared[k] = await bytes(shared[k]); }
   for (var i = 0; i < commands.length; i++) {
-    var response = await fetch("data:application/octet-binary;base64," + commands[i]);
-    viewer.handle_command_bytearray(new Uint8Array(await response.arrayBuffer()));
+    var pieces = [], length = 0;
+    for (var j = 0; j < commands[i].length; j++) {
+      var piece = typeof commands[i][j] === "number" ? shared[commands[i][j]] : await bytes(commands[i][j]);
+      pieces.push(piece);
+      length += piece.length;
+    }
+    var command = new Uint8Array(length), at = 0;
+    for (var j = 0; j < pieces.length; j++) { command.set(pieces[j], at); at += pieces[j].length; }
+    viewer.handle_command_bytearray(command);
   }
   window.jdtSceneReady = true;
   document.getElementById("jdt-loading").remove();
 })();
 </script>
 """
+#: Arrays inside meshcat commands at least this long [bytes] are embedded once, however many use them.
+SHARED_ARRAY_BYTES = 4096
 _COMMAND = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)\s*'
                       r"\.then\(res => res\.arrayBuffer\(\)\)\s*"
                       r"\.then\(buffer => viewer\.handle_command_bytearray\(new Uint8Array\(buffer\)\)\);")
@@ -103,9 +118,44 @@ def ordered_commands(html: str) -> str:
         raise InternalError("meshcat's static page has no drawing commands in the expected form")
     animation = [p for p in payloads if _ANIMATION_TAG in base64.b64decode(p)[:64]]
     payloads = [p for p in payloads if p not in animation] + animation
+    shared: dict[bytes, int] = {}
+    recipes = [_recipe(base64.b64decode(p), shared) for p in payloads]
     stripped = _COMMAND.sub("", html)
-    script = _ORDERED_COMMANDS.replace("__COMMANDS__", "[" + ",".join(f'"{p}"' for p in payloads) + "]")
+    script = (_ORDERED_COMMANDS
+              .replace("__SHARED__", "[" + ",".join(f'"{base64.b64encode(b).decode()}"' for b in shared) + "]")
+              .replace("__COMMANDS__", "[" + ",".join("[" + ",".join(f'"{x}"' if isinstance(x, str) else str(x)
+                                                                      for x in recipe) + "]"
+                                                      for recipe in recipes) + "]"))
     return stripped.replace("</body>", script + "</body>", 1)
+
+
+def _recipe(raw: bytes, shared: dict) -> list:
+    """``raw`` (one msgpack'd command) as base64 pieces and indices into ``shared`` for its large arrays."""
+    import umsgpack
+
+    blobs: list[bytes] = []
+
+    def collect(value):
+        if isinstance(value, umsgpack.Ext) and len(value.data) >= SHARED_ARRAY_BYTES:
+            blobs.append(value.data)
+        elif isinstance(value, dict):
+            for item in value.values():
+                collect(item)
+        elif isinstance(value, (list, tuple)):
+            for item in value:
+                collect(item)
+
+    collect(umsgpack.unpackb(raw))
+    pieces, at = [], 0
+    for blob in blobs:
+        where = raw.find(blob, at)
+        if where < 0:  # not stored verbatim: keep the command whole
+            return [base64.b64encode(raw).decode()]
+        pieces.append(base64.b64encode(raw[at:where]).decode())
+        pieces.append(shared.setdefault(blob, len(shared)))
+        at = where + len(blob)
+    pieces.append(base64.b64encode(raw[at:]).decode())
+    return pieces
 
 
 def _import_meshcat():
