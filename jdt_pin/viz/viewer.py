@@ -131,7 +131,7 @@ def ordered_commands(html: str) -> str:
 
 def _recipe(raw: bytes, shared: dict) -> list:
     """``raw`` (one msgpack'd command) as base64 pieces and indices into ``shared`` for its large arrays."""
-    import umsgpack
+    import umsgpack  # meshcat's own codec (meshcat depends on it)
 
     blobs: list[bytes] = []
 
