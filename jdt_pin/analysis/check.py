@@ -107,7 +107,7 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
 
     samples = []
     for f in (2, 3, 4, 6, 8):
-        small = _coarsened(grid, f)
+        small = coarsened_grid(grid, f)
         try:
             small_needs = estimate(problem, small)
             discretise(problem, small)
@@ -144,7 +144,7 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     return seconds, needs.nodes / max(n1.nodes, 1), mini
 
 
-def _coarsened(grid, f: int):
+def coarsened_grid(grid, f: float):
     """``grid`` with knots, time and velocity steps x f and position steps x f^2 (see measured_solve_time)."""
     import dataclasses
 

@@ -92,6 +92,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
                         help="the frame's displacement from the start [m] (instead of --to)")
     init.add_argument("--duration", type=float, default=2.0, help="task duration [s] (default 2)")
     init.add_argument("-o", "--output", default=None, help="problem file to write (default NAME_TASK.toml)")
+    init.add_argument("--budget", type=float, default=None, metavar="SECONDS",
+                      help="write the derived grid into the file, coarsened until a solve takes about this long "
+                           "on this machine (measured, as jdt check does)")
     init.add_argument("--force", action="store_true", help="replace an existing file")
     init.set_defaults(handler=_cmd_init)
 
@@ -213,6 +216,8 @@ def _cmd_init(args) -> int:
     from ..problem.file import load_problem
     from ..problem.starter import starter_problem
 
+    if args.budget is not None and not (math.isfinite(args.budget) and args.budget > 0):
+        raise ArgumentError(f"--budget must be a positive number of seconds, got {args.budget:g}")
     text = starter_problem(args.source, args.ee, args.task, args.to or args.by, args.duration,
                            relative=args.to is None)
     name = next(line.split('"')[1] for line in text.splitlines() if line.startswith("name = "))
@@ -221,9 +226,39 @@ def _cmd_init(args) -> int:
         raise ArgumentError(f"{output} exists; give another -o or --force to replace it")
     with atomic_write(output, "w", encoding="utf-8") as fh:
         fh.write(text)
-    load_problem(output)  # what was written loads: every key valid, the start on the path
+    problem = load_problem(output)  # what was written loads: every key valid, the start on the path
+    if args.budget is not None:
+        text = "\n".join(line for line in text.splitlines() if not line.startswith(("# No [grid]", "# `jdt check`")))
+        text += "\n" + _budget_grid(problem, args.budget)
+        with atomic_write(output, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        load_problem(output)
     print(f"wrote {output}; next: jdt check {output}, then jdt solve {output}")
     return EXIT_OK
+
+
+def _budget_grid(problem, budget: float) -> str:
+    """A ``[grid.default]`` table: the derived grid, coarsened until a solve takes about ``budget`` seconds."""
+    from ..analysis.check import coarsened_grid, measured_solve_time
+    from ..dp.resources import estimate
+
+    grid, factor, seconds = problem.grid("auto"), 1.0, None
+    for _ in range(12):
+        measured = measured_solve_time(problem, grid, estimate(problem, grid))
+        seconds = None if measured is None else measured[0]
+        if seconds is None or seconds <= budget:
+            break
+        step = min(2.0, max(1.1, (seconds / budget) ** (1.0 / 4.0)))  # the work falls about as the 4th power
+        grid, factor = coarsened_grid(grid, step), factor * step
+    spec = grid.to_dict()
+    about = "not measured" if seconds is None else f"about {seconds:.3g} s on this machine, without the polish"
+    lines = ["", f"# The derived grid (preset `auto`), coarsened x{factor:.3g} for --budget {budget:g} s: {about}.",
+             "[grid.default]", f"dt = {float(spec['dt'])!r}",
+             f"knot_position_step = {float(spec['knot_position_step'])!r}", f"knot_dt = {float(spec['knot_dt'])!r}"]
+    for name, ranges in spec["joints"].items():  # full precision: a range and its step must read back exactly
+        lines.append(f"{name} = {{ " + ", ".join(f"{k} = [{', '.join(repr(float(v)) for v in r)}]"
+                                                 for k, r in ranges.items()) + " }")
+    return "\n".join(lines) + "\n"
 
 
 def _cmd_robots(args) -> int:
