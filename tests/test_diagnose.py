@@ -52,6 +52,7 @@ def test_gravity_beyond_an_effort_limit_at_the_start_is_named_and_check_refuses_
     assert main(["check", str(path), "--preset", "tiny"]) == 1
     out = capsys.readouterr().out
     assert "PROBLEM: at the start (rest, t = 0)" in out and "'joint1'" in out
+    assert "note: with the independent joint(s) held at their initial value(s), joint 'joint1' needs" in out
 
 
 def test_a_position_limit_that_every_configuration_violates_is_named(tmp_path):

@@ -156,18 +156,32 @@ def coarsened_grid(grid, f: float):
 
 
 def held_start_failure(problem: Problem, samples: int = 41) -> str:
-    """Where inverse kinematics fails along the path with the independent joints held at their start ("" if never).
+    """Where the path fails with the independent joints held at their start ("" if it never does).
 
-    Not a problem by itself (the motion moves the independent joints), but it
-    says when the start's redundancy choice stops reaching the path.
+    Inverse kinematics along the path, and (with effort limits) every joint's
+    torque with the independent joints held still. Not a problem by itself
+    (the motion moves the independent joints), but it says when and where the
+    start's redundancy choice stops working: what a solve must find around.
     """
     rmap, task = problem.redundancy, problem.task
     times = np.linspace(0.0, task.duration, samples)
     x0 = rmap.independent_coordinates(problem.q0)
+    effort, names = problem.robot.effort_limits(), problem.robot.joint_names
+    held = "with the independent joint(s) held at their initial value(s)"
     for t, sol in zip(times, rmap.trace(times, np.tile(x0, (samples, 1)), problem.q0)):
         if not sol.ok:
-            return (f"with the independent joint(s) held at their initial value(s), inverse kinematics fails from "
-                    f"t = {t:.3g} s ({sol.status}: {sol.reason}); the motion must move them there")
+            return (f"{held}, inverse kinematics fails from t = {t:.3g} s ({sol.status}: {sol.reason}); the motion "
+                    "must move them there")
+        if problem.effort_limits:
+            try:
+                tau = rmap.dynamics_polynomial(sol.q, t).tau0  # the torques at zero independent rate and acceleration
+            except np.linalg.LinAlgError:
+                continue
+            over = np.flatnonzero(np.abs(tau) > effort)
+            if len(over):
+                k = int(over[np.argmax(np.abs(tau[over]) / effort[over])])
+                return (f"{held}, joint {names[k]!r} needs {tau[k]:.4g} N·m at t = {t:.3g} s, beyond its effort "
+                        f"limit {effort[k]:.4g}; the motion must move them to relieve it")
     return ""
 
 
