@@ -272,7 +272,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
             continue  # nothing below may allocate what this grid would need
         lattice = discretise(problem, grid)  # the grid's own checks (control combinations, steps): ProblemError
         if problem.terminal_position is not None:
-            tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+            tol = problem.terminal_window(grid)
             for name, x, axis in zip(rmap.independent_joints, np.atleast_1d(problem.terminal_position),
                                      lattice.position_axes):
                 if not axis[0] - tol <= x <= axis[-1] + tol:

@@ -81,7 +81,7 @@ def infeasibility_reason(problem: Problem, grid: Grid, lattice: StateGrid, table
         if t == T and not land.any():
             if problem.terminal_position is not None:
                 term = np.atleast_1d(problem.terminal_position)
-                tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+                tol = problem.terminal_window(grid)
                 outside = [f"{n} = {x:.4g} outside [{a[0]:.4g}, {a[-1]:.4g}]"
                            for n, x, a in zip(rmap.independent_joints, term, lattice.position_axes)
                            if not a[0] - tol <= x <= a[-1] + tol]

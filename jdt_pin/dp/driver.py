@@ -185,8 +185,7 @@ def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend
     final = backend.prepare(build_stage(problem, table.nodes(T, lattice.positions), lattice.velocities))
     land = np.asarray(final.ok).reshape(lattice.shape)[:, lattice.rest].copy()
     if problem.terminal_position is not None:
-        rmap = problem.redundancy
-        tol = problem.terminal_tolerance or min(grid.joints[n].position.step for n in rmap.independent_joints)
+        tol = problem.terminal_window(grid)
         land &= np.all(np.abs(lattice.positions - problem.terminal_position) <= tol + 1e-12, axis=1)
     return land
 

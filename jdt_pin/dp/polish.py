@@ -270,7 +270,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     E = np.kron(model.Lw[N][None, :], np.eye(r))
     Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
     terminal = problem.terminal_position
-    tol = problem.terminal_tolerance or min(g.position.step for g in joints)
+    tol = problem.terminal_window(grid)
     J0, G0, *_ = model.evaluate(a0, derivatives=False)
     scale = max(abs(J0), 1e-12)
     working = np.zeros(G0.shape, dtype=bool)

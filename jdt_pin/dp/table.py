@@ -133,6 +133,7 @@ class DynamicsTable:
         # per knot: the joint coordinates (nv), then the packed NodePolynomial
         self.data = np.zeros((*shape, self.nv + NodePolynomial.width(self.nv, self.r)))
         self.ok = np.zeros(shape, dtype=bool)
+        self._offsets = np.array(list(np.ndindex(*([4] * (self.r + 1)))))  # (4^(r+1), r + 1): time, then space
         self.iterations = 0
         self._fill(np.asarray(q0, dtype=float), progress)
 
@@ -278,11 +279,6 @@ class DynamicsTable:
         return np.concatenate([self._feasible(self._stencils(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])[0],
                                               x[i:i + POINTS_CHUNK])
                                for i in range(0, len(ts), POINTS_CHUNK)] or [np.zeros(0, dtype=bool)])
-
-    @property
-    def _offsets(self) -> np.ndarray:
-        """(4^(r+1), r + 1) stencil offsets: time, then space."""
-        return np.array(list(np.ndindex(*([4] * (self.r + 1)))))
 
     def _stencils(self, ts: np.ndarray, x: np.ndarray):
         """Every stencil knot of every point in one gather: (4^(r+1), n) indices, and the axes' weights."""

@@ -92,6 +92,15 @@ class Problem:
                              self.task.duration, self.control_type)
         raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.presets)}")
 
+    def terminal_window(self, grid: Grid) -> float:
+        """Allowed distance [rad or m] from ``terminal_position`` at T on ``grid``.
+
+        ``terminal_tolerance`` when given, else the grid's smallest position step.
+        """
+        if self.terminal_tolerance:
+            return float(self.terminal_tolerance)
+        return min(grid.joints[n].position.step for n in self.redundancy.independent_joints)
+
     def with_criterion(self, criterion) -> Problem:
         """A copy of the problem with another criterion."""
         return replace(self, criterion=get_criterion(criterion, self.robot.nv))

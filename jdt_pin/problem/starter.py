@@ -22,6 +22,7 @@ The file is plain TOML (:mod:`jdt_pin.problem.file` documents every key).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -175,8 +176,6 @@ def _source_line(source: str) -> str:
         return f'example_robot_data = "{text[4:]}"'
     if text.startswith("file:"):
         text = text[5:]
-    from pathlib import Path
-
     path = Path(text).expanduser()
     if path.is_file():
         return f'urdf = "{path.resolve()}"               # absolute: move it beside the file and make it relative'
