@@ -61,9 +61,11 @@ def test_initial_configuration_off_the_path(tmp_path):
 
 
 def test_unknown_choices_are_listed(tmp_path):
-    with pytest.raises(CriterionError, match="unknown criterion 'jerk'.*'disturbance', 'torque'"):
+    with pytest.raises(ProblemError, match=r"criterion must be one of 'disturbance', 'torque', got 'jerk'"):
         load_problem(write_toml(tmp_path, base_toml(extra='[optimisation]\ncriterion = "jerk"')))
-    with pytest.raises(ProblemError, match="unknown control type 'velocity'.*'torque', 'acceleration'"):
+    with pytest.raises(CriterionError, match="unknown criterion 'jerk'.*'disturbance', 'torque'"):
+        load_problem(write_toml(tmp_path, base_toml())).with_criterion("jerk")
+    with pytest.raises(ProblemError, match="control must be one of 'torque', 'acceleration', got 'velocity'"):
         load_problem(write_toml(tmp_path, base_toml(extra='[optimisation]\ncontrol = "velocity"')))
     with pytest.raises(JointNotFoundError, match="unknown joint 'joint9'"):
         text = base_toml().replace('independent_joints = ["joint3"]', 'independent_joints = ["joint9"]')

@@ -47,7 +47,6 @@ unchanged.
 from __future__ import annotations
 
 import math
-import re
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -55,64 +54,19 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ..errors import JdtPinError, ProblemError, format_choices
+from ..errors import JdtPinError, ProblemError
 from ..model.robot import load_robot
-from ..task.end_effector import TASK_KINDS, EndEffectorTask
+from ..task.end_effector import EndEffectorTask
 from ..task.path import CartesianPath
 from .criteria import get_criterion
 from .problem import Problem, build_problem
+from .schema import validate
 from .shipped import problem_path
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-_SECTIONS = {
-    "name": None,
-    "robot": {"urdf", "example_robot_data", "ee_frame", "gravity", "locked_joints", "package_dirs"},
-    "initial": {"unit", "joints"},
-    "task": {"kind", "waypoints", "duration", "scaling", "frame"},
-    "redundancy": {"independent_joints"},
-    "optimisation": {"criterion", "weights", "control", "effort_limits", "terminal_position", "terminal_tolerance"},
-    "grid": None,
-}
-
-
-def _check_keys(table: Mapping, allowed, where: str) -> None:
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ProblemError(f"{where}: unknown key(s) {unknown}; valid keys: {format_choices(sorted(allowed))}")
-
-
-def _require(table: Mapping, key: str, where: str):
-    if key not in table:
-        raise ProblemError(f"{where}: missing key '{key}'")
-    return table[key]
-
-
-def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ProblemError(f"{where} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _flag(value, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ProblemError(f"{where} must be true or false (without quotes), got {value!r}")
-    return value
-
-
-#: A problem's name becomes part of output file names: no folders, no leading dot.
-_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
-
-
-def _problem_name(value) -> str:
-    if not isinstance(value, str) or not _NAME.fullmatch(value):
-        raise ProblemError(f"name must be letters, digits, '_', '.', '+' or '-' (it names output files; no "
-                           f"folders), got {value!r}")
-    return value
-
 
 def load_problem(path: str | Path) -> Problem:
     """Read and validate a problem file, or a shipped problem by name; every error names the offending key.
@@ -142,57 +96,31 @@ def load_problem(path: str | Path) -> Problem:
 
 
 def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "") -> Problem:
-    """Build a :class:`~jdt_pin.problem.Problem` from the problem file's plain data."""
-    _check_keys(spec, _SECTIONS, "problem file")
-    for section in ("robot", "initial", "task", "redundancy"):
-        if section not in spec:
-            raise ProblemError(f"problem file: missing section [{section}]")
-    for section, keys in _SECTIONS.items():
-        if keys is not None and section in spec:
-            if not isinstance(spec[section], Mapping):
-                raise ProblemError(f"[{section}] must be a table")
-            _check_keys(spec[section], keys, f"[{section}]")
+    """Build a :class:`~jdt_pin.problem.Problem` from the problem file's plain data.
+
+    Types and shapes are checked first, all in :func:`jdt_pin.problem.schema.validate`;
+    what needs the robot (joint and frame names, limits) is checked here and in
+    :func:`~jdt_pin.problem.build_problem`.
+    """
+    spec = validate(spec, default_name=Path(source).stem if source else "problem")
 
     # robot
     rs = spec["robot"]
-    if ("urdf" in rs) == ("example_robot_data" in rs):
-        raise ProblemError("[robot]: give exactly one of 'urdf' (a path) or 'example_robot_data' (a name)")
-    for key in ("urdf", "example_robot_data", "ee_frame"):
-        if key in rs and not isinstance(rs[key], str):
-            raise ProblemError(f"[robot].{key} must be a string, got {rs[key]!r}")
     source_robot = ("file:" + str((base_dir / rs["urdf"]).resolve())) if "urdf" in rs else (
         "erd:" + rs["example_robot_data"])
-    gravity = rs.get("gravity", True)
-    if not (isinstance(gravity, bool) or (isinstance(gravity, list) and len(gravity) == 3 and all(
-            isinstance(g, (int, float)) and not isinstance(g, bool) for g in gravity))):
-        raise ProblemError(f"[robot].gravity must be true, false or [gx, gy, gz] (m/s^2), got {gravity!r}")
-    dirs = rs.get("package_dirs", [])
-    if not isinstance(dirs, list) or not all(isinstance(d, str) for d in dirs):
-        raise ProblemError(f"[robot].package_dirs must be a list of folder names, got {dirs!r}")
-    package_dirs = [str((base_dir / d).resolve()) for d in dirs] or None
-    locked = rs.get("locked_joints", {})
-    if not isinstance(locked, Mapping):
-        raise ProblemError("[robot].locked_joints must be a table {joint = value}")
     robot = load_robot(
         source_robot,
-        str(_require(rs, "ee_frame", "[robot]")),
-        locked_joints={k: _number(v, f"[robot].locked_joints.{k}") for k, v in locked.items()},
-        gravity=gravity,
-        package_dirs=package_dirs,
+        rs["ee_frame"],
+        locked_joints=rs["locked_joints"],
+        gravity=rs["gravity"],
+        package_dirs=[str((base_dir / d).resolve()) for d in rs["package_dirs"]] or None,
     )
 
     # initial configuration
-    init = spec["initial"]
-    unit = init.get("unit", "rad")
-    if unit not in ("rad", "deg"):
-        raise ProblemError(f"[initial].unit must be 'rad' or 'deg', got {unit!r}")
-    joints = _require(init, "joints", "[initial]")
-    if not isinstance(joints, Mapping):
-        raise ProblemError("[initial].joints must be a table {joint = value}")
+    unit = spec["initial"]["unit"]
     coords = np.zeros(robot.nv)
-    for name, value in joints.items():
+    for name, value in spec["initial"]["joints"].items():
         i = robot.joint_index(name)
-        value = _number(value, f"[initial].joints.{name}")
         coords[i] = np.deg2rad(value) if unit == "deg" and robot.joint_kinds[i] != "prismatic" else value
         if robot.joint_kinds[i] == "continuous" and not -math.pi < coords[i] <= math.pi:
             same = math.atan2(math.sin(coords[i]), math.cos(coords[i]))
@@ -204,106 +132,47 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
 
     # task
     ts = spec["task"]
-    kind = ts.get("kind")
-    if kind is not None and (not isinstance(kind, str) or kind not in TASK_KINDS):
-        raise ProblemError(f"[task].kind must be one of {format_choices(TASK_KINDS)}, got {kind!r}")
-    frame = ts.get("frame", robot.ee_frame)
-    duration = _number(_require(ts, "duration", "[task]"), "[task].duration")
-    raw = _require(ts, "waypoints", "[task]")
-    if not isinstance(raw, list) or len(raw) < 2:
-        raise ProblemError("[task].waypoints must be a list of at least 2 waypoints")
+    frame = ts["frame"] or robot.ee_frame
     start = robot.frame_placement(q0, frame)
-    if kind is None:
-        if any(isinstance(w, Mapping) and ("rpy" in w or "quaternion" in w) for w in raw):
-            kind = "pose"
-        elif any(isinstance(w, list) and len(w) == 2 for w in raw):
-            kind = "planar"
-        else:
-            kind = "position"
-    waypoints = [_waypoint(w, k, start, kind) for k, w in enumerate(raw)]
+    waypoints = [_waypoint(w, start, ts["kind"]) for w in ts["waypoints"]]
     try:
-        path = CartesianPath(waypoints, duration, ts.get("scaling", "quintic"))
-        task = EndEffectorTask(robot, path, kind=kind, frame=frame)
+        path = CartesianPath(waypoints, ts["duration"], ts["scaling"])
+        task = EndEffectorTask(robot, path, kind=ts["kind"], frame=frame)
     except JdtPinError as exc:
         raise ProblemError(f"[task]: {exc}") from exc
 
     # optimisation
-    opt = spec.get("optimisation", {})
-    independent = _require(spec["redundancy"], "independent_joints", "[redundancy]")
-    if isinstance(independent, str):
-        independent = [independent]
-    if not isinstance(independent, list) or not independent or not all(isinstance(j, str) for j in independent):
-        raise ProblemError(f"[redundancy].independent_joints must be a joint name or a list of joint names, "
-                           f"got {independent!r}")
-    criterion = opt.get("criterion", "disturbance")
-    crit = get_criterion(criterion, robot.nv, opt.get("weights"))
-    terminal = opt.get("terminal_position", "free")
-    if terminal == "free":
-        terminal = None
-    elif not isinstance(terminal, (int, float, list)) or isinstance(terminal, bool):
-        raise ProblemError(f"[optimisation].terminal_position must be 'free' or number(s), got {terminal!r}")
-    grids = spec.get("grid", {})  # none: the derived grid `auto` is also `default`
-    if not isinstance(grids, Mapping):
-        raise ProblemError("[grid] must hold preset tables, e.g. [grid.default]")
-    tol = opt.get("terminal_tolerance")
+    opt = spec["optimisation"]
     return build_problem(
         task,
-        independent,
+        spec["redundancy"]["independent_joints"],
         q0,
-        criterion=crit,
-        control_type=opt.get("control", "torque"),
-        grids=dict(grids),
-        terminal_position=terminal,
-        terminal_tolerance=None if tol is None else _number(tol, "[optimisation].terminal_tolerance"),
-        effort_limits=_flag(opt.get("effort_limits", False), "[optimisation].effort_limits"),
-        name=_problem_name(spec.get("name", Path(source).stem if source else "problem")),
+        criterion=get_criterion(opt["criterion"], robot.nv, opt["weights"]),
+        control_type=opt["control"],
+        grids=spec["grid"],
+        terminal_position=opt["terminal_position"],
+        terminal_tolerance=opt["terminal_tolerance"],
+        effort_limits=opt["effort_limits"],
+        name=spec["name"],
         source=source,
     )
 
 
-def _waypoint(w, k: int, start: pin.SE3, kind: str):
-    """Waypoint ``k`` (a position array or an SE3), refused unless it is made of finite numbers."""
-    where = f"[task].waypoints[{k}]"
-    try:
-        point = _parse_waypoint(w, where, start, kind)
-    except (TypeError, ValueError):
-        raise ProblemError(f"{where} must be made of numbers, got {w!r}") from None
-    values = np.concatenate([point.translation, point.rotation.ravel()]) if isinstance(point, pin.SE3) else point
-    if not np.all(np.isfinite(values)):
-        raise ProblemError(f"{where} must be finite numbers, got {w!r}")
-    return point
-
-
-def _parse_waypoint(w, where: str, start: pin.SE3, kind: str):
-    if w == "initial":
+def _waypoint(w: dict, start: pin.SE3, kind: str):
+    """A waypoint in the schema's tagged form as a position array or an SE3 (``start``: the initial pose)."""
+    dim = 2 if kind == "planar" else 3
+    if "initial" in w:
+        return start if kind == "pose" else np.array(start.translation[:dim])
+    if "point" in w:
+        return np.array(w["point"])
+    if "offset" in w:
         if kind == "pose":
-            return start
-        return np.array(start.translation[: 2 if kind == "planar" else 3])
-    if isinstance(w, list):
-        try:
-            return np.array([float(v) for v in w])
-        except (TypeError, ValueError):
-            raise ProblemError(f"{where} must be numbers, got {w!r}") from None
-    if isinstance(w, Mapping) and "offset" in w:
-        _check_keys(w, {"offset"}, where)
-        offset = np.array([float(v) for v in w["offset"]])
-        dim = 2 if kind == "planar" else 3
-        if offset.shape != (dim,):
-            raise ProblemError(f"{where}.offset must have {dim} numbers [m], got {w['offset']!r}")
-        if kind == "pose":
-            return pin.SE3(start.rotation, start.translation + offset)
-        return start.translation[:dim] + offset
-    if isinstance(w, Mapping):
-        _check_keys(w, {"position", "rpy", "quaternion"}, where)
-        pos = np.array([float(v) for v in _require(w, "position", where)])
-        if "rpy" in w and "quaternion" in w:
-            raise ProblemError(f"{where}: give 'rpy' or 'quaternion', not both")
-        if "rpy" in w:
-            rot = pin.rpy.rpyToMatrix(*[float(v) for v in w["rpy"]])
-        elif "quaternion" in w:
-            x, y, z, qw = (float(v) for v in w["quaternion"])
-            rot = pin.Quaternion(qw, x, y, z).normalized().toRotationMatrix()
-        else:
-            return pos
-        return pin.SE3(rot, pos)
-    raise ProblemError(f"{where} must be 'initial', a list of coordinates, an offset or a pose table, got {w!r}")
+            return pin.SE3(start.rotation, start.translation + np.array(w["offset"]))
+        return start.translation[:dim] + np.array(w["offset"])
+    position = np.array(w["position"])
+    if "rpy" in w:
+        return pin.SE3(pin.rpy.rpyToMatrix(*w["rpy"]), position)
+    if "quaternion" in w:
+        x, y, z, qw = w["quaternion"]
+        return pin.SE3(pin.Quaternion(qw, x, y, z).normalized().toRotationMatrix(), position)
+    return position

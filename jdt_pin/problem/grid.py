@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ProblemError, format_choices
+from ..errors import ProblemError
+from .schema import grid_preset
 
 
 @dataclass(frozen=True)
@@ -23,25 +24,6 @@ class Range:
     lower: float
     upper: float
     step: float
-
-    @classmethod
-    def parse(cls, value, what: str) -> Range:
-        """From a (lower, upper, step) triple; ``what`` names it in errors."""
-        if isinstance(value, Range):
-            return value
-        try:
-            lower, upper, step = (float(v) for v in value)
-        except (TypeError, ValueError):
-            raise ProblemError(f"{what} must be [lower, upper, step], got {value!r}") from None
-        if not all(math.isfinite(v) for v in (lower, upper, step)):
-            raise ProblemError(f"{what} must be finite numbers, got {value!r}")
-        if not upper > lower:
-            raise ProblemError(f"{what}: lower ({lower:g}) must be below upper ({upper:g})")
-        if not step > 0.0:
-            raise ProblemError(f"{what}: step must be positive, got {step:g}")
-        if step > upper - lower:
-            raise ProblemError(f"{what}: step {step:g} is larger than the range [{lower:g}, {upper:g}]")
-        return cls(lower, upper, step)
 
     def _aligned_span(self, anchor: float) -> tuple[int, int]:
         return (math.ceil((self.lower - anchor) / self.step - 1e-9),
@@ -132,41 +114,9 @@ class Grid:
 
 
 def parse_grid(spec: Mapping, independent: Sequence[str], where: str = "grid") -> Grid:
-    """A :class:`Grid` from plain data: ``{"dt": .., joint: {"position": [..], ...}}``."""
-    if not isinstance(spec, Mapping):
-        raise ProblemError(f"{where} must be a table, got {spec!r}")
-    if "dt" not in spec:
-        raise ProblemError(f"{where}: missing key 'dt' (time step [s])")
-    dt = spec["dt"]
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or not dt > 0.0:
-        raise ProblemError(f"{where}.dt must be a positive number [s], got {dt!r}")
-    dt = float(dt)
-    known = {"dt", "knot_position_step", "knot_dt", *independent}
-    unknown = sorted(set(spec) - known)
-    if unknown:
-        raise ProblemError(f"{where}: unknown key(s) {unknown}; valid keys: {format_choices(sorted(known))}")
-    joints = {}
-    for name in independent:
-        if name not in spec:
-            raise ProblemError(f"{where}: missing the grid of independent joint {name!r}")
-        table = spec[name]
-        if not isinstance(table, Mapping):
-            raise ProblemError(f"{where}.{name} must be a table {{position = [..], velocity = [..], control = [..]}}")
-        unknown = sorted(set(table) - {"position", "velocity", "control"})
-        if unknown:
-            raise ProblemError(f"{where}.{name}: unknown key(s) {unknown}; valid keys: position, velocity, control")
-        missing = [k for k in ("position", "velocity", "control") if k not in table]
-        if missing:
-            raise ProblemError(f"{where}.{name}: missing key(s) {missing} ([lower, upper, step] each)")
-        joints[name] = JointGrid(
-            *(Range.parse(table[k], f"{where}.{name}.{k}") for k in ("position", "velocity", "control"))
-        )
-    extra = {}
-    for key in ("knot_position_step", "knot_dt"):
-        if key in spec:
-            value = spec[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or not value > 0.0:
-                raise ProblemError(f"{where}.{key} must be a positive finite number, got {value!r}")
-            extra[key] = float(value)
-    return Grid(joints, dt, **extra)
+    """A :class:`Grid` from plain data: ``{"dt": .., joint: {"position": [..], ...}}`` (checked by the schema)."""
+    checked = grid_preset(independent).check(spec, where)
+    joints = {name: JointGrid(*(Range(*checked[name][k]) for k in ("position", "velocity", "control")))
+              for name in independent}
+    extra = {key: checked[key] for key in ("knot_position_step", "knot_dt") if key in checked}
+    return Grid(joints, checked["dt"], **extra)

@@ -13,7 +13,6 @@ a range (lower, upper, step) for position, velocity and control, and a time step
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -25,9 +24,7 @@ from ..task.end_effector import EndEffectorTask
 from .auto import auto_grid
 from .criteria import Criterion, get_criterion
 from .grid import MIN_STEPS, Grid, parse_grid
-
-#: Control types.
-CONTROL_TYPES = ("torque", "acceleration")
+from .schema import CONTROL_TYPES, Choice, Number, terminal_position_field
 
 
 @dataclass(frozen=True)
@@ -129,8 +126,7 @@ def build_problem(
     """
     robot = task.robot
     rmap = RedundancyMap(task, independent_joints)
-    if control_type not in CONTROL_TYPES:
-        raise ProblemError(f"unknown control type {control_type!r}; valid choices: {format_choices(CONTROL_TYPES)}")
+    Choice(CONTROL_TYPES).check(control_type, "control_type")
     crit = get_criterion(criterion, robot.nv)
     q0 = np.asarray(q0, dtype=float)
     if q0.shape != (robot.nq,):
@@ -167,21 +163,13 @@ def build_problem(
             raise ProblemError(f"grid.{key}.dt = {grid.dt:g} s gives {n_steps} step(s) over the {task.duration:g} s "
                                f"task; at least {MIN_STEPS} are needed (dt <= {task.duration / MIN_STEPS:g} s)")
         parsed[key] = grid
-    term = None
-    if terminal_position is not None:
-        values = terminal_position if isinstance(terminal_position, (list, tuple, np.ndarray)) else [terminal_position]
-        if any(isinstance(v, bool) or not isinstance(v, (int, float, np.number)) for v in np.ravel(values)):
-            raise ProblemError(f"terminal_position must be 'free' or {rmap.r} number(s) [rad or m], "
-                               f"got {terminal_position!r}")
-        term = np.atleast_1d(np.asarray(terminal_position, dtype=float))
-        if term.shape != (rmap.r,) or not np.all(np.isfinite(term)):
-            raise ProblemError(f"terminal_position needs {rmap.r} finite value(s), got {terminal_position!r}")
+    term = terminal_position_field(rmap.r).check(terminal_position if terminal_position is not None else "free",
+                                                 "terminal_position")
     if terminal_tolerance is not None:
-        if isinstance(terminal_tolerance, bool) or not isinstance(terminal_tolerance, (int, float, np.number)) \
-                or not (math.isfinite(terminal_tolerance) and terminal_tolerance > 0.0):
-            raise ProblemError(f"terminal_tolerance must be a positive number [rad or m], got {terminal_tolerance!r}")
+        terminal_tolerance = Number(positive=True, unit="rad or m").check(terminal_tolerance, "terminal_tolerance")
         if term is None:
             raise ProblemError("terminal_tolerance is given but terminal_position is 'free': give a terminal position")
+    term = None if term is None else np.atleast_1d(np.asarray(term, dtype=float))
     return Problem(
         rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source
     )
