@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from ipopt_reference import ipopt_reference  # noqa: E402
 from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 from jdt_pin import load_problem, solve  # noqa: E402
@@ -63,13 +64,19 @@ def fk(lengths, q):
     return np.array([np.dot(lengths, np.cos(angles)), np.dot(lengths, np.sin(angles))])
 
 
-def draw_case(rng):
-    """(lengths, masses, q0, end point, duration) of one random case."""
+#: Problem families: "arms" (3R, wrist independent), "stops" (the same with an elbow stop near the
+#: start, which splits the wrist's motions into corridors), "r2" (4R, the last two joints independent).
+FAMILIES = ("arms", "stops", "r2")
+
+
+def draw_case(rng, family="arms"):
+    """(lengths, masses, q0, end point, duration, joint limits or None, independent joints) of one random case."""
+    n = 4 if family == "r2" else 3
     while True:
-        lengths = rng.uniform(0.5, 1.2, 3)
-        masses = rng.uniform(2.0, 12.0, 3)
-        q0 = np.array([rng.uniform(-math.pi, math.pi), rng.choice([-1, 1]) * rng.uniform(0.4, 2.2),
-                       rng.uniform(-1.4, 1.4)])
+        lengths = rng.uniform(0.4, 1.0, n) if n == 4 else rng.uniform(0.5, 1.2, n)
+        masses = rng.uniform(2.0, 12.0, n)
+        q0 = np.concatenate([[rng.uniform(-math.pi, math.pi), rng.choice([-1, 1]) * rng.uniform(0.4, 2.2)],
+                             rng.uniform(-1.4, 1.4, n - 2)])
         start = fk(lengths, q0)
         reach = lengths.sum()
         direction = rng.normal(size=2)
@@ -78,18 +85,24 @@ def draw_case(rng):
         radius = np.linalg.norm(line, axis=1)
         inner = max(0.0, lengths.max() - (lengths.sum() - lengths.max()))
         if np.all((radius > inner + 0.15 * reach) & (radius < 0.85 * reach)):  # the whole line well inside
-            return lengths, masses, q0, end, float(rng.uniform(0.5, 2.0))
+            limits = None
+            if family == "stops":  # the elbow may not move more than 0.05-0.4 rad to one side of its start
+                gap = rng.uniform(0.05, 0.4)
+                limits = [None, (q0[1] - gap, math.pi) if rng.random() < 0.5 else (-math.pi, q0[1] + gap), None]
+            independent = [f"joint{i}" for i in range(3, n + 1)] if n == 4 else ["joint3"]
+            return lengths, masses, q0, end, float(rng.uniform(0.5, 2.0)), limits, independent
 
 
 def build(folder: Path, case, index: int):
-    lengths, masses, q0, end, duration = case
-    (folder / f"arm{index}.urdf").write_text(planar_arm_urdf(f"arm{index}", lengths.tolist(), masses.tolist()))
+    lengths, masses, q0, end, duration, limits, independent = case
+    (folder / f"arm{index}.urdf").write_text(planar_arm_urdf(f"arm{index}", lengths.tolist(), masses.tolist(),
+                                                             limits=limits))
     spec = {
         "name": f"case{index}", "robot": {"urdf": f"arm{index}.urdf", "ee_frame": "tool", "gravity": False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
         "task": {"kind": "planar", "waypoints": ["initial", end.tolist()], "duration": duration,
                  "scaling": "quintic"},
-        "redundancy": {"independent_joints": ["joint3"]},
+        "redundancy": {"independent_joints": independent},
         "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
                          "terminal_position": "free"},
     }
@@ -108,31 +121,29 @@ def scaled_default(problem):
 
 def local_best(problem, grid, objective="samples"):
     """Best polish over the starts of :data:`MOVES` (objective, index of the start); inf when none converged."""
+    rmap = problem.redundancy
     N, dt = grid.stages(problem.task.duration)
     times = dt * np.arange(N + 1)
-    x0 = problem.redundancy.independent_coordinates(problem.q0)[0]
-    g = grid.joints["joint3"]
-    table = DynamicsTable(problem.redundancy, problem.q0, [[g.position.lower, g.position.upper]],
-                          problem.task.duration, grid.knot_position_step, grid.knot_dt)  # shared by the starts
+    x0 = rmap.independent_coordinates(problem.q0)
+    ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
+    table = DynamicsTable(rmap, problem.q0, ranges, problem.task.duration, grid.knot_position_step,
+                          grid.knot_dt)  # shared by the starts
     s = times / times[-1]
     best = (math.inf, "-")
-    starts = [(f"{move:+g} rad", move / times[-1] * 30 * s**2 * (1 - s) ** 2) for move in MOVES]  # quintic w
-    for method in BASELINES:  # the wrist velocity of a local scheme, brought to rest in the last step
+    quintic = 30 * s**2 * (1 - s) ** 2 / times[-1]
+    starts = [(f"{move:+g} rad", np.outer(quintic, np.full(rmap.r, move))) for move in MOVES]  # every joint moves
+    for method in BASELINES:  # the independent velocity of a local scheme, brought to rest in the last step
         baseline = run_baseline(problem, method, n_samples=N + 1)
         if len(baseline.t) == N + 1:
-            w = baseline.qd[:, 2].copy()
-            w[-1] = 0.0
-            starts.append((method, w))
+            starts.append((method, baseline.qd[:, rmap.independent_index].copy()))
     for name, w in starts:
-        a = np.append(np.diff(w) / dt, 0.0)
-        x = np.empty(N + 1)
+        w[-1] = 0.0
+        a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, rmap.r))])
+        x = np.empty((N + 1, rmap.r))
         x[0] = x0
         for k in range(N):
             x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
-        w_rest = w.copy()
-        w_rest[-1] = 0.0
-        start = evaluate_motion(problem, times, x[:, None], w_rest[:, None], a[:, None],
-                                problem_meta(problem, "local-start"))
+        start = evaluate_motion(problem, times, x, w, a, problem_meta(problem, "local-start"))
         try:
             result = polish(problem, start, grid, table, objective=objective)
         except Exception as exc:  # a start the polish cannot take (e.g. infeasible): skip it
@@ -141,6 +152,16 @@ def local_best(problem, grid, objective="samples"):
         if result.ok and result.meta.polish.accepted and measure(problem, result, objective) < best[0]:
             best = (measure(problem, result, objective), name)
     return best
+
+
+def ipopt_best(problem, grid):
+    """The CasADi + IPOPT transcription from the held start (:mod:`ipopt_reference`), evaluated; inf if it fails."""
+    try:
+        ref = ipopt_reference(problem, grid)
+    except Exception as exc:  # no valid motion from that start
+        print(f"    IPOPT: {exc}", file=sys.stderr)
+        return math.inf
+    return ref.result.objective if ref.result.ok and ref.status == "solved" else math.inf
 
 
 def measure(problem, result, objective):
@@ -155,15 +176,19 @@ def main(argv=None) -> int:
     parser.add_argument("--preset", default="auto", choices=("auto", "scaled"))
     parser.add_argument("--objective", default="samples", choices=("samples", "continuous"),
                         help="what the polish and the local optimiser minimise (and the table compares)")
+    parser.add_argument("--family", default="arms", choices=FAMILIES,
+                        help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2")
+    parser.add_argument("--no-ipopt", action="store_true", help="leave out the CasADi + IPOPT reference")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
+    use_ipopt = not args.no_ipopt and args.objective == "samples"
     rows = []
-    print("| case | T [s] | criterion | DP | DP + polish | best local (start) | (DP + polish) / local - 1 | "
-          "solve [s] |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| case | T [s] | criterion | DP | DP + polish | best local (start) | IPOPT (held start) | "
+          "(DP + polish) / best - 1 | solve [s] |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for index in range(args.cases):
-            case = draw_case(rng)
+            case = draw_case(rng, args.family)
             base = build(Path(tmp), case, index)
             for criterion in ("disturbance", "torque"):
                 problem = base.with_criterion(criterion)
@@ -175,13 +200,14 @@ def main(argv=None) -> int:
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
                     result.meta.polish.objective_before if result.meta.polish else result.objective)
                 local, which = local_best(problem, grid, args.objective)
+                ipopt = ipopt_best(problem, grid) if use_ipopt else math.inf
+                best = min(local, ipopt)
                 value = measure(problem, result, args.objective) if result.ok else math.nan
-                ratio = value / local - 1 if result.ok and math.isfinite(local) else math.nan
+                ratio = value / best - 1 if result.ok and math.isfinite(best) else math.nan
                 rows.append(ratio)
-                start_name = which
                 print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
-                      f"{f'{value:.6g}' if result.ok else result.status} | {local:.6g} ({start_name}) | "
-                      f"{ratio:+.3%} | {elapsed:.2f} |", flush=True)
+                      f"{f'{value:.6g}' if result.ok else result.status} | {local:.6g} ({which}) | "
+                      f"{f'{ipopt:.6g}' if use_ipopt else '-'} | {ratio:+.3%} | {elapsed:.2f} |", flush=True)
     valid = [r for r in rows if math.isfinite(r)]
     within = sum(r <= 0.005 for r in valid)
     print(f"\nDP + polish within 0.5 % of the best local optimum (or below it): {within} of {len(valid)} "

@@ -18,8 +18,8 @@ RADIUS = 0.02  # [m]
 
 
 def planar_arm_urdf(name: str, lengths, masses, limit: float = 3.14159265, velocity: float = 10.0,
-                    effort: float = 500.0) -> str:
-    """URDF text of the arm."""
+                    effort: float = 500.0, limits=None) -> str:
+    """URDF text of the arm; ``limits``: optional (lower, upper) [rad] per joint instead of ±``limit``."""
     out = [
         '<?xml version="1.0"?>',
         f"<!-- Planar arm of {len(lengths)} uniform thin rods: l = {tuple(lengths)} m, m = {tuple(masses)} kg.",
@@ -32,6 +32,7 @@ def planar_arm_urdf(name: str, lengths, masses, limit: float = 3.14159265, veloc
     ]
     parent, offset = "base_link", 0.0
     for i, (length, mass) in enumerate(zip(lengths, masses), 1):
+        lower, upper = (-limit, limit) if limits is None or limits[i - 1] is None else limits[i - 1]
         colour = COLOURS[(i - 1) % len(COLOURS)]
         izz = mass * length * length / 12.0
         ixx = mass * RADIUS * RADIUS / 2.0
@@ -41,7 +42,8 @@ def planar_arm_urdf(name: str, lengths, masses, limit: float = 3.14159265, veloc
             f'    <child link="link{i}"/>',
             f'    <origin xyz="{offset!r} 0 0" rpy="0 0 0"/>',
             '    <axis xyz="0 0 1"/>',
-            f'    <limit lower="{-limit!r}" upper="{limit!r}" velocity="{velocity!r}" effort="{effort!r}"/>',
+            f'    <limit lower="{float(lower)!r}" upper="{float(upper)!r}" velocity="{velocity!r}" '
+            f'effort="{effort!r}"/>',
             "  </joint>",
             f'  <link name="link{i}">',
             "    <inertial>",
