@@ -33,8 +33,10 @@ its metadata.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
@@ -46,6 +48,7 @@ from ..problem.problem import Problem
 from ..results.evaluate import evaluate_motion
 from ..results.meta import Polish, Status
 from ..results.result import Result
+from .exact import ExactNodes
 from .table import DynamicsTable
 
 #: Statuses of a DP result the polish starts from: its independent motion is complete, and a
@@ -68,6 +71,9 @@ MARGIN = 2e-5
 ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
+#: Relative difference between the knot-table model's objective and the exact one at the table's optimum
+#: above which the polish goes on with exact node data (:class:`~jdt_pin.dp.exact.ExactNodes`).
+EXACT_MODEL_ERROR = 1e-4
 
 
 class _Model:
@@ -220,57 +226,26 @@ class _Model:
         return out
 
 
-def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
-           maxiter: int = 160, objective: str = "samples") -> Result:
-    """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
+class _Run(NamedTuple):
+    """Where one SQP run ended: accelerations, model objective, feasibility at the samples, and its report."""
 
-    Args:
-        problem: The problem ``result`` solves.
-        result: A DP result with status ok (its samples are the polish's).
-        preset: The grid (preset name or :class:`~jdt_pin.problem.Grid`) whose position range and
-            knot table are used.
-        table: The DP's knot table of that preset (built here when None).
-        objective: ``"samples"`` — the evaluator's left-rectangle sum over the samples (what the DP
-            minimises and every result reports as ``objective``) — or ``"continuous"``: the integral
-            along the motion (constant acceleration on each interval, 3-node Gauss-Legendre per
-            interval, as :func:`jdt_pin.analysis.motion.continuous_integrals`).
-        maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
-            Gauss-Newton frame, until one converges).
+    a: np.ndarray
+    J: float
+    ok: np.ndarray
+    success: bool
+    message: str
+    iterations: int
+    rounds: int
+    working_rows: int
+    kkt: float
 
-    Returns:
-        The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds
-        the before/after objectives, the optimiser's report, the KKT residual
-        and the time [s]), or ``result`` itself with ``meta.polish`` saying why
-        the polish was not taken.
-    """
-    if objective not in OBJECTIVES:
-        raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
-    if result.status not in REPAIRABLE or len(result.t) == 0:
-        raise ResultError(f"cannot polish a result with status {result.status}")
-    if len(result.t) < 3:
-        raise ArgumentError(f"a result with {len(result.t)} samples is too short to polish")
-    start = time.perf_counter()
-    rmap, task = problem.redundancy, problem.task
-    grid = problem.grid(preset)
-    joints = [grid.joints[n] for n in rmap.independent_joints]
-    x_range = np.array([[g.position.lower, g.position.upper] for g in joints])
-    control_range = np.array([[g.control.lower, g.control.upper] for g in joints])
-    if table is None:
-        table = DynamicsTable(rmap, problem.q0, x_range.tolist(), task.duration, grid.knot_position_step,
-                              grid.knot_dt)
-    ind = np.asarray(rmap.independent_index)
-    times = result.t
-    model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range,
-                   objective)
-    N, r = model.N, model.r
-    a0 = np.array(result.qdd[:N][:, ind], dtype=float)
-    if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
-        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
+
+def _sqp(model: _Model, a0: np.ndarray, terminal, tol: float, maxiter: int) -> _Run:
+    """SLSQP on ``model`` from accelerations ``a0`` (N, r), in rounds (module docstring)."""
     # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
+    N, r = model.N, model.r
     E = np.kron(model.Lw[N][None, :], np.eye(r))
     Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
-    terminal = problem.terminal_position
-    tol = problem.terminal_window(grid)
     J0, G0, *_ = model.evaluate(a0, derivatives=False)
     scale = max(abs(J0), 1e-12)
     working = np.zeros(G0.shape, dtype=bool)
@@ -348,12 +323,77 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             break
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
+    return _Run(a, J, ok, success, message, iterations, rounds, int(working.sum()), kkt)
+
+
+def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
+           maxiter: int = 160, objective: str = "samples") -> Result:
+    """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
+
+    Args:
+        problem: The problem ``result`` solves.
+        result: A DP result with status ok (its samples are the polish's).
+        preset: The grid (preset name or :class:`~jdt_pin.problem.Grid`) whose position range and
+            knot table are used.
+        table: The DP's knot table of that preset (built here when None).
+        objective: ``"samples"`` — the evaluator's left-rectangle sum over the samples (what the DP
+            minimises and every result reports as ``objective``) — or ``"continuous"``: the integral
+            along the motion (constant acceleration on each interval, 3-node Gauss-Legendre per
+            interval, as :func:`jdt_pin.analysis.motion.continuous_integrals`).
+        maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
+            Gauss-Newton frame, until one converges).
+
+    Returns:
+        The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds
+        the before/after objectives, the optimiser's report, the KKT residual
+        and the time [s]), or ``result`` itself with ``meta.polish`` saying why
+        the polish was not taken.
+    """
+    if objective not in OBJECTIVES:
+        raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
+    if result.status not in REPAIRABLE or len(result.t) == 0:
+        raise ResultError(f"cannot polish a result with status {result.status}")
+    if len(result.t) < 3:
+        raise ArgumentError(f"a result with {len(result.t)} samples is too short to polish")
+    start = time.perf_counter()
+    rmap, task = problem.redundancy, problem.task
+    grid = problem.grid(preset)
+    joints = [grid.joints[n] for n in rmap.independent_joints]
+    x_range = np.array([[g.position.lower, g.position.upper] for g in joints])
+    control_range = np.array([[g.control.lower, g.control.upper] for g in joints])
+    if table is None:
+        table = DynamicsTable(rmap, problem.q0, x_range.tolist(), task.duration, grid.knot_position_step,
+                              grid.knot_dt)
+    ind = np.asarray(rmap.independent_index)
+    times = result.t
+    model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range,
+                   objective)
+    N, r = model.N, model.r
+    a0 = np.array(result.qdd[:N][:, ind], dtype=float)
+    if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
+        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
+    J0 = model.evaluate(a0, derivatives=False)[0]
+    terminal, tol = problem.terminal_position, problem.terminal_window(grid)
+    run = _sqp(model, a0, terminal, tol, maxiter)
+    exact_rounds = None
+    exact = copy.copy(model)
+    exact.table = ExactNodes(rmap, times, _configurations(problem, model, run.a))
+    J_exact = exact.evaluate(run.a, derivatives=False)[0]
+    if run.ok.all() and abs(run.J - J_exact) > EXACT_MODEL_ERROR * abs(J_exact):
+        # the knot table's interpolation error moves the optimum: finish on exact node data
+        finish = _sqp(exact, run.a, terminal, tol, maxiter)
+        exact_rounds = finish.rounds
+        if finish.ok.all() and finish.J < J_exact:
+            run = finish._replace(iterations=run.iterations + finish.iterations,
+                                  rounds=run.rounds + finish.rounds)
+    a, J, ok = run.a, run.J, run.ok
     x, w = model.states(a)
     w[N] = 0.0
     accels = np.vstack([a, np.zeros((1, r))])
-    optimizer = {"objective": objective, "success": success, "message": message, "iterations": iterations,
-                 "rounds": rounds, "working_rows": int(working.sum()), "kkt_residual": kkt, "objective_model": J,
-                 "objective_model_before": J0}
+    optimizer = {"objective": objective, "success": run.success, "message": run.message,
+                 "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
+                 "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
+                 "exact_rounds": exact_rounds}
     polished = None
     reason = ""
     if not ok.all():
@@ -376,6 +416,13 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     if reason:
         return result.with_meta(polish=info, timings=timings)
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
+
+
+def _configurations(problem: Problem, model: _Model, a: np.ndarray) -> np.ndarray:
+    """The configurations (N + 1, nq) of accelerations ``a`` at the samples, from the knot table (warm starts)."""
+    x, _ = model.states(a)
+    coords = model.table.points(model.point_times[:model.N + 1], x).coords
+    return np.array([problem.robot.configuration(c) for c in coords])
 
 
 def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: np.ndarray, step: float):

@@ -12,12 +12,16 @@ its stencil is: inverse kinematics converged on the initial branch (same sign
 of det J_dep as the initial configuration), with a regular dependent Jacobian.
 
 Knots are solved in order of distance from the initial configuration, each
-warm-started from a solved neighbour, so the IK branch is the initial one.
+warm-started from a solved neighbour, so the IK branch is the initial one;
+knots that sweep cannot reach (its path crosses an infeasible knot) are then
+reached from any solved neighbour or from the previous time knot.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -104,6 +108,23 @@ class _Axis:
         first = np.clip(cell - 1, 0, self.count - 3)
         return first, _lagrange4(u - first)
 
+    def candidates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stencils a point may use, in order of preference: :meth:`locate`'s, then shifted one knot left, right.
+
+        A shifted stencil still contains the point (interpolation, not
+        extrapolation), off-centre: it lets a point next to an infeasible
+        knot be interpolated from feasible ones. Returns the first knots
+        (3, n), the cubic weights (3, n, 4) and whether each is usable (3, n).
+        """
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        first, _ = self.locate(x)
+        firsts = np.stack([first, first - 1, first + 1])
+        position = (x - self.knots[0]) / self.h  # in knot units
+        usable = (firsts >= 0) & (firsts <= len(self.knots) - 4)
+        usable &= (position >= firsts - 1e-9) & (position <= firsts + 3 + 1e-9)
+        firsts = np.clip(firsts, 0, len(self.knots) - 4)
+        return firsts, _lagrange4(position[None, :] - firsts), usable
+
     def nearest(self, x: float) -> int:
         offset = 1 if self.ghost else 0
         return int(np.clip(np.rint((x - self.start) / self.h) + offset, 0, len(self.knots) - 1))
@@ -133,7 +154,9 @@ class DynamicsTable:
         # per knot: the joint coordinates (nv), then the packed NodePolynomial
         self.data = np.zeros((*shape, self.nv + NodePolynomial.width(self.nv, self.r)))
         self.ok = np.zeros(shape, dtype=bool)
-        self._offsets = np.array(list(np.ndindex(*([4] * (self.r + 1)))))  # (4^(r+1), r + 1): time, then space
+        self._space_offsets = np.array(list(np.ndindex(*([4] * self.r))))  # (4^r, r)
+        # per axis 0: centred, 1: shifted left, 2: right; combinations with fewer shifts first
+        self._space_combos = sorted(np.ndindex(*([3] * self.r)), key=lambda c: sum(k > 0 for k in c))
         self.iterations = 0
         self._fill(np.asarray(q0, dtype=float), progress)
 
@@ -168,18 +191,17 @@ class DynamicsTable:
             t = self.time_axis.knots[tk]
             guess = seed_q
             solutions: dict[tuple, np.ndarray] = {}
+            attempt = partial(self._attempt, t=t, solutions=solutions, max_jump=max_jump, branch=branch)
+            unreached = []
             for idx in order:
                 parent = self._parent(idx, seed)
                 warm = solutions.get(parent) if parent is not None else guess
                 done += 1
-                if warm is None:  # parent infeasible: this branch of the sweep is cut
-                    continue
-                warm = self._predict(model, idx, parent, warm, solutions, previous, seed)
-                x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
-                sol = rmap.solve(x, t, warm, max_jump=max_jump, branch=branch, tolerance=KNOT_TOLERANCE)
-                self.iterations += sol.iterations
-                if sol.ok:
-                    solutions[idx] = sol.q
+                # parent infeasible, or this warm start failed: tried again from another side
+                if warm is None or not attempt(idx, self._predict(model, idx, parent, warm, solutions, previous,
+                                                                  seed)):
+                    unreached.append(idx)
+            self._flood(unreached, solutions, previous, attempt)
             if solutions:
                 keys = list(solutions)
                 qs = np.array([solutions[k] for k in keys])
@@ -210,6 +232,51 @@ class DynamicsTable:
             return pin.integrate(model, warm, pin.difference(model, solutions[grandparent], warm))
         return warm
 
+    def _attempt(self, idx: tuple, warm: np.ndarray, t: float, solutions: dict, max_jump: float, branch) -> bool:
+        """Solve knot ``idx`` at time ``t`` from ``warm``; a solution goes into ``solutions``."""
+        x = np.array([a.knots[i] for a, i in zip(self.axes, idx)])
+        sol = self.rmap.solve(x, t, warm, max_jump=max_jump, branch=branch, tolerance=KNOT_TOLERANCE)
+        self.iterations += sol.iterations
+        if sol.ok:
+            solutions[idx] = sol.q
+        return sol.ok
+
+    def _flood(self, unreached, solutions, previous, attempt) -> None:
+        """Solve the knots the sweep from the seed could not reach, from any other side.
+
+        A knot whose sweep parent is infeasible (e.g. the initial independent
+        position itself runs into a joint limit later in the motion), or whose
+        warm start from the sweep failed, is tried once more: from a solved
+        spatial neighbour, or else from its own solution at the previous time
+        knot; each newly solved knot opens its neighbours. So a feasible region
+        that drifts away from the seed stays in the table.
+        """
+        pending = set(unreached)
+        shape = self.ok.shape[1:]
+
+        def neighbours(idx):
+            for d in range(len(idx)):
+                for step in (-1, 1):
+                    j = idx[d] + step
+                    if 0 <= j < shape[d]:
+                        yield idx[:d] + (j,) + idx[d + 1:]
+
+        def warm_start(idx):
+            solved = next((solutions[n] for n in neighbours(idx) if n in solutions), None)
+            return solved if solved is not None else previous.get(idx)
+
+        queue = deque(idx for idx in unreached if idx in previous or any(n in solutions for n in neighbours(idx)))
+        while queue:
+            idx = queue.popleft()
+            if idx not in pending:
+                continue
+            warm = warm_start(idx)
+            if warm is None:
+                continue
+            pending.discard(idx)
+            if attempt(idx, warm):
+                queue.extend(n for n in neighbours(idx) if n in pending)
+
     @staticmethod
     def _parent(idx: tuple, seed: tuple) -> tuple | None:
         for d in range(len(idx) - 1, -1, -1):
@@ -224,14 +291,69 @@ class DynamicsTable:
         return np.concatenate([self.rmap.robot.coordinates(qs), poly.pack()], axis=1)
 
     # ------------------------------------------------------- evaluation
+    # Every value is a tensor cubic: in time at each spatial knot, then in space. A stencil is
+    # usable when all its knots are feasible; where the centred one is not (next to the edge of
+    # the feasible region), one shifted by a knot is taken in that axis (_Axis.candidates), so
+    # the feasible region is not eroded by the stencil's half-width. Time stencils are chosen
+    # per spatial knot, spatial stencils per point over the time-interpolated feasibility.
+    def _in_time(self, ts: np.ndarray, space: tuple, values: bool = True):
+        """Time-interpolated feasibility (S, n) and, with ``values``, data (S, n, F) at spatial knots ``space``.
+
+        ``ts`` (n,) are the points' times; ``space`` holds r index arrays (S, n).
+        """
+        firsts, weights, usable = self.time_axis.candidates(ts)
+        choice = np.full(space[0].shape, -1)
+        for c in range(3):
+            ok = usable[c][None, :] & np.all([self.ok[(firsts[c][None, :] + o, *space)] for o in range(4)], axis=0)
+            choice[(choice < 0) & ok] = c
+        ok = choice >= 0
+        if not values:
+            return ok, None
+        pick = np.maximum(choice, 0)
+        n_index = np.broadcast_to(np.arange(len(ts)), pick.shape)
+        first, w = firsts[pick, n_index], weights[pick, n_index]  # (S, n), (S, n, 4)
+        data = sum(w[..., o, None] * self.data[(first + o, *space)] for o in range(4))
+        return ok, data
+
+    def _in_space(self, x: np.ndarray, ok_at):
+        """Each point's spatial stencil: knot indices (r arrays (4^r, n)), weights (4^r, n), feasibility (n,).
+
+        ``ok_at(space)`` gives the feasibility (4^r, n) of the knots ``space``.
+        """
+        n = x.shape[0]
+        per_axis = [a.candidates(x[:, d]) for d, a in enumerate(self.axes)]
+        offsets = self._space_offsets
+        chosen = np.full((self.r, n), -1)
+        good = np.zeros(n, dtype=bool)
+        for combo in self._space_combos:  # fewest shifts first
+            todo = ~good
+            if not todo.any():
+                break
+            usable = np.all([per_axis[d][2][c] for d, c in enumerate(combo)], axis=0) & todo
+            if not usable.any():
+                continue
+            space = tuple(per_axis[d][0][c][None, usable] + offsets[:, d:d + 1] for d, c in enumerate(combo))
+            ok = np.all(ok_at(space, usable), axis=0)
+            rows = np.flatnonzero(usable)[ok]
+            chosen[:, rows] = np.array(combo)[:, None]
+            good[rows] = True
+        pick = np.maximum(chosen, 0)
+        cols = np.arange(n)
+        space = tuple(per_axis[d][0][pick[d], cols][None, :] + offsets[:, d:d + 1] for d in range(self.r))
+        w = np.ones((len(offsets), n))
+        for d in range(self.r):
+            w = w * per_axis[d][1][pick[d], cols].T[offsets[:, d]]
+        inside = np.ones(n, dtype=bool)
+        for d, a in enumerate(self.axes):
+            inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
+        return space, w, good & inside
+
     def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Knot data and feasibility interpolated to time ``t`` [s]: (spatial..., F), (spatial...)."""
-        cell, weights = self.time_axis.locate(np.array(t))
-        cell = int(cell)
-        block = self.data[cell : cell + 4]
-        data = np.tensordot(weights, block, axes=(0, 0))
-        ok = np.all(self.ok[cell : cell + 4], axis=0)
-        return data, ok
+        shape = self.ok.shape[1:]
+        space = tuple(i.reshape(-1, 1) for i in np.indices(shape))
+        ok, data = self._in_time(np.array([float(t)]), space)
+        return data.reshape(*shape, -1), ok.reshape(shape)
 
     def nodes(self, t: float, x: np.ndarray, at_time=None) -> NodeData:
         """Interpolated :class:`NodeData` at independent coordinates ``x`` (n, r), time ``t``.
@@ -240,60 +362,34 @@ class DynamicsTable:
         """
         data, ok = at_time if at_time is not None else self.at_time(t)
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        n = x.shape[0]
-        out = np.zeros((n, data.shape[-1]))
-        good = np.ones(n, dtype=bool)
-        cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
-        for offsets in np.ndindex(*([4] * self.r)):
-            index = tuple(c + o for c, o in zip(cells, offsets))
-            w = np.ones(n)
-            for d, o in enumerate(offsets):
-                w = w * weights[d][:, o]
-            out += w[:, None] * data[index]
-            good &= ok[index]
-        inside = np.ones(n, dtype=bool)
-        for d, a in enumerate(self.axes):
-            inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
-        return self._unpack(out, good & inside)
+        space, w, good = self._in_space(x, lambda index, rows: ok[index])
+        out = np.einsum("sn,snf->nf", w, data[space])
+        return self._unpack(out, good)
 
     def points(self, ts: np.ndarray, x: np.ndarray) -> NodeData:
         """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r)."""
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
-        if len(ts) > POINTS_CHUNK:  # bounded memory: the gather below holds 4^(r+1) rows per point
+        if len(ts) > POINTS_CHUNK:  # bounded memory: the gathers below hold 4^(r+1) rows per point
             parts = [self.points(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])
                      for i in range(0, len(ts), POINTS_CHUNK)]
             return NodeData(np.concatenate([p.ok for p in parts]), np.concatenate([p.coords for p in parts]),
                             NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))))
-        index, (t_weights, weights) = self._stencils(ts, x)
-        w = t_weights.T[self._offsets[:, 0]]
-        for d in range(self.r):
-            w = w * weights[d].T[self._offsets[:, 1 + d]]
-        out = np.einsum("sn,snf->nf", w, self.data[index])
-        return self._unpack(out, self._feasible(index, x))
+        space, w, good = self._in_space(x, lambda index, rows: self._in_time(ts[rows], index, values=False)[0])
+        _, data = self._in_time(ts, space)
+        out = np.einsum("sn,snf->nf", w, data)
+        return self._unpack(out, good)
 
     def feasible(self, ts: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Whether :meth:`points` would call each point feasible (n,), without interpolating any data."""
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
-        return np.concatenate([self._feasible(self._stencils(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])[0],
-                                              x[i:i + POINTS_CHUNK])
-                               for i in range(0, len(ts), POINTS_CHUNK)] or [np.zeros(0, dtype=bool)])
-
-    def _stencils(self, ts: np.ndarray, x: np.ndarray):
-        """Every stencil knot of every point in one gather: (4^(r+1), n) indices, and the axes' weights."""
-        t_cell, t_weights = self.time_axis.locate(ts)
-        cells, weights = zip(*(a.locate(x[:, d]) for d, a in enumerate(self.axes)))
-        offsets = self._offsets
-        index = (t_cell[None, :] + offsets[:, :1],) + tuple(c[None, :] + offsets[:, 1 + d:2 + d]
-                                                            for d, c in enumerate(cells))
-        return index, (t_weights, weights)
-
-    def _feasible(self, index, x: np.ndarray) -> np.ndarray:
-        good = np.all(self.ok[index], axis=0)
-        for d, a in enumerate(self.axes):
-            good &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
-        return good
+        parts = []
+        for i in range(0, len(ts), POINTS_CHUNK):
+            t_part, x_part = ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK]
+            parts.append(self._in_space(x_part, lambda index, rows, t=t_part: self._in_time(
+                t[rows], index, values=False)[0])[2])
+        return np.concatenate(parts or [np.zeros(0, dtype=bool)])
 
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeData:
         return NodeData(ok, flat[:, : self.nv], NodePolynomial.unpack(flat[:, self.nv :], self.nv, self.r))

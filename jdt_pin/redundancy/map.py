@@ -313,8 +313,8 @@ class RedundancyMap:
         batch = self.dynamics_polynomials(np.asarray(q, dtype=float)[None], t, scale)
         return NodePolynomial(*(coefficients[0] for coefficients in batch))
 
-    def dynamics_polynomials(self, qs: np.ndarray, t: float, scale: float = 1.0) -> NodePolynomial:
-        """:meth:`dynamics_polynomial` for n configurations ``qs`` (n, nq) at one time ``t``.
+    def dynamics_polynomials(self, qs: np.ndarray, t, scale: float = 1.0) -> NodePolynomial:
+        """:meth:`dynamics_polynomial` for n configurations ``qs`` (n, nq) at one time ``t`` or at times ``t`` (n,).
 
         Every field gets a leading axis of length n. Pinocchio is called per
         configuration for Jacobians, drifts and CRBA, and once (in parallel)
@@ -324,12 +324,18 @@ class RedundancyMap:
         qs = np.atleast_2d(np.asarray(qs, dtype=float))
         n, nv = qs.shape[0], robot.nv
         dep, ind = self.dependent_index, self.independent_index
-        ref = task.reference(t)
+        if np.ndim(t) == 0:
+            ref = task.reference(float(t))
+            ref_velocity, ref_acceleration = ref.velocity[None, :], ref.acceleration[None, :]
+        else:
+            refs = [task.reference(float(tk)) for tk in np.asarray(t, dtype=float)]
+            ref_velocity = np.array([ref.velocity for ref in refs])
+            ref_acceleration = np.array([ref.acceleration for ref in refs])
         J = np.array([task.jacobian(q) for q in qs])  # (n, m, nv)
         J_inv = np.linalg.inv(J[:, :, dep])  # (n, m, m)
         v0 = np.zeros((n, nv))
         V1 = np.zeros((n, nv, r))
-        v0[:, dep] = J_inv @ ref.velocity
+        v0[:, dep] = np.einsum("nij,nj->ni", J_inv, np.broadcast_to(ref_velocity, (n, ref_velocity.shape[1])))
         V1[:, dep] = -J_inv @ J[:, :, ind]
         V1[:, ind] = np.eye(r)
         # Stencil of independent velocities: 0, +h e_i, -h e_i, h (e_i + e_j).
@@ -342,7 +348,7 @@ class RedundancyMap:
         V = v0[:, None, :] + np.einsum("nvr,sr->nsv", V1, W)  # (n, S, nv)
         drift = np.array([[task.drift(q, V[k, s]) for s in range(S)] for k, q in enumerate(qs)])  # (n, S, m)
         A = np.zeros((n, S, nv))
-        A[:, :, dep] = np.einsum("nij,nsj->nsi", J_inv, ref.acceleration - drift)
+        A[:, :, dep] = np.einsum("nij,nsj->nsi", J_inv, ref_acceleration[:, None, :] - drift)
         Q = np.repeat(qs, S, axis=0)
         split = robot.disturbance_model
         tau = split.torque(Q, V.reshape(n * S, nv), A.reshape(n * S, nv)).reshape(n, S, nv)
