@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+
+import numpy as np
 import pytest
 from conftest import PLANAR3_URDF, base_toml, write_toml
 
@@ -48,7 +51,11 @@ def test_gravity_beyond_an_effort_limit_at_the_start_is_named_and_check_refuses_
         urdf=lambda u: u.replace('velocity="10.0" effort="500.0"', 'velocity="10.0" effort="5.0"', 1))
     reason = _reason(path)
     assert "effort limit of joint 'joint1' (5): at t = 0 s (the start)" in reason
-    assert "at rest it needs at least 225.6 > 5" in reason
+    # the least holding torque over the start's nodes: above the limit, at most the initial configuration's
+    needed = float(re.search(r"at rest it needs at least ([0-9.]+) > 5 there", reason).group(1))
+    problem = jdt_pin.load_problem(path)
+    held = abs(problem.robot.inverse_dynamics(problem.q0, np.zeros(3), np.zeros(3))[0])
+    assert 5 < needed <= held + 0.05, (needed, held)
     assert main(["check", str(path), "--preset", "tiny"]) == 1
     out = capsys.readouterr().out
     assert "PROBLEM: at the start (rest, t = 0)" in out and "'joint1'" in out

@@ -25,7 +25,12 @@ only constraint rows that come near their bounds are passed to it (a working
 set, grown and re-solved when a row outside it is violated). The end point's
 first-order (KKT) residual — the gradient minus its best combination of
 active constraint gradients with multipliers of the right sign, relative to
-the gradient — is reported. The polished motion is re-evaluated with
+the gradient — is reported. Where the knot table's objective at its optimum
+differs from the exact one by more than :data:`EXACT_MODEL_ERROR` (its
+interpolation error moves the optimum, e.g. next to a singularity), the
+polish goes on from there on exact node data
+(:class:`~jdt_pin.dp.exact.ExactNodes`: inverse kinematics and node
+polynomials solved at the points themselves). The polished motion is re-evaluated with
 Pinocchio like every result; if it is not better than the DP's motion, or
 breaks a constraint, the DP's result is returned unchanged with the reason in
 its metadata.

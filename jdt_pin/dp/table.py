@@ -10,6 +10,9 @@ smooth, so they are computed with Pinocchio on a tensor grid of *knots*
 in ``tests/test_tabulation.py``). A node is feasible only when every knot of
 its stencil is: inverse kinematics converged on the initial branch (same sign
 of det J_dep as the initial configuration), with a regular dependent Jacobian.
+Next to an infeasible knot the stencil shifts by one knot in that axis (still
+interpolating, off-centre), so the feasible region is not eroded by the
+stencil's half-width: a node is lost only beyond the last feasible knot.
 
 Knots are solved in order of distance from the initial configuration, each
 warm-started from a solved neighbour, so the IK branch is the initial one;

@@ -1,0 +1,78 @@
+"""Against an independent reference: CasADi + IPOPT on the same discretised problem (scripts/ipopt_reference.py).
+
+The reference derives the planar arm's dynamics from its Lagrangian and
+imposes the task as equality constraints, with nothing of jdt_pin but the
+path's samples; its motion is re-evaluated by jdt_pin's evaluator. So these
+tests check the DP + polish against a local optimum found independently, and
+the exact node data the polish finishes on against the evaluator.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from jdt_pin import solve
+from jdt_pin.dp.exact import ExactNodes
+
+casadi = pytest.importorskip("casadi")
+sys.path.insert(0, str(ROOT / "scripts"))
+import bench_local  # noqa: E402
+from ipopt_reference import ChainDynamics, ipopt_reference, planar_chain  # noqa: E402
+
+
+def test_the_references_dynamics_agree_with_pinocchio(coarse_problem, rng):
+    robot = coarse_problem.robot
+    dyn = ChainDynamics(planar_chain(robot.urdf_xml, "tool"))
+    assert np.allclose(dyn.constant_inertia, robot.constant_inertia(), rtol=1e-12, atol=1e-12)
+    for _ in range(5):
+        q, v, a = rng.uniform(-3, 3, (3, robot.nv))
+        assert np.allclose(np.array(dyn.torque(q, v, a)).ravel(), robot.inverse_dynamics(q, v, a), atol=1e-9)
+
+
+def test_dp_and_polish_reach_the_ipopt_optimum_on_the_papers_problem(coarse_problem, coarse_results):
+    dp = coarse_results["disturbance"]
+    ref = ipopt_reference(coarse_problem, "test")
+    assert ref.status == "solved" and ref.result.ok
+    # IPOPT's own objective (its dynamics) and the evaluator's (Pinocchio) agree
+    assert ref.result.objective == pytest.approx(ref.objective, rel=1e-8)
+    assert dp.objective <= ref.result.objective * (1 + 1e-5)
+
+
+@pytest.fixture(scope="module")
+def corner_case():
+    """bench_local's first arm (seed 1), torque criterion: its optimum runs along a fold of the elbow."""
+    case = bench_local.draw_case(np.random.default_rng(1), "arms")
+    folder = Path(tempfile.mkdtemp())
+    return bench_local.build(folder, case, 0).with_criterion("torque")
+
+
+def test_dp_and_polish_reach_the_optimum_next_to_an_infeasible_region(corner_case):
+    """Before the knot table was flooded past its seed and its stencils shifted, DP + polish ended 20 % above."""
+    grid = corner_case.grid("auto")
+    result = solve(corner_case, grid)
+    ref = ipopt_reference(corner_case, grid, start=result)
+    assert result.ok and ref.result.ok
+    assert result.objective <= ref.result.objective * (1 + 1e-4), (result.objective, ref.result.objective)
+
+
+def test_exact_nodes_match_inverse_kinematics_and_node_polynomials(corner_case):
+    grid = corner_case.grid("auto")
+    result = solve(corner_case, grid, polish=False)
+    rmap = corner_case.redundancy
+    nodes = ExactNodes(rmap, result.t, result.q)
+    x = result.q[:, rmap.independent_index]
+    data = nodes.points(np.concatenate([result.t, result.t]), np.concatenate([x, x]))  # repeats solved once
+    assert data.ok.all()
+    assert np.allclose(data.coords[: len(result.t)], corner_case.robot.coordinates(result.q), atol=1e-9)
+    k = len(result.t) // 2
+    direct = rmap.dynamics_polynomials(result.q[k:k + 1], result.t[k])
+    w, a = result.qd[k, rmap.independent_index], result.qdd[k, rmap.independent_index]
+    tau = data.poly.torque(w[None, :], a[None, :])  # every point at this motion's (w, a)
+    assert np.allclose(tau[k], direct.torque(w[None, :], a[None, :])[0], rtol=1e-8, atol=1e-8)
+    assert np.allclose(tau[k], result.tau[k], rtol=1e-6, atol=1e-6)
