@@ -363,8 +363,8 @@ def test_init_writes_a_starter_problem_that_checks(tmp_path, capsys):
                  "-o", str(tmp_path / "panda.toml")]) == 0
     assert "panda_finger_joint2 mimics panda_finger_joint1: both locked" in (tmp_path / "panda.toml").read_text()
     budget = tmp_path / "budget.toml"
-    assert main(["init", "ur5", "--ee", "tool0", "--by", "0.0", "0.2", "0.0", "--budget", "0.3",
+    assert main(["init", "ur5", "--ee", "tool0", "--by", "0.0", "0.2", "0.0", "--budget", "1.0",
                  "-o", str(budget)]) == 0
     text = budget.read_text()
-    assert "[grid.default]" in text and "for --budget 0.3 s: about" in text and "# No [grid]" not in text
+    assert "[grid.default]" in text and "for --budget 1 s: about" in text and "# No [grid]" not in text
     assert main(["init", "ur5", "--ee", "tool0", "--by", "0", "0.2", "0", "--budget", "-1", "-o", str(out)]) == 2

@@ -38,6 +38,7 @@ import argparse
 import logging
 import math
 import os
+import signal
 import sys
 import tempfile
 import traceback
@@ -599,8 +600,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
         return EXIT_OK
     except KeyboardInterrupt:
-        print(f"jdt {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted(args)
     except InternalError:
         return _internal_error(args)
     except JdtPinError as exc:
@@ -608,9 +608,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except Exception as exc:  # a bug: show where (unless Ctrl-C surfaced through a compiled kernel)
         if caused_by_interrupt(exc):  # numba reports Ctrl-C inside a kernel as a SystemError
-            print(f"jdt {args.command}: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return _interrupted(args)
         return _internal_error(args)
+
+
+def _interrupted(args) -> int:
+    """Stop after Ctrl-C or SIGTERM: further signals (or one still pending) must not end the exit in a traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    print(f"jdt {args.command}: interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 def _one_line_warning(message, category, filename, lineno, line=None) -> str:

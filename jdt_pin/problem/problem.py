@@ -24,7 +24,7 @@ from ..task.end_effector import EndEffectorTask
 from .auto import auto_grid
 from .criteria import Criterion, get_criterion
 from .grid import MIN_STEPS, Grid, parse_grid
-from .schema import CONTROL_TYPES, Choice, Number, terminal_position_field
+from .schema import CONTROL_TYPES, Choice, Number, key_path, terminal_position_field
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,8 @@ def build_problem(
         raise ProblemError(f"the initial configuration is outside the joint limits of {outside}")
     parsed = {}
     for key, spec in (grids or {}).items():
-        grid = spec if isinstance(spec, Grid) else parse_grid(spec, rmap.independent_joints, f"grid.{key}")
+        where = key_path("grid", key)
+        grid = spec if isinstance(spec, Grid) else parse_grid(spec, rmap.independent_joints, where)
         for name_j, x in zip(rmap.independent_joints, rmap.independent_coordinates(q0)):
             g = grid.joints[name_j]
             if not g.position.lower <= x <= g.position.upper:
@@ -153,14 +154,14 @@ def build_problem(
                 wrapped = (f" ({name_j} is a continuous joint: its coordinate is read modulo 2π, in (-π, π], so "
                            "give the grid and the initial value in that interval)") if kind == "continuous" else ""
                 raise ProblemError(
-                    f"grid.{key}.{name_j}.position [{g.position.lower:g}, {g.position.upper:g}] does not "
+                    f"{where}.{name_j}.position [{g.position.lower:g}, {g.position.upper:g}] does not "
                     f"contain the initial coordinate {x:g}{wrapped}"
                 )
             if not g.velocity.lower <= 0.0 <= g.velocity.upper:
-                raise ProblemError(f"grid.{key}.{name_j}.velocity must contain 0 (the arm starts and ends at rest)")
+                raise ProblemError(f"{where}.{name_j}.velocity must contain 0 (the arm starts and ends at rest)")
         n_steps, _ = grid.stages(task.duration)
         if n_steps < MIN_STEPS:
-            raise ProblemError(f"grid.{key}.dt = {grid.dt:g} s gives {n_steps} step(s) over the {task.duration:g} s "
+            raise ProblemError(f"{where}.dt = {grid.dt:g} s gives {n_steps} step(s) over the {task.duration:g} s "
                                f"task; at least {MIN_STEPS} are needed (dt <= {task.duration / MIN_STEPS:g} s)")
         parsed[key] = grid
     term = terminal_position_field(rmap.r).check(terminal_position if terminal_position is not None else "free",

@@ -52,6 +52,12 @@ class Field:
         raise NotImplementedError
 
 
+def key_path(where: str, name) -> str:
+    """``where.name``; a name that is not plain text (e.g. control characters) is quoted: messages stay one line."""
+    plain = isinstance(name, str) and name.isprintable() and name.strip() == name and name != ""
+    return f"{where}.{name}" if plain else f"{where}[{name!r}]"
+
+
 def _is_number(value) -> bool:
     return isinstance(value, (int, float, np.number)) and not isinstance(value, (bool, np.bool_))
 
@@ -196,7 +202,7 @@ class NameTable(Field):
     def _check(self, value, where: str) -> dict:
         if not isinstance(value, Mapping):
             self.refuse(value, where)
-        return {name: self.item.check(v, f"{where}.{name}") for name, v in value.items()}
+        return {name: self.item.check(v, key_path(where, name)) for name, v in value.items()}
 
 
 @dataclass(frozen=True)
@@ -219,7 +225,7 @@ class Table(Field):
         if missing:
             raise ProblemError(f"{where}: missing key(s) {missing}" + (f" ({self.hint})" if self.hint else ""))
         checked = dict(self.defaults)
-        checked.update({key: self.fields[key].check(v, f"{where}.{key}") for key, v in value.items()})
+        checked.update({key: self.fields[key].check(v, key_path(where, key)) for key, v in value.items()})
         return checked
 
 
