@@ -38,7 +38,6 @@ import argparse
 import logging
 import math
 import os
-import signal
 import sys
 import tempfile
 import traceback
@@ -613,9 +612,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _interrupted(args) -> int:
-    """Stop after Ctrl-C or SIGTERM: further signals (or one still pending) must not end the exit in a traceback."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    """Stop after Ctrl-C or SIGTERM (the launcher then ignores further signals; this process may be a test's)."""
     print(f"jdt {args.command}: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
 

@@ -26,18 +26,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         from .cli import main as cli_main
 
-        return cli_main(argv)  # handles Ctrl-C itself once running; this catches the rest
+        code = cli_main(argv)  # handles Ctrl-C itself once running; this catches the rest
     except KeyboardInterrupt:
         return _interrupted()
     except ImportError as exc:  # an import cut short by Ctrl-C (numpy reports it as an ImportError)
         if caused_by_interrupt(exc):
             return _interrupted()
         raise
+    if code == EXIT_INTERRUPTED:  # a second (or a still pending) signal must not end the exit in a traceback
+        _ignore_signals()
+    return code
+
+
+def _ignore_signals() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _interrupted() -> int:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not turn the exit into a traceback
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _ignore_signals()
     print("jdt: interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
 
