@@ -40,8 +40,10 @@ class ExactNodes:
         self.branch = rmap.branch(self.warm[0])
         self.max_jump = float(max_jump)
 
-    def points(self, ts: np.ndarray, x: np.ndarray) -> NodeData:
+    def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
         """Node data at n points, each with its own time: ``ts`` (n,) [s], ``x`` (n, r) [rad or m].
+
+        ``shift`` is accepted for the knot table's interface and has no effect (nothing is interpolated).
 
         Repeated points are solved once. A point whose inverse kinematics fails
         (or leaves the initial branch) is not ``ok``; its data are those of the

@@ -77,8 +77,10 @@ ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
 #: Relative difference between the knot-table model's objective and the exact one at the table's optimum
-#: above which the polish goes on with exact node data (:class:`~jdt_pin.dp.exact.ExactNodes`).
-EXACT_MODEL_ERROR = 1e-4
+#: above which the polish goes on with exact node data (:class:`~jdt_pin.dp.exact.ExactNodes`). Below it
+#: the interpolation error is well inside the accuracy the presets aim at (0.3 %): on the shipped problems
+#: it is 3e-6 to 2e-4; next to a fold of the elbow (scripts/bench_local.py, case 0) 2e-3 to 5e-3.
+EXACT_MODEL_ERROR = 1e-3
 
 
 class _Model:
@@ -200,7 +202,7 @@ class _Model:
             shifted[kind][:, d] += h
             blocks.append(tuple(shifted))
         X, W, A = (np.concatenate(z) for z in zip(*blocks))
-        nodes = self.table.points(np.tile(self.point_times, len(blocks)), X)
+        nodes = self.table.points(np.tile(self.point_times, len(blocks)), X, shift=False)
         P, G, Y = self._values(nodes, X, W, A)
         P, G, Y = (z.reshape(len(blocks), n_points, *z.shape[1:]) for z in (P, G, Y))
         G = G[:, :N + 1]  # constraints at the samples
@@ -375,16 +377,20 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                    objective)
     N, r = model.N, model.r
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
-    if not table.ok.all():  # some knots failed: keep the motion where the table is feasible
-        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4)
+    partial = not table.ok.all()  # some knots failed: keep the motion where the table is feasible
+    if partial:
+        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4, False)
     J0 = model.evaluate(a0, derivatives=False)[0]
     terminal, tol = problem.terminal_position, problem.terminal_window(grid)
     run = _sqp(model, a0, terminal, tol, maxiter)
     exact_rounds = None
     exact = copy.copy(model)
     exact.table = ExactNodes(rmap, times, _configurations(problem, model, run.a))
+    if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
+        exact.corridor = _corridor(table, times, model.states(run.a)[0], x_range, grid.knot_position_step / 4, True)
     J_exact = exact.evaluate(run.a, derivatives=False)[0]
-    if run.ok.all() and abs(run.J - J_exact) > EXACT_MODEL_ERROR * abs(J_exact):
+    model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
+    if run.ok.all() and model_error > EXACT_MODEL_ERROR:
         # the knot table's interpolation error moves the optimum: finish on exact node data
         finish = _sqp(exact, run.a, terminal, tol, maxiter)
         exact_rounds = finish.rounds
@@ -398,7 +404,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     optimizer = {"objective": objective, "success": run.success, "message": run.message,
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
-                 "exact_rounds": exact_rounds}
+                 "model_error": model_error, "exact_rounds": exact_rounds}
     polished = None
     reason = ""
     if not ok.all():
@@ -430,7 +436,8 @@ def _configurations(problem: Problem, model: _Model, a: np.ndarray) -> np.ndarra
     return np.array([problem.robot.configuration(c) for c in coords])
 
 
-def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: np.ndarray, step: float):
+def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: np.ndarray, step: float,
+              shift: bool):
     """Per sample and independent axis, the interval (N + 1, r, 2) around ``x`` where the knot table is feasible.
 
     Along each axis through the sample (the other coordinates fixed), the
@@ -438,6 +445,8 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
     sample (or, when the sample itself is not feasible, the nearest run).
     The polish keeps every sample inside it (linear bounds), so its motion
     stays where inverse kinematics is tabulated on the initial branch.
+    ``shift``: with the table's shifted stencils (the exact phase), or its
+    centred ones only (the table phase, whose model must be smooth).
     """
     n, r = x.shape
     out = np.empty((n, r, 2))
@@ -447,7 +456,7 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
         m = len(axis)
         points = np.repeat(x, m, axis=0)
         points[:, d] = np.tile(axis, n)
-        ok = table.feasible(np.repeat(times, m), points).reshape(n, m)
+        ok = table.feasible(np.repeat(times, m), points, shift).reshape(n, m)
         for k in range(n):
             good = np.flatnonzero(ok[k])
             if len(good) == 0:

@@ -111,13 +111,14 @@ class _Axis:
         first = np.clip(cell - 1, 0, self.count - 3)
         return first, _lagrange4(u - first)
 
-    def candidates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def candidates(self, x: np.ndarray, shift: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The stencils a point may use, in order of preference: :meth:`locate`'s, then shifted one knot left, right.
 
         A shifted stencil still contains the point (interpolation, not
         extrapolation), off-centre: it lets a point next to an infeasible
         knot be interpolated from feasible ones. Returns the first knots
-        (3, n), the cubic weights (3, n, 4) and whether each is usable (3, n).
+        (3, n), the cubic weights (3, n, 4) and whether each is usable (3, n);
+        without ``shift`` only the centred one is usable.
         """
         x = np.atleast_1d(np.asarray(x, dtype=float))
         first, _ = self.locate(x)
@@ -125,6 +126,8 @@ class _Axis:
         position = (x - self.knots[0]) / self.h  # in knot units
         usable = (firsts >= 0) & (firsts <= len(self.knots) - 4)
         usable &= (position >= firsts - 1e-9) & (position <= firsts + 3 + 1e-9)
+        if not shift:
+            usable[1:] = False
         firsts = np.clip(firsts, 0, len(self.knots) - 4)
         return firsts, _lagrange4(position[None, :] - firsts), usable
 
@@ -299,16 +302,21 @@ class DynamicsTable:
     # the feasible region), one shifted by a knot is taken in that axis (_Axis.candidates), so
     # the feasible region is not eroded by the stencil's half-width. Time stencils are chosen
     # per spatial knot, spatial stencils per point over the time-interpolated feasibility.
-    def _in_time(self, ts: np.ndarray, space: tuple, values: bool = True):
+    def _in_time(self, ts: np.ndarray, space: tuple, values: bool = True, shift: bool = True):
         """Time-interpolated feasibility (S, n) and, with ``values``, data (S, n, F) at spatial knots ``space``.
 
         ``ts`` (n,) are the points' times; ``space`` holds r index arrays (S, n).
         """
-        firsts, weights, usable = self.time_axis.candidates(ts)
+        firsts, weights, usable = self.time_axis.candidates(ts, shift)
         choice = np.full(space[0].shape, -1)
-        for c in range(3):
-            ok = usable[c][None, :] & np.all([self.ok[(firsts[c][None, :] + o, *space)] for o in range(4)], axis=0)
-            choice[(choice < 0) & ok] = c
+        for c in range(3):  # each candidate only where no earlier one is usable
+            todo = np.nonzero(choice < 0)
+            if len(todo[0]) == 0:
+                break
+            first = firsts[c][todo[1]]
+            ok = usable[c][todo[1]] & np.all([self.ok[(first + o, *(i[todo] for i in space))] for o in range(4)],
+                                             axis=0)
+            choice[tuple(t[ok] for t in todo)] = c
         ok = choice >= 0
         if not values:
             return ok, None
@@ -318,13 +326,13 @@ class DynamicsTable:
         data = sum(w[..., o, None] * self.data[(first + o, *space)] for o in range(4))
         return ok, data
 
-    def _in_space(self, x: np.ndarray, ok_at):
+    def _in_space(self, x: np.ndarray, ok_at, shift: bool = True):
         """Each point's spatial stencil: knot indices (r arrays (4^r, n)), weights (4^r, n), feasibility (n,).
 
         ``ok_at(space)`` gives the feasibility (4^r, n) of the knots ``space``.
         """
         n = x.shape[0]
-        per_axis = [a.candidates(x[:, d]) for d, a in enumerate(self.axes)]
+        per_axis = [a.candidates(x[:, d], shift) for d, a in enumerate(self.axes)]
         offsets = self._space_offsets
         chosen = np.full((self.r, n), -1)
         good = np.zeros(n, dtype=bool)
@@ -369,29 +377,34 @@ class DynamicsTable:
         out = np.einsum("sn,snf->nf", w, data[space])
         return self._unpack(out, good)
 
-    def points(self, ts: np.ndarray, x: np.ndarray) -> NodeData:
-        """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r)."""
+    def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
+        """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r).
+
+        Without ``shift`` only centred stencils are used: the interpolant is then smooth in x and t
+        (what a local optimiser needs), and the feasible region is that much smaller.
+        """
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
         if len(ts) > POINTS_CHUNK:  # bounded memory: the gathers below hold 4^(r+1) rows per point
-            parts = [self.points(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK])
+            parts = [self.points(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK], shift)
                      for i in range(0, len(ts), POINTS_CHUNK)]
             return NodeData(np.concatenate([p.ok for p in parts]), np.concatenate([p.coords for p in parts]),
                             NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))))
-        space, w, good = self._in_space(x, lambda index, rows: self._in_time(ts[rows], index, values=False)[0])
-        _, data = self._in_time(ts, space)
+        space, w, good = self._in_space(
+            x, lambda index, rows: self._in_time(ts[rows], index, values=False, shift=shift)[0], shift)
+        _, data = self._in_time(ts, space, shift=shift)
         out = np.einsum("sn,snf->nf", w, data)
         return self._unpack(out, good)
 
-    def feasible(self, ts: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Whether :meth:`points` would call each point feasible (n,), without interpolating any data."""
+    def feasible(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> np.ndarray:
+        """Whether :meth:`points` (same ``shift``) would call each point feasible (n,), without interpolating."""
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
         parts = []
         for i in range(0, len(ts), POINTS_CHUNK):
             t_part, x_part = ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK]
             parts.append(self._in_space(x_part, lambda index, rows, t=t_part: self._in_time(
-                t[rows], index, values=False)[0])[2])
+                t[rows], index, values=False, shift=shift)[0], shift)[2])
         return np.concatenate(parts or [np.zeros(0, dtype=bool)])
 
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeData:
