@@ -329,31 +329,40 @@ class DynamicsTable:
     def _in_space(self, x: np.ndarray, ok_at, shift: bool = True):
         """Each point's spatial stencil: knot indices (r arrays (4^r, n)), weights (4^r, n), feasibility (n,).
 
-        ``ok_at(space)`` gives the feasibility (4^r, n) of the knots ``space``.
+        ``ok_at(space, rows)`` gives the feasibility (4^r, m) of the knots ``space`` of the points ``rows``.
         """
         n = x.shape[0]
-        per_axis = [a.candidates(x[:, d], shift) for d, a in enumerate(self.axes)]
         offsets = self._space_offsets
-        chosen = np.full((self.r, n), -1)
-        good = np.zeros(n, dtype=bool)
-        for combo in self._space_combos:  # fewest shifts first
-            todo = ~good
-            if not todo.any():
-                break
-            usable = np.all([per_axis[d][2][c] for d, c in enumerate(combo)], axis=0) & todo
-            if not usable.any():
-                continue
-            space = tuple(per_axis[d][0][c][None, usable] + offsets[:, d:d + 1] for d, c in enumerate(combo))
-            ok = np.all(ok_at(space, usable), axis=0)
-            rows = np.flatnonzero(usable)[ok]
-            chosen[:, rows] = np.array(combo)[:, None]
-            good[rows] = True
-        pick = np.maximum(chosen, 0)
-        cols = np.arange(n)
-        space = tuple(per_axis[d][0][pick[d], cols][None, :] + offsets[:, d:d + 1] for d in range(self.r))
+        # centred stencils for every point first (the common case); shifted ones only where those fail
+        located = [a.locate(x[:, d]) for d, a in enumerate(self.axes)]
+        firsts = np.array([f for f, _ in located]).reshape(self.r, n)
+        weights = [w.reshape(n, 4) for _, w in located]
+        space = tuple(firsts[d][None, :] + offsets[:, d:d + 1] for d in range(self.r))
+        good = np.all(ok_at(space, np.ones(n, dtype=bool)), axis=0)
+        if shift and not good.all():
+            rows = np.flatnonzero(~good)
+            per_axis = [a.candidates(x[rows, d]) for d, a in enumerate(self.axes)]
+            found = np.zeros(len(rows), dtype=bool)
+            for combo in self._space_combos[1:]:  # the centred one failed; fewest shifts first
+                usable = np.all([per_axis[d][2][c] for d, c in enumerate(combo)], axis=0) & ~found
+                if not usable.any():
+                    continue
+                mask = np.zeros(n, dtype=bool)
+                mask[rows[usable]] = True
+                trial = tuple(per_axis[d][0][c][None, usable] + offsets[:, d:d + 1] for d, c in enumerate(combo))
+                ok = np.all(ok_at(trial, mask), axis=0)
+                hit = np.flatnonzero(usable)[ok]
+                for d, c in enumerate(combo):
+                    firsts[d, rows[hit]] = per_axis[d][0][c][hit]
+                    weights[d][rows[hit]] = per_axis[d][1][c][hit]
+                found[hit] = True
+                if found.all():
+                    break
+            good[rows[found]] = True
+            space = tuple(firsts[d][None, :] + offsets[:, d:d + 1] for d in range(self.r))
         w = np.ones((len(offsets), n))
         for d in range(self.r):
-            w = w * per_axis[d][1][pick[d], cols].T[offsets[:, d]]
+            w = w * weights[d].T[offsets[:, d]]
         inside = np.ones(n, dtype=bool)
         for d, a in enumerate(self.axes):
             inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
@@ -361,10 +370,22 @@ class DynamicsTable:
 
     def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Knot data and feasibility interpolated to time ``t`` [s]: (spatial..., F), (spatial...)."""
-        shape = self.ok.shape[1:]
-        space = tuple(i.reshape(-1, 1) for i in np.indices(shape))
-        ok, data = self._in_time(np.array([float(t)]), space)
-        return data.reshape(*shape, -1), ok.reshape(shape)
+        firsts, weights, usable = self.time_axis.candidates(np.array([float(t)]))
+        ok = np.zeros(self.ok.shape[1:], dtype=bool)
+        data = np.zeros(self.data.shape[1:])
+        for c in range(3):  # the same choice as _in_time, on whole time slices
+            if not usable[c, 0]:
+                continue
+            f = int(firsts[c, 0])
+            new = np.all(self.ok[f:f + 4], axis=0) & ~ok
+            if c == 0:
+                data = np.tensordot(weights[c, 0], self.data[f:f + 4], axes=(0, 0))
+            elif new.any():
+                data[new] = np.tensordot(weights[c, 0], self.data[f:f + 4][:, new], axes=(0, 0))
+            ok |= new
+            if ok.all():
+                break
+        return data, ok
 
     def nodes(self, t: float, x: np.ndarray, at_time=None) -> NodeData:
         """Interpolated :class:`NodeData` at independent coordinates ``x`` (n, r), time ``t``.
