@@ -389,6 +389,8 @@ def _cmd_solve(args) -> int:
     polish = False if args.no_polish else args.polish_objective
     result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory)
     path = result.save(output)
+    if not args.refine:  # every output is written: a Ctrl-C from here on does not undo the command
+        args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE
     print(result.summary())
     print(f"saved: {path}")
     if not result.ok:
@@ -599,6 +601,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             pass
         return EXIT_OK
     except KeyboardInterrupt:
+        if getattr(args, "completed", None) is not None:  # it came after the last output was written
+            return args.completed
         return _interrupted(args)
     except InternalError:
         return _internal_error(args)

@@ -23,11 +23,15 @@ def _interrupt(signum, frame):
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``jdt`` command line; returns its exit status."""
     signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM stops like Ctrl-C: temporary files are removed
+    code = None
     try:
         from .cli import main as cli_main
 
         code = cli_main(argv)  # handles Ctrl-C itself once running; this catches the rest
     except KeyboardInterrupt:
+        if code is not None:  # the command had finished (its outputs written) when the signal came
+            _ignore_signals()
+            return code
         return _interrupted()
     except ImportError as exc:  # an import cut short by Ctrl-C (numpy reports it as an ImportError)
         if caused_by_interrupt(exc):
