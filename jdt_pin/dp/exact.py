@@ -27,7 +27,7 @@ class ExactNodes:
     Args:
         rmap: The redundancy map.
         times: The motion's sample times (n,) [s].
-        q: Its configurations (n, nq): the warm starts (a point takes the sample nearest in time).
+        q: Its configurations (n, nq): the warm starts (a point takes the first sample at or after its time).
         max_jump: A solution whose dependent joints moved further than this from
             the warm start is not feasible [rad or m] (another IK branch).
     """
@@ -54,10 +54,10 @@ class ExactNodes:
         unique, inverse = np.unique(np.column_stack([ts, x]), axis=0, return_inverse=True)
         inverse = inverse.ravel()
         n, rmap = len(unique), self.rmap
-        nearest = np.clip(np.searchsorted(self.times, unique[:, 0] - 1e-12), 0, len(self.times) - 1)
+        sample = np.clip(np.searchsorted(self.times, unique[:, 0] - 1e-12), 0, len(self.times) - 1)
         qs = np.empty((n, self.warm.shape[1]))
         ok = np.zeros(n, dtype=bool)
-        for i, (row, k) in enumerate(zip(unique, nearest)):
+        for i, (row, k) in enumerate(zip(unique, sample)):
             # rows are sorted by time, then x: a neighbour at the same time is the closer warm start
             same_time = i > 0 and ok[i - 1] and unique[i - 1, 0] == row[0]
             warm = qs[i - 1] if same_time else self.warm[k]

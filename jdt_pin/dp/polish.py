@@ -234,10 +234,11 @@ class _Model:
 
 
 class _Run(NamedTuple):
-    """Where one SQP run ended: accelerations, model objective, feasibility at the samples, and its report."""
+    """Where one SQP run ended: accelerations, model objective (and at its start), feasibility, and its report."""
 
     a: np.ndarray
     J: float
+    J_start: float
     ok: np.ndarray
     success: bool
     message: str
@@ -330,7 +331,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: float, maxiter: int) -> _
             break
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
-    return _Run(a, J, ok, success, message, iterations, rounds, int(working.sum()), kkt)
+    return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt)
 
 
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
@@ -380,9 +381,9 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     partial = not table.ok.all()  # some knots failed: keep the motion where the table is feasible
     if partial:
         model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4, False)
-    J0 = model.evaluate(a0, derivatives=False)[0]
     terminal, tol = problem.terminal_position, problem.terminal_window(grid)
     run = _sqp(model, a0, terminal, tol, maxiter)
+    J0 = run.J_start
     exact_rounds = None
     exact = copy.copy(model)
     exact.table = ExactNodes(rmap, times, _configurations(problem, model, run.a))
