@@ -19,6 +19,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
+from . import interrupts
+
 
 def _running(pid: int) -> bool:
     try:
@@ -52,7 +54,8 @@ def atomic_write(path: str | Path, mode: str = "wb", encoding: str | None = None
 
     The temporary file is removed on every exit path Python sees — an
     exception, Ctrl-C included — and the previous file under ``path``, if
-    any, is left intact; stale temporary files of killed writers are removed
+    any, is left intact (also when the ``jdt`` command recorded a Ctrl-C
+    while the file was written: :mod:`jdt_pin.interrupts`); stale temporary files of killed writers are removed
     first (see the module docstring). The folder must exist. New files get
     the permissions the user's umask gives (not the 0600 of
     :func:`tempfile.mkstemp`).
@@ -70,6 +73,7 @@ def atomic_write(path: str | Path, mode: str = "wb", encoding: str | None = None
         os.chmod(tmp, 0o666 & ~umask)
         with os.fdopen(fd, mode, encoding=encoding) as handle:
             yield handle
+        interrupts.check()  # a stop requested while writing: the previous file stays
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -113,3 +113,48 @@ def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_ou
         assert load_result(out).ok
         assert _temporaries(tmp_path) == []
     assert 130 in codes, codes
+
+
+def test_a_signal_inside_code_that_catches_everything_is_not_lost(tmp_path):
+    # trimesh and networkx wrap their optional imports in `except BaseException`: a handler that raised where
+    # the signal landed lost the Ctrl-C there (the solve ran on and replaced its output). The jdt handler
+    # records it; jdt_pin raises it at its next safe point, and a file being written keeps its old version.
+    target = tmp_path / "data.bin"
+    target.write_bytes(b"old")
+    script = textwrap.dedent(f"""
+        import os, signal, sys
+        from jdt_pin import interrupts
+        from jdt_pin.files import atomic_write
+        interrupts.install()
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            sum(range(10**6))  # a library at work when the signal lands
+        except BaseException:
+            print("swallowed")  # what trimesh would do
+        print("recorded", interrupts.requested() == signal.SIGTERM)
+        try:
+            with atomic_write({str(target)!r}) as fh:
+                fh.write(b"new")
+        except KeyboardInterrupt:
+            print("raised at the write")
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=ENV, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["recorded True", "raised at the write"]
+    assert target.read_bytes() == b"old" and _temporaries(tmp_path) == []
+
+
+def test_a_recorded_stop_is_raised_at_the_next_progress_step():
+    from jdt_pin import interrupts
+    from jdt_pin.progress import progress_bar
+
+    for enabled in (False, True):
+        bar = progress_bar(enabled, 3, "work")
+        bar.update(1)  # nothing recorded: nothing raised
+        interrupts._requested.append(signal.SIGINT)
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                bar.update(1)
+        finally:
+            interrupts._requested.clear()
+            bar.close()

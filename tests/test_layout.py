@@ -17,7 +17,7 @@ else:  # pragma: no cover
 PACKAGE = ROOT / "jdt_pin"
 #: The pipeline, bottom to top: a module may import only from its own layer or those below.
 LAYERS = [
-    {"errors", "version", "files", "progress", "robots", "jit"},
+    {"errors", "version", "interrupts", "files", "progress", "robots", "jit"},
     {"model"},
     {"task"},
     {"redundancy"},

@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import (
     EXIT_BAD_INPUT,
     EXIT_INFEASIBLE,
@@ -593,6 +594,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.formatwarning = _one_line_warning
     np.set_printoptions(precision=6, suppress=True)
     try:
+        interrupts.check()  # a Ctrl-C during the imports and the parsing
         return int(args.handler(args) or EXIT_OK)
     except BrokenPipeError:  # the reader of stdout went away (e.g. `jdt robot ... | head`): stop quietly
         try:
@@ -605,12 +607,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             return args.completed
         return _interrupted(args)
     except InternalError:
-        return _internal_error(args)
+        return _interrupted(args) if interrupts.requested() is not None else _internal_error(args)
     except JdtPinError as exc:
         print(f"jdt {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except Exception as exc:  # a bug: show where (unless Ctrl-C surfaced through a compiled kernel)
-        if caused_by_interrupt(exc):  # numba reports Ctrl-C inside a kernel as a SystemError
+    except Exception as exc:  # a bug: show where (unless a Ctrl-C surfaced as another error)
+        # numba reports a Ctrl-C inside a kernel as a SystemError; a library that caught a second
+        # (immediate) Ctrl-C may fail in its own way
+        if caused_by_interrupt(exc) or interrupts.requested() is not None:
             return _interrupted(args)
         return _internal_error(args)
 

@@ -504,10 +504,17 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | 
     else:
         if not _POOL:
             _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
-        jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, last, land_ok, t, threads,
-                                V, policy, counts) for t in range(threads)]
-        for job in jobs:
-            job.result()
+        try:
+            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, last, land_ok, t, threads,
+                                    V, policy, counts) for t in range(threads)]
+            for job in jobs:
+                job.result()
+        except BaseException:
+            # an interrupt, possibly inside Thread.start() of a worker the pool has not yet registered (it
+            # would then never be told to exit, and Python's exit would wait on it for ever): shut the pool
+            # down, which tells every worker, and start a fresh one next time
+            _POOL.pop().shutdown(wait=False, cancel_futures=True)
+            raise
     return V, policy, int(counts.sum())
 
 

@@ -47,6 +47,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear, minimize
 
+from .. import interrupts
 from ..errors import ArgumentError, ResultError, format_choices
 from ..problem.grid import Grid
 from ..problem.problem import Problem
@@ -184,8 +185,10 @@ class _Model:
         Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (points, nv, N, r), ok):
         dY is the Jacobian of the Gauss-Newton residuals, weighted by the
         square root of each point's quadrature weight, and ``ok`` (N + 1,)
-        the knot table's IK feasibility at the samples.
+        the knot table's IK feasibility at the samples. A stop the ``jdt``
+        command recorded is raised here (:func:`jdt_pin.interrupts.check`).
         """
+        interrupts.check()
         r, N = self.r, self.N
         n_points = len(self.point_index)
         x = self.x0 + self.point_Lx @ a
