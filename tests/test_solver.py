@@ -237,30 +237,44 @@ def test_paper_problem_file_loads():
 
 
 # ------------------------------------------------------------------- r = 2
-def _planar4_lattice():
+def _planar4_lattice(torque_limit=None):
+    """planar4 on a 3-step lattice where every control lands on a node; with ``torque_limit`` [N·m] torque control."""
     problem = load_problem(ROBOTS / "planar4.toml")
     n_steps, dw = 3, 0.5
     dt = problem.task.duration / n_steps
     da, dx = dw / dt, dw * dt / 2.0
     x0 = problem.redundancy.independent_coordinates(problem.q0)
+    control = [-da, da, da] if torque_limit is None else [-torque_limit, torque_limit, torque_limit]
     joints = {
-        name: {"position": [x - 4 * dx, x + 4 * dx, dx], "velocity": [-1.0, 1.0, dw], "control": [-da, da, da]}
+        name: {"position": [x - 4 * dx, x + 4 * dx, dx], "velocity": [-1.0, 1.0, dw], "control": control}
         for name, x in zip(problem.redundancy.independent_joints, x0)
     }
     grid = {"dt": dt, "knot_position_step": 0.1, "knot_dt": 0.05, **joints}
     return build_problem(problem.task, problem.redundancy.independent_joints, problem.q0,
-                         control_type="acceleration", grids={"lattice": grid})
+                         control_type="acceleration" if torque_limit is None else "torque", grids={"lattice": grid})
 
 
-def test_r2_dp_equals_brute_force_on_a_lattice():
-    problem = _planar4_lattice()
+@pytest.mark.parametrize("torque_limit", [None, 5.0])
+def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
+    """Every control sequence enumerated; with torque control the enumerated accelerations are bounded by torque."""
+    from jdt_pin.dp import backend_nd
+
+    problem = _planar4_lattice(torque_limit)
     grid = problem.grid("lattice")
     rmap = problem.redundancy
     names = rmap.independent_joints
     x0 = rmap.independent_coordinates(problem.q0)
     axes_x = [grid.joints[n].position.aligned(anchor=x) for n, x in zip(names, x0)]
     axes_w = [grid.joints[n].velocity.aligned(anchor=0.0) for n in names]
-    controls = list(itertools.product(*[grid.joints[n].control.points() for n in names]))
+    if torque_limit is None:
+        controls = list(itertools.product(*[grid.joints[n].control.points() for n in names]))
+    else:  # accelerations +-dw/dt (every one lands on a node), each bounded by |independent torque| <= limit
+        da = 0.5 / grid.dt
+        monkeypatch.setattr(backend_nd, "ACCELERATION_SPAN", da * problem.task.duration / 1.0)
+        controls = list(itertools.product([-da, 0.0, da], repeat=2))
+        np.testing.assert_allclose(
+            backend_nd.product_points(backend_nd.torque_control_accelerations(discretise(problem, grid))), controls)
+    excluded = [0]
     n_steps, dt = grid.stages(problem.task.duration)
     times = dt * np.arange(n_steps + 1)
     table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in axes_x], problem.task.duration,
@@ -278,6 +292,11 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
             return None
         if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
             return None
+        if torque_limit is not None:
+            tau = poly.tau0[0] + poly.tau1[0] @ w + np.einsum("nrs,r,s->n", poly.tau2[0], w, w) + poly.tau_u[0] @ a
+            if np.any(np.abs(tau[rmap.independent_index]) > torque_limit + 1e-9):
+                excluded[0] += 1
+                return None
         taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
         return float(np.sum(taud**2)) * dt
 
@@ -288,7 +307,8 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
         for k in range(n_steps):
             a = np.array(seq[k]) if k < n_steps - 1 else -w / dt
             cost = node_cost(k, x, w, a)
-            if cost is None or (k == n_steps - 1 and np.any(np.abs(a) > controls[-1][0] + 1e-9)):
+            stop_beyond = torque_limit is None and np.any(np.abs(a) > controls[-1][0] + 1e-9)
+            if cost is None or (k == n_steps - 1 and stop_beyond):
                 total = np.inf
                 break
             total += cost
@@ -300,7 +320,8 @@ def test_r2_dp_equals_brute_force_on_a_lattice():
             total = np.inf
         best = min(best, total)
     assert np.isfinite(best)
-    result = solve(problem, "lattice")
+    assert (excluded[0] > 0) == (torque_limit is not None)  # the torque bound decided some sequences
+    result = solve(problem, "lattice", polish=False)
     assert result.ok, result.reason
     assert result.meta.objective_dp == pytest.approx(best, rel=1e-9)
     np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
@@ -364,7 +385,7 @@ def test_r2_forward_pass_projects_onto_effort_and_torque_bounds():
     tu = np.array([[[1.0, 0.5], [0.2, -1.0], [0.0, 0.3], [0.4, 0.4]]])  # (n_pos = 1, nv, r)
     tc = np.array([[0.5, -0.2, 0.1, 0.0]])
     nodes = Nodes(np.ones(1, bool), np.zeros(1), np.zeros((1, r)), np.zeros((1, r, r)), np.zeros((1, r)),
-                  np.eye(r)[None], np.eye(r)[None], tc, tu)
+                  np.eye(r)[None], tc, tu)
     w = np.zeros(r)
     a0 = np.array([4.0, -3.5])
     box = np.clip(a0, backend.controls.lower, backend.controls.upper)  # what clipping to the boxes alone gives

@@ -8,6 +8,14 @@ interpolation of the next stage's values over the 2^(2r) surrounding nodes
 combination of the r control grids is enumerated. The work grows as
 (nodes × controls × 2^(2r)), so this is meant for coarse grids.
 
+The enumerated controls are always accelerations: with acceleration control
+the grid's control points; with torque control
+:func:`torque_control_accelerations`, and the grid's torque range is a bound,
+checked at every node on the torques c_ind + B a each acceleration demands
+(as the r = 1 backend's real-valued control does). A torque grid itself would
+be centred on zero while the torque that keeps a node's speed is c_ind, and an
+effort-wide one steps by hundreds of N·m: no control would land on the lattice.
+
 State nodes are flattened as ``pos_index * n_vel + vel_index`` with
 C-ordered multi-indices over the r position axes and the r velocity axes.
 The kernel takes four small structs: :class:`Lattice`, :class:`Controls`,
@@ -24,7 +32,7 @@ from scipy.optimize import minimize
 
 from ..jit import njit
 from ..problem.problem import Problem
-from .discretisation import StateGrid
+from .discretisation import StateGrid, product_points
 from .lattice import NONE, STOP, cell
 from .stage import StageArrays
 
@@ -46,7 +54,11 @@ class Lattice(NamedTuple):
 
 
 class Controls(NamedTuple):
-    """Control combinations ``points`` (n_c, r) and the grid's ``lower``/``upper`` bounds (r,)."""
+    """Accelerations enumerated ``points`` (n_c, r) [rad/s^2 or m/s^2] and the grid's control bounds (r,).
+
+    ``lower``/``upper``: accelerations, or with ``torque`` the independent
+    joints' torques [N·m or N].
+    """
 
     points: np.ndarray
     lower: np.ndarray
@@ -58,9 +70,8 @@ class Nodes(NamedTuple):
     """One stage's node arrays, n = n_pos × n_vel nodes flattened.
 
     ``ok`` (n,); P(a) = ``p0`` (n,) + ``p1`` (n, r)·a + aᵀ ``p2`` (n, r, r) a;
-    the independent torques are ``c_ind`` (n, r) + ``B`` (n_pos, r, r) a
-    (``B_inv`` its inverse); every joint's torque is ``tc`` (n, nv) +
-    ``tu`` (n_pos, nv, r) a.
+    the independent torques are ``c_ind`` (n, r) + ``B`` (n_pos, r, r) a;
+    every joint's torque is ``tc`` (n, nv) + ``tu`` (n_pos, nv, r) a.
     """
 
     ok: np.ndarray
@@ -68,7 +79,6 @@ class Nodes(NamedTuple):
     p1: np.ndarray
     p2: np.ndarray
     c_ind: np.ndarray
-    B_inv: np.ndarray
     B: np.ndarray
     tc: np.ndarray
     tu: np.ndarray
@@ -129,7 +139,7 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     """
     positions, velocities, dt, origins, steps, counts, strides = lattice
     controls, u_lo, u_hi, torque_control = controls_grid
-    ok, p0, p1, p2, c_ind, B_inv, B, tc, tu = nodes
+    ok, p0, p1, p2, c_ind, B, tc, tu = nodes
     effort, use_effort = effort_limits
     n_pos, r = positions.shape
     n_vel = velocities.shape[0]
@@ -154,21 +164,10 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
             best = np.inf
             best_c = -1
             for c in range(1 if last else n_c):
-                # acceleration of this control
-                if last:
-                    for d in range(r):
-                        a[d] = -velocities[v, d] / dt
-                elif torque_control:
-                    for d in range(r):
-                        acc = 0.0
-                        for e in range(r):
-                            acc += B_inv[p, d, e] * (controls[c, e] - c_ind[node, e])
-                        a[d] = acc
-                else:
-                    for d in range(r):
-                        a[d] = controls[c, d]
+                for d in range(r):  # the acceleration: the stop on the last step, else the control's
+                    a[d] = -velocities[v, d] / dt if last else controls[c, d]
                 feasible = True
-                if last:  # the stop must respect the control bounds
+                if last or torque_control:  # within the control bounds (grid accelerations are, by construction)
                     for d in range(r):
                         u = a[d]
                         if torque_control:
@@ -224,8 +223,10 @@ class NDBackend:
             strides[d] = strides[d + 1] * counts[d + 1]
         self.lattice = Lattice(grid.positions, grid.velocities, float(grid.dt), np.array([a[0] for a in axes]),
                                np.array([a[1] - a[0] for a in axes]), counts, strides)
-        self.controls = Controls(grid.controls, np.array([a[0] for a in grid.control_axes]),
-                                 np.array([a[-1] for a in grid.control_axes]), problem.control_type == "torque")
+        torque = problem.control_type == "torque"
+        points = product_points(torque_control_accelerations(grid)) if torque else grid.controls
+        self.controls = Controls(points, np.array([a[0] for a in grid.control_axes]),
+                                 np.array([a[-1] for a in grid.control_axes]), torque)
         self.effort = Effort(problem.robot.effort_limits(), bool(problem.effort_limits))
         self.independent = problem.redundancy.independent_index
         self.rest = grid.rest
@@ -238,13 +239,9 @@ class NDBackend:
         r = W.shape[1]
         tc = stage.poly.on_velocity_grid("tau", W)
         B = np.ascontiguousarray(poly.tau_u[:, ind, :])
-        regular = np.abs(np.linalg.det(B)) > 1e-12
-        B_inv = np.zeros_like(B)
-        B_inv[regular] = np.linalg.inv(B[regular])
-        ok = stage.ok & regular[:, None] if self.controls.torque else stage.ok
         n = n_pos * n_vel
-        return Nodes(ok.reshape(n), stage.p0.reshape(n), stage.p1.reshape(n, r), stage.p2.reshape(n, r, r),
-                     np.ascontiguousarray(tc[..., ind]).reshape(n, r), B_inv, B, tc.reshape(n, -1),
+        return Nodes(stage.ok.reshape(n), stage.p0.reshape(n), stage.p1.reshape(n, r), stage.p2.reshape(n, r, r),
+                     np.ascontiguousarray(tc[..., ind]).reshape(n, r), B, tc.reshape(n, -1),
                      np.ascontiguousarray(poly.tau_u))
 
     def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
@@ -258,12 +255,8 @@ class NDBackend:
         return V.reshape(shape), policy.reshape(shape), evaluated
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
-        """The acceleration (r,) of control ``code`` at local node (i, j) of ``nodes``."""
-        u = self.controls.points[code]
-        if not self.controls.torque:
-            return u
-        n_vel = nodes.ok.shape[0] // nodes.B.shape[0]
-        return nodes.B_inv[i] @ (u - nodes.c_ind[i * n_vel + j])
+        """The acceleration (r,) of control ``code`` (the same at every node (i, j) of ``nodes``)."""
+        return self.controls.points[code]
 
     def clip(self, nodes: Nodes, a: np.ndarray, w: np.ndarray) -> np.ndarray:
         """``a`` moved into the bounds at local node (0, 0) (the actual state, velocity ``w``).
@@ -302,3 +295,22 @@ class NDBackend:
         if not polytope:
             return None, None
         return np.vstack(rows), np.concatenate(rhs)
+
+
+#: Torque control, r >= 2: the accelerations enumerated span +-ACCELERATION_SPAN w_max / T per joint (w_max: the
+#: grid's largest speed; a quintic move peaks at 3.1 w / T when its speed peaks at w).
+ACCELERATION_SPAN = 4.0
+
+
+def torque_control_accelerations(grid: StateGrid) -> tuple[np.ndarray, ...]:
+    """The accelerations (one axis per joint) [rad/s^2 or m/s^2] enumerated under torque control (module docstring).
+
+    Per joint ± ``ACCELERATION_SPAN`` × w_max / T, with as many points as the
+    torque grid has (one more if that count is even, so that zero is one).
+    """
+    duration = grid.n_steps * grid.dt
+    axes = []
+    for velocity, control in zip(grid.velocity_axes, grid.control_axes):
+        a_max = ACCELERATION_SPAN * max(abs(velocity[0]), abs(velocity[-1])) / duration
+        axes.append(np.linspace(-a_max, a_max, len(control) | 1))
+    return tuple(axes)

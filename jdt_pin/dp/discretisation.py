@@ -119,7 +119,9 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     position_axes = tuple(g.position.aligned(anchor=x) for g, x in zip(joints, x0))
     velocity_axes = tuple(g.velocity.aligned(anchor=0.0) for g in joints)
-    n_controls = math.prod(g.control.count() for g in joints)  # counted before any control grid is built
+    # counted before any control grid is built (r >= 2 torque control enumerates an odd count: backend_nd)
+    odd = 1 if problem.control_type == "torque" and len(joints) > 1 else 0
+    n_controls = math.prod(g.control.count() | odd for g in joints)
     if len(joints) > 1 and n_controls > MAX_CONTROLS:
         raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
                            "use a larger control step")

@@ -19,7 +19,13 @@ duration T):
 * time: T / ``STAGES``; knots every range / 60 in x and T / 20 in t.
 
 r ≥ 2 gets fewer nodes per axis (the lattice grows as their product):
-``ND_NODES``.
+``ND_NODES`` positions and controls, and ``ND_STAGES`` stages. Its
+velocity step is what the largest acceleration adds in one step,
+a_max · dt = 4 w_max / ``ND_STAGES`` (so ``ND_STAGES`` / 2 steps across
+±w_max): the r ≥ 2 DP interpolates its landing states, a landing is
+feasible only where every corner is, and the last step must stop from a
+velocity node within the control bounds — with a coarser velocity step no
+node but w = 0 could ever stop, and the DP could only hold the joints still.
 """
 
 from __future__ import annotations
@@ -34,9 +40,9 @@ STAGES = 100
 POSITION_NODES = 120
 VELOCITY_NODES = 80
 SPEED_FACTOR = 2.0
-#: r >= 2: (position, velocity, control) steps per axis, and stages.
-ND_NODES = (22, 8, 8)
+#: r >= 2: stages, and (position, velocity, control) steps per axis (velocity: see the module docstring).
 ND_STAGES = 20
+ND_NODES = (22, ND_STAGES // 2, 8)
 #: Torque range [N·m or N] for a joint without a finite effort limit.
 UNBOUNDED_EFFORT = 1e4
 
