@@ -8,7 +8,7 @@ error — and one that lands inside an ``exec`` (dataclasses build their
 methods with it) makes Python end with SIGINT even when the interrupt was
 handled. So the ``jdt`` command's handler (:func:`install`) only *records*
 the first signal, and jdt_pin raises it at safe points of its own: every
-progress step (:mod:`jdt_pin.progress`), every iteration of the polish,
+progress step (:mod:`jdt_pin.progress`), every evaluation of the polish's model,
 and before a file replaces its previous version (:func:`jdt_pin.files.atomic_write`),
 all through :func:`check`. A second signal raises at once (the user insists).
 
