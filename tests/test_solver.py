@@ -257,7 +257,7 @@ def _planar4_lattice(torque_limit=None):
 @pytest.mark.parametrize("torque_limit", [None, 5.0])
 def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
     """Every control sequence enumerated; with torque control the enumerated accelerations are bounded by torque."""
-    from jdt_pin.dp import backend_nd
+    from jdt_pin.dp import discretisation
 
     problem = _planar4_lattice(torque_limit)
     grid = problem.grid("lattice")
@@ -270,10 +270,9 @@ def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
         controls = list(itertools.product(*[grid.joints[n].control.points() for n in names]))
     else:  # accelerations +-dw/dt (every one lands on a node), each bounded by |independent torque| <= limit
         da = 0.5 / grid.dt
-        monkeypatch.setattr(backend_nd, "ACCELERATION_SPAN", da * problem.task.duration / 1.0)
+        monkeypatch.setattr(discretisation, "ACCELERATION_SPAN", da * problem.task.duration / 1.0)
         controls = list(itertools.product([-da, 0.0, da], repeat=2))
-        np.testing.assert_allclose(
-            backend_nd.product_points(backend_nd.torque_control_accelerations(discretise(problem, grid))), controls)
+        np.testing.assert_allclose(discretise(problem, grid).controls, controls)
     excluded = [0]
     n_steps, dt = grid.stages(problem.task.duration)
     times = dt * np.arange(n_steps + 1)

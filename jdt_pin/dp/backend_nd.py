@@ -8,9 +8,9 @@ interpolation of the next stage's values over the 2^(2r) surrounding nodes
 combination of the r control grids is enumerated. The work grows as
 (nodes × controls × 2^(2r)), so this is meant for coarse grids.
 
-The enumerated controls are always accelerations: with acceleration control
-the grid's control points; with torque control
-:func:`torque_control_accelerations`, and the grid's torque range is a bound,
+The enumerated controls are always accelerations (the lattice's
+``acceleration_axes``, :mod:`jdt_pin.dp.discretisation`): with acceleration
+control the grid's control points; with torque control ±4 w_max / T, and the grid's torque range is a bound,
 checked at every node on the torques c_ind + B a each acceleration demands
 (as the r = 1 backend's real-valued control does). A torque grid itself would
 be centred on zero while the torque that keeps a node's speed is c_ind, and an
@@ -32,7 +32,7 @@ from scipy.optimize import minimize
 
 from ..jit import njit
 from ..problem.problem import Problem
-from .discretisation import StateGrid, product_points
+from .discretisation import StateGrid
 from .lattice import NONE, STOP, cell
 from .stage import StageArrays
 
@@ -223,10 +223,8 @@ class NDBackend:
             strides[d] = strides[d + 1] * counts[d + 1]
         self.lattice = Lattice(grid.positions, grid.velocities, float(grid.dt), np.array([a[0] for a in axes]),
                                np.array([a[1] - a[0] for a in axes]), counts, strides)
-        torque = problem.control_type == "torque"
-        points = product_points(torque_control_accelerations(grid)) if torque else grid.controls
-        self.controls = Controls(points, np.array([a[0] for a in grid.control_axes]),
-                                 np.array([a[-1] for a in grid.control_axes]), torque)
+        self.controls = Controls(grid.controls, np.array([a[0] for a in grid.control_axes]),
+                                 np.array([a[-1] for a in grid.control_axes]), problem.control_type == "torque")
         self.effort = Effort(problem.robot.effort_limits(), bool(problem.effort_limits))
         self.independent = problem.redundancy.independent_index
         self.rest = grid.rest
@@ -295,22 +293,3 @@ class NDBackend:
         if not polytope:
             return None, None
         return np.vstack(rows), np.concatenate(rhs)
-
-
-#: Torque control, r >= 2: the accelerations enumerated span +-ACCELERATION_SPAN w_max / T per joint (w_max: the
-#: grid's largest speed; a quintic move peaks at 3.1 w / T when its speed peaks at w).
-ACCELERATION_SPAN = 4.0
-
-
-def torque_control_accelerations(grid: StateGrid) -> tuple[np.ndarray, ...]:
-    """The accelerations (one axis per joint) [rad/s^2 or m/s^2] enumerated under torque control (module docstring).
-
-    Per joint ± ``ACCELERATION_SPAN`` × w_max / T, with as many points as the
-    torque grid has (one more if that count is even, so that zero is one).
-    """
-    duration = grid.n_steps * grid.dt
-    axes = []
-    for velocity, control in zip(grid.velocity_axes, grid.control_axes):
-        a_max = ACCELERATION_SPAN * max(abs(velocity[0]), abs(velocity[-1])) / duration
-        axes.append(np.linspace(-a_max, a_max, len(control) | 1))
-    return tuple(axes)

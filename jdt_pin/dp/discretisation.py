@@ -20,6 +20,23 @@ from ..problem.grid import MIN_STEPS, Grid
 from ..problem.problem import Problem
 from .lattice import MAX_CONTROLS, cell
 
+#: Torque control, r >= 2: the accelerations enumerated span +-ACCELERATION_SPAN w_max / T per joint (w_max: the
+#: grid's largest speed; a quintic move peaks at 3.1 w / T when its speed peaks at w).
+ACCELERATION_SPAN = 4.0
+
+
+def enumerated_counts(problem: Problem, grid: Grid) -> tuple[int, ...]:
+    """Accelerations the r >= 2 DP enumerates per independent joint; () for r = 1 (real-valued control).
+
+    The control grid's point count; under torque control one more where that
+    count is even, so that zero acceleration is one (:func:`discretise`).
+    """
+    joints = [grid.joints[name] for name in problem.redundancy.independent_joints]
+    if len(joints) == 1:
+        return ()
+    odd = 1 if problem.control_type == "torque" else 0
+    return tuple(g.control.count() | odd for g in joints)
+
 
 def product_points(axes) -> np.ndarray:
     """All combinations (C order) of the points of ``axes``: shape (prod len, len(axes))."""
@@ -34,6 +51,11 @@ class StateGrid:
         position_axes, velocity_axes, control_axes: One array per independent
             joint [rad or m; rad/s or m/s; rad/s^2 or N·m]. For r = 1 the
             control is real-valued and its axis holds the range's two ends.
+        acceleration_axes: r >= 2: the accelerations the DP enumerates per
+            joint [rad/s^2 or m/s^2] — the control axes under acceleration
+            control; under torque control ± ``ACCELERATION_SPAN`` w_max / T
+            with :func:`enumerated_counts` points, the torque axes being the
+            bounds (:mod:`jdt_pin.dp.backend_nd`). r = 1: the control axes.
         n_steps: Number of stages N (T / dt rounded); dt: the step T / N [s].
         start: Flat index of the initial position node.
         rest: Flat index of the zero-velocity node.
@@ -42,6 +64,7 @@ class StateGrid:
     position_axes: tuple
     velocity_axes: tuple
     control_axes: tuple
+    acceleration_axes: tuple
     n_steps: int
     dt: float
     start: int
@@ -69,8 +92,8 @@ class StateGrid:
 
     @cached_property
     def controls(self) -> np.ndarray:
-        """Control combinations (n_controls, r), in policy-code order."""
-        return product_points(self.control_axes)
+        """The enumerated accelerations' combinations (n_controls, r), in policy-code order (r >= 2)."""
+        return product_points(self.acceleration_axes)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -87,7 +110,7 @@ class StateGrid:
         """Control combinations per node (0: real-valued control)."""
         if self.continuous_control:
             return 0
-        return math.prod(len(a) for a in self.control_axes)
+        return math.prod(len(a) for a in self.acceleration_axes)
 
     @property
     def axes(self) -> tuple:
@@ -119,11 +142,9 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     position_axes = tuple(g.position.aligned(anchor=x) for g, x in zip(joints, x0))
     velocity_axes = tuple(g.velocity.aligned(anchor=0.0) for g in joints)
-    # counted before any control grid is built (r >= 2 torque control enumerates an odd count: backend_nd)
-    odd = 1 if problem.control_type == "torque" and len(joints) > 1 else 0
-    n_controls = math.prod(g.control.count() | odd for g in joints)
-    if len(joints) > 1 and n_controls > MAX_CONTROLS:
-        raise ProblemError(f"{n_controls} control combinations per node: at most {MAX_CONTROLS} are supported; "
+    counts = enumerated_counts(problem, grid)  # counted before any control grid is built
+    if math.prod(counts) > MAX_CONTROLS:
+        raise ProblemError(f"{math.prod(counts)} control combinations per node: at most {MAX_CONTROLS} are supported; "
                            "use a larger control step")
     if len(joints) == 1:  # real-valued control: only the range's end points
         control_axes = (np.array([joints[0].control.lower, joints[0].control.upper]),)
@@ -135,8 +156,12 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     if n_steps < MIN_STEPS:
         raise ProblemError(f"the time step {grid.dt:g} s gives {n_steps} step(s) over the {problem.task.duration:g} s "
                            f"task; at least {MIN_STEPS} are needed (use dt <= {problem.task.duration / MIN_STEPS:g} s)")
+    acceleration_axes = control_axes
+    if counts and problem.control_type == "torque":
+        spans = [ACCELERATION_SPAN * max(abs(v[0]), abs(v[-1])) / (n_steps * dt) for v in velocity_axes]
+        acceleration_axes = tuple(np.linspace(-a, a, n) for a, n in zip(spans, counts))
     start = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a - x))) for a, x in zip(position_axes, x0)),
                                  [len(a) for a in position_axes])
     rest = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a))) for a in velocity_axes),
                                 [len(a) for a in velocity_axes])
-    return StateGrid(position_axes, velocity_axes, control_axes, n_steps, dt, int(start), int(rest))
+    return StateGrid(position_axes, velocity_axes, control_axes, acceleration_axes, n_steps, dt, int(start), int(rest))

@@ -23,6 +23,7 @@ from ..errors import ResourceError
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..redundancy.polynomial import NodePolynomial
+from .discretisation import enumerated_counts
 from .table import DynamicsTable
 
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
@@ -92,7 +93,7 @@ def estimate(problem: Problem, grid: Grid) -> Needs:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     positions = math.prod(g.position.count(anchor=float(x)) for g, x in zip(joints, x0))
     velocities = math.prod(g.velocity.count(anchor=0.0) for g in joints)
-    controls = 0 if r == 1 else math.prod(g.control.count() for g in joints)
+    controls = math.prod(enumerated_counts(problem, grid)) if r > 1 else 0
     n_steps, _ = grid.stages(problem.task.duration)
     per_stage = positions * velocities
     bounds = [g.position.aligned_ends(anchor=float(x)) for g, x in zip(joints, x0)]  # what the solve tabulates
