@@ -30,7 +30,9 @@ differs from the exact one by more than :data:`EXACT_MODEL_ERROR` (its
 interpolation error moves the optimum, e.g. next to a singularity), the
 polish goes on from there on exact node data
 (:class:`~jdt_pin.dp.exact.ExactNodes`: inverse kinematics and node
-polynomials solved at the points themselves). The polished motion is re-evaluated with
+polynomials solved at the points themselves); so it does from the start
+where the DP's motion lies outside the region the table's centred stencils
+cover (the table phase's model is not defined there). The polished motion is re-evaluated with
 Pinocchio like every result; if it is not better than the DP's motion, or
 breaks a constraint, the DP's result is returned unchanged with the reason in
 its metadata.
@@ -381,26 +383,38 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                    objective)
     N, r = model.N, model.r
     a0 = np.array(result.qdd[:N][:, ind], dtype=float)
+    step = grid.knot_position_step / 4  # the corridors' resolution
     partial = not table.ok.all()  # some knots failed: keep the motion where the table is feasible
-    if partial:
-        model.corridor = _corridor(table, times, model.states(a0)[0], x_range, grid.knot_position_step / 4, False)
     terminal, tol = problem.terminal_position, problem.terminal_window(grid)
-    run = _sqp(model, a0, terminal, tol, maxiter)
-    J0 = run.J_start
-    exact_rounds = None
-    exact = copy.copy(model)
-    exact.table = ExactNodes(rmap, times, _configurations(problem, model, run.a))
-    if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
-        exact.corridor = _corridor(table, times, model.states(run.a)[0], x_range, grid.knot_position_step / 4, True)
-    J_exact = exact.evaluate(run.a, derivatives=False)[0]
-    model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
-    if run.ok.all() and model_error > EXACT_MODEL_ERROR:
-        # the knot table's interpolation error moves the optimum: finish on exact node data
-        finish = _sqp(exact, run.a, terminal, tol, maxiter)
-        exact_rounds = finish.rounds
-        if finish.ok.all() and finish.J < J_exact:
-            run = finish._replace(iterations=run.iterations + finish.iterations,
-                                  rounds=run.rounds + finish.rounds)
+
+    def exact_model(a, warm):  # the model on exact node data, warm-started from configurations ``warm``
+        exact = copy.copy(model)
+        exact.table = ExactNodes(rmap, times, warm)
+        if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
+            exact.corridor = _corridor(table, times, model.states(a)[0], x_range, step, True)
+        return exact
+
+    exact_rounds, model_error = None, None
+    if table.feasible(times, model.states(a0)[0], shift=False).all():
+        if partial:
+            model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
+        run = _sqp(model, a0, terminal, tol, maxiter)
+        J0 = run.J_start
+        exact = exact_model(run.a, _configurations(problem, model, run.a))
+        J_exact = exact.evaluate(run.a, derivatives=False)[0]
+        model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
+        if run.ok.all() and model_error > EXACT_MODEL_ERROR:
+            # the knot table's interpolation error moves the optimum: finish on exact node data
+            finish = _sqp(exact, run.a, terminal, tol, maxiter)
+            exact_rounds = finish.rounds
+            if finish.ok.all() and finish.J < J_exact:
+                run = finish._replace(iterations=run.iterations + finish.iterations,
+                                      rounds=run.rounds + finish.rounds)
+    else:
+        # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
+        # region), where the table phase's smooth model is not defined: exact node data from the start
+        run = _sqp(exact_model(a0, result.q), a0, terminal, tol, maxiter)
+        J0, exact_rounds = run.J_start, run.rounds
     a, J, ok = run.a, run.J, run.ok
     x, w = model.states(a)
     w[N] = 0.0
