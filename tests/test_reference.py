@@ -76,3 +76,23 @@ def test_exact_nodes_match_inverse_kinematics_and_node_polynomials(corner_case):
     tau = data.poly.torque(w[None, :], a[None, :])  # every point at this motion's (w, a)
     assert np.allclose(tau[k], direct.torque(w[None, :], a[None, :])[0], rtol=1e-8, atol=1e-8)
     assert np.allclose(tau[k], result.tau[k], rtol=1e-6, atol=1e-6)
+
+
+def test_a_dp_motion_outside_the_tables_centred_region_is_polished_on_exact_data():
+    """bench_local's first r = 2 arm (seed 1), P1: the DP's motion runs where only shifted stencils reach.
+
+    The table phase's smooth model is not defined there (it called the DP's 1016 a 3222); the polish runs
+    on exact node data from the start and ends at a local optimum IPOPT started from it does not improve.
+    """
+    case = bench_local.draw_case(np.random.default_rng(1), "r2")
+    problem = bench_local.build(Path(tempfile.mkdtemp()), case, 0)
+    grid = problem.grid("auto")
+    result = solve(problem, grid)
+    polish = result.meta.polish
+    assert result.ok and polish.accepted, polish.reason
+    assert polish.optimizer["model_error"] is None and polish.optimizer["exact_rounds"] >= 1
+    assert polish.optimizer["objective_model_before"] == pytest.approx(polish.objective_before, rel=1e-6)
+    assert result.objective < 0.5 * polish.objective_before
+    ref = ipopt_reference(problem, grid, start=result)
+    assert ref.result.ok
+    assert result.objective <= ref.result.objective * (1 + 1e-3), (result.objective, ref.result.objective)

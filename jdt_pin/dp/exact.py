@@ -10,6 +10,8 @@ optimum lies (near a singularity or a fast-changing corner of the task).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..redundancy.map import RedundancyMap
@@ -19,6 +21,9 @@ from .table import NodeData
 #: Inverse-kinematics tolerance [m; rad]: the polish differentiates node data by central differences
 #: of 1e-6 in the independent coordinates, so the solutions must be far more accurate than that.
 TOLERANCE = 1e-12
+#: A point whose solve from its warm start fails is approached from the warm start's independent
+#: coordinates in steps of at most this [rad or m] (continuation; at most CONTINUATION_STEPS of them).
+CONTINUATION_STEP, CONTINUATION_STEPS = 0.1, 32
 
 
 class ExactNodes:
@@ -61,8 +66,7 @@ class ExactNodes:
             # rows are sorted by time, then x: a neighbour at the same time is the closer warm start
             same_time = i > 0 and ok[i - 1] and unique[i - 1, 0] == row[0]
             warm = qs[i - 1] if same_time else self.warm[k]
-            sol = rmap.solve(row[1:], row[0], warm, max_jump=self.max_jump, branch=self.branch,
-                             tolerance=TOLERANCE)
+            sol = self._solve(row[1:], row[0], warm)
             qs[i], ok[i] = sol.q, sol.ok
             if sol.ok and row[0] == self.times[k]:
                 self.warm[k] = sol.q  # the next call starts from the latest solution at this sample
@@ -70,3 +74,27 @@ class ExactNodes:
         poly = rmap.dynamics_polynomials(qs, unique[:, 0])
         fields = [f[inverse] for f in poly]
         return NodeData(ok[inverse], coords[inverse], NodePolynomial(*fields))
+
+    def _solve(self, x: np.ndarray, t: float, warm: np.ndarray):
+        """IK at ``x`` (r,), time ``t`` from ``warm``; failing that, by continuation from the warm start's x.
+
+        The polish moves the independent joints far from the DP's motion (whose
+        configurations are the first warm starts); a single solve from there
+        would see the dependent joints move more than ``max_jump`` and call the
+        point another branch.
+        """
+        rmap = self.rmap
+        sol = rmap.solve(x, t, warm, max_jump=self.max_jump, branch=self.branch, tolerance=TOLERANCE)
+        start = rmap.independent_coordinates(warm)
+        distance = float(np.max(np.abs(x - start)))
+        steps = math.ceil(distance / CONTINUATION_STEP)
+        if sol.ok or steps < 2 or steps > CONTINUATION_STEPS:
+            return sol
+        q = warm
+        for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+            sol = rmap.solve(start + s * (x - start), t, q, max_jump=self.max_jump, branch=self.branch,
+                             tolerance=TOLERANCE)
+            if not sol.ok:
+                return sol
+            q = sol.q
+        return sol

@@ -79,6 +79,8 @@ MARGIN = 2e-5
 ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
+#: Re-centrings of the corridors at most, while one of their bounds holds the polished motion back.
+CORRIDOR_ROUNDS = 4
 #: Relative difference between the knot-table model's objective and the exact one at the table's optimum
 #: above which the polish goes on with exact node data (:class:`~jdt_pin.dp.exact.ExactNodes`). Below it
 #: the interpolation error is well inside the accuracy the presets aim at (0.3 %): on the shipped problems
@@ -394,18 +396,32 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             exact.corridor = _corridor(table, times, model.states(a)[0], x_range, step, True)
         return exact
 
+    def in_corridors(m, a, shift):  # _sqp on m; where a corridor bound holds the motion, re-centred there
+        run = _sqp(m, a, terminal, tol, maxiter)
+        for _ in range(CORRIDOR_ROUNDS if partial else 0):
+            G = m.evaluate(run.a, derivatives=False)[1]
+            if not run.ok.all() or not (G[:, -2 * r:] < ACTIVE).any():  # the corridor rows come last
+                break
+            m.corridor = _corridor(table, times, m.states(run.a)[0], x_range, step, shift)
+            again = _sqp(m, run.a, terminal, tol, maxiter)
+            if not (again.ok.all() and again.J < run.J * (1 - 1e-9)):
+                break
+            run = again._replace(J_start=run.J_start, iterations=run.iterations + again.iterations,
+                                 rounds=run.rounds + again.rounds)
+        return run
+
     exact_rounds, model_error = None, None
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
-        run = _sqp(model, a0, terminal, tol, maxiter)
+        run = in_corridors(model, a0, False)
         J0 = run.J_start
         exact = exact_model(run.a, _configurations(problem, model, run.a))
         J_exact = exact.evaluate(run.a, derivatives=False)[0]
         model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
         if run.ok.all() and model_error > EXACT_MODEL_ERROR:
             # the knot table's interpolation error moves the optimum: finish on exact node data
-            finish = _sqp(exact, run.a, terminal, tol, maxiter)
+            finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
             if finish.ok.all() and finish.J < J_exact:
                 run = finish._replace(iterations=run.iterations + finish.iterations,
@@ -413,7 +429,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
         # region), where the table phase's smooth model is not defined: exact node data from the start
-        run = _sqp(exact_model(a0, result.q), a0, terminal, tol, maxiter)
+        run = in_corridors(exact_model(a0, result.q), a0, True)
         J0, exact_rounds = run.J_start, run.rounds
     a, J, ok = run.a, run.J, run.ok
     x, w = model.states(a)
@@ -462,7 +478,9 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
     run of feasible points of a grid of spacing ``step`` that contains the
     sample (or, when the sample itself is not feasible, the nearest run).
     The polish keeps every sample inside it (linear bounds), so its motion
-    stays where inverse kinematics is tabulated on the initial branch.
+    stays where inverse kinematics is tabulated on the initial branch; where
+    a bound holds the polished motion back, the corridor is re-centred on it
+    (up to :data:`CORRIDOR_ROUNDS` times): the feasible region is not a box.
     ``shift``: with the table's shifted stencils (the exact phase), or its
     centred ones only (the table phase, whose model must be smooth).
     """
