@@ -328,6 +328,76 @@ def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
     assert result.objective == pytest.approx(best, rel=1e-3)
 
 
+def _nd_reference(lattice, controls, nodes, V_next, last):
+    """The r >= 2 stage by its definition, node by node and control by control (pure Python)."""
+    from jdt_pin.dp.backend_nd import FEASIBLE_WEIGHT
+    from jdt_pin.dp.lattice import cell
+
+    positions, velocities, dt, origins, steps, counts, strides, _ = lattice
+    n_pos, r = positions.shape
+    n_vel = len(velocities)
+    V = np.full(n_pos * n_vel, np.inf)
+    for p, v in itertools.product(range(n_pos), range(n_vel)):
+        node = p * n_vel + v
+        if not nodes.ok[node]:
+            continue
+        for c in range(1 if last else len(controls.points)):
+            w = velocities[v]
+            a = -w / dt if last else controls.points[c]
+            u = nodes.c_ind[node] + nodes.B[p] @ a
+            if np.any(u < controls.lower - 1e-9) or np.any(u > controls.upper + 1e-9):
+                continue
+            state = np.concatenate([positions[p] + w * dt + 0.5 * a * dt * dt, 0 * w if last else w + a * dt])
+            located = [cell(s, o, h, n) for s, o, h, n in zip(state, origins, steps, counts)]
+            if any(i < 0 for i, _ in located):
+                continue
+            total = weight = 0.0
+            for bits in itertools.product((0, 1), repeat=2 * r):
+                wt = np.prod([f if b else 1.0 - f for (_, f), b in zip(located, bits)])
+                if wt == 0:
+                    continue
+                value = V_next[sum((i + b) * s for (i, _), b, s in zip(located, bits, strides))]
+                if value < np.inf:
+                    total, weight = total + wt * value, weight + wt
+            if weight < FEASIBLE_WEIGHT:
+                continue
+            cost = (nodes.p0[node] + nodes.p1[node] @ a + a @ nodes.p2[node] @ a) * dt
+            V[node] = min(V[node], total / weight + cost)
+    return V
+
+
+@pytest.mark.parametrize("last", [False, True])
+def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
+    """Landings between nodes, infeasible corners (the feasible ones' mean above half the weight), torque bounds."""
+    from jdt_pin.dp.backend_nd import Controls, Effort, Lattice, Nodes, backward_stage_nd
+    from jdt_pin.dp.discretisation import product_points
+
+    r, dt = 2, 0.0937  # no landing weight exactly at the feasible-weight threshold
+    pos_axes = [np.linspace(-0.3, 0.3, 5), np.linspace(0.0, 0.4, 4)]
+    vel_axes = [np.linspace(-1.0, 1.0, 5)] * 2
+    axes = pos_axes + vel_axes
+    counts = np.array([len(a) for a in axes])
+    strides = np.array([int(np.prod(counts[d + 1:])) for d in range(4)])
+    positions, velocities = product_points(pos_axes), product_points(vel_axes)
+    n_pos, n_vel = len(positions), len(velocities)
+    lattice = Lattice(positions, velocities, dt, np.array([a[0] for a in axes]), np.array([a[1] - a[0] for a in axes]),
+                      counts, strides, np.stack(np.unravel_index(np.arange(n_pos), counts[:2]), axis=1))
+    controls = Controls(product_points([np.linspace(-7.1, 7.1, 5)] * 2), np.array([-3.0, -4.0]), np.array([3.0, 4.0]),
+                        True)
+    n = n_pos * n_vel
+    p2 = rng.normal(size=(n, r, r))
+    nodes = Nodes(rng.random(n) > 0.1, rng.random(n) * 5, rng.normal(size=(n, r)), p2 @ p2.transpose(0, 2, 1),
+                  rng.normal(size=(n, r)), rng.normal(size=(n_pos, r, r)) * 0.3, np.zeros((n, 3)),
+                  np.zeros((n_pos, 3, r)))
+    V_next = rng.random(n) * 10
+    V_next[rng.random(n) < 0.25] = np.inf
+    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last)
+    expected = _nd_reference(lattice, controls, nodes, V_next, last)
+    assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
+    assert np.array_equal(np.isfinite(V), np.isfinite(expected))
+    np.testing.assert_allclose(V[np.isfinite(V)], expected[np.isfinite(expected)], rtol=1e-12)
+
+
 def test_r2_coarse_solve_of_planar4():
     problem = load_problem(ROBOTS / "planar4.toml")
     result = solve(problem, "coarse")

@@ -3,10 +3,15 @@ r"""The r >= 2 backend of the DP: multilinear interpolation, every control combi
 Same discretisation as :mod:`jdt_pin.dp.backend_r1` (constant acceleration per
 step, stage cost P dt, rest reached exactly on the last step), in 2r state
 dimensions: the cost-to-go at a landing state is the multilinear
-interpolation of the next stage's values over the 2^(2r) surrounding nodes
-(infinite if a corner of non-zero weight is infeasible), and every
-combination of the r control grids is enumerated. The work grows as
-(nodes × controls × 2^(2r)), so this is meant for coarse grids.
+interpolation of the next stage's values over the 2^(2r) surrounding nodes,
+and every combination of the r control grids is enumerated. A landing cell
+with infeasible corners takes its feasible corners' weighted mean, and is
+infeasible only when they carry less than half the weight (the r = 1 rule:
+the feasible boundary lies half-way between a feasible and an infeasible
+node, so it does not move by a cell per stage). The work grows as
+(nodes × controls × 2^(2r)), so this is meant for coarse grids; the landing
+cell of one velocity node and one control is the same at every position
+node, so its weights are computed once per (velocity, control) pair.
 
 The enumerated controls are always accelerations (the lattice's
 ``acceleration_axes``, :mod:`jdt_pin.dp.discretisation`): with acceleration
@@ -24,6 +29,7 @@ The kernel takes four small structs: :class:`Lattice`, :class:`Controls`,
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -33,7 +39,7 @@ from scipy.optimize import minimize
 from ..jit import njit
 from ..problem.problem import Problem
 from .discretisation import StateGrid
-from .lattice import NONE, STOP, cell
+from .lattice import NONE, SNAP, STOP, cell
 from .stage import StageArrays
 
 
@@ -41,7 +47,8 @@ class Lattice(NamedTuple):
     """The state grid: position nodes, velocity nodes, time step and the 2r axes.
 
     ``positions`` (n_pos, r), ``velocities`` (n_vel, r), ``dt`` [s], and the
-    2r axes' ``origins``, ``steps``, ``counts`` and flat ``strides``.
+    2r axes' ``origins``, ``steps``, ``counts`` and flat ``strides``, and each
+    position node's multi-index ``position_index`` (n_pos, r).
     """
 
     positions: np.ndarray
@@ -51,6 +58,7 @@ class Lattice(NamedTuple):
     steps: np.ndarray
     counts: np.ndarray
     strides: np.ndarray
+    position_index: np.ndarray
 
 
 class Controls(NamedTuple):
@@ -91,42 +99,61 @@ class Effort(NamedTuple):
     enabled: bool
 
 
-#: Nodes per task of the parallel loop (its scratch arrays are allocated once a task, not once a node).
-_CHUNK = 64
+#: A landing cell whose feasible corners carry less than this share of the weight is infeasible
+#: (the feasible boundary lies half-way between a feasible and an infeasible node, as in r = 1).
+FEASIBLE_WEIGHT = 0.5
 
 
 @njit(cache=True)
-def _interpolate(V, state, origins, steps, counts, strides, idx, frac):
-    """Multilinear value of the flattened ``V`` at ``state`` (2r,); inf if outside or a used corner is inf.
+def _landing_corners(shift_steps, w_land, origins, steps, counts, strides, r, frac, lo, hi, weights, offsets):
+    """The landing cell's corners of non-zero weight, common to every position node; their count (0: outside).
 
-    ``idx`` (int64) and ``frac`` (2r,) are scratch space.
+    The landing position lies ``shift_steps`` (r,) position steps from the
+    node's own (a node's position is a grid point, so the cell's offset and
+    fractions do not depend on it); the landing velocity is ``w_land`` (r,).
+    Fills ``lo``/``hi`` (r,): the position indices for which the cell lies in
+    the grid, and ``weights``/``offsets`` (2^(2r),): each corner's
+    multilinear weight and its flat offset from the node's own position
+    (velocity index 0).
     """
-    D = state.shape[0]
-    for d in range(D):
-        i, f = cell(state[d], origins[d], steps[d], counts[d])
-        if i < 0:
-            return np.inf
-        idx[d] = i
+    base = 0
+    for d in range(r):  # position: a cell offset and fraction, the same for every node
+        o = math.floor(shift_steps[d])
+        f = shift_steps[d] - o
+        if f < SNAP:
+            f = 0.0
+        elif f > 1.0 - SNAP:
+            o += 1
+            f = 0.0
         frac[d] = f
-    total = 0.0
-    for corner in range(1 << D):
+        lo[d] = -o
+        hi[d] = counts[d] - 1 - o - (1 if f > 0.0 else 0)
+        if lo[d] > hi[d]:
+            return 0
+        base += o * strides[d]
+    for d in range(r):  # velocity: an absolute cell
+        j, g = cell(w_land[d], origins[r + d], steps[r + d], counts[r + d])
+        if j < 0:
+            return 0
+        frac[r + d] = g
+        base += j * strides[r + d]
+    m = 0
+    for corner in range(1 << (2 * r)):
         weight = 1.0
-        flat = 0
-        for d in range(D):
+        offset = base
+        for d in range(2 * r):
             bit = (corner >> d) & 1
             wd = frac[d] if bit else 1.0 - frac[d]
             if wd == 0.0:
                 weight = 0.0
                 break
             weight *= wd
-            flat += (idx[d] + bit) * strides[d]
-        if weight == 0.0:
-            continue
-        v = V[flat]
-        if v == np.inf:
-            return np.inf
-        total += weight * v
-    return total
+            offset += bit * strides[d]
+        if weight > 0.0:
+            weights[m] = weight
+            offsets[m] = offset
+            m += 1
+    return m
 
 
 @njit(cache=True, parallel=True)
@@ -134,38 +161,59 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
 
     When ``last``, ``V_next`` holds the terminal values (0 where the arm may
-    rest at T, inf elsewhere). The parallel loop runs over tasks of
-    :data:`_CHUNK` nodes, each with its own scratch arrays.
+    rest at T, inf elsewhere). The parallel loop runs over the velocity
+    nodes: for one velocity node and one control the landing cell's offset
+    and weights are the same at every position node (the positions are grid
+    points), so they are computed once and every position node reuses them.
     """
-    positions, velocities, dt, origins, steps, counts, strides = lattice
+    positions, velocities, dt, origins, steps, counts, strides, position_index = lattice
     controls, u_lo, u_hi, torque_control = controls_grid
     ok, p0, p1, p2, c_ind, B, tc, tu = nodes
     effort, use_effort = effort_limits
     n_pos, r = positions.shape
     n_vel = velocities.shape[0]
     n = n_pos * n_vel
-    n_c = controls.shape[0]
+    n_c = 1 if last else controls.shape[0]
     nv = tc.shape[1]
+    n_corners = 1 << (2 * r)
     V = np.full(n, np.inf)
     policy = np.full(n, NONE, dtype=np.uint16)
-    n_tasks = (n + _CHUNK - 1) // _CHUNK
-    evaluated = np.zeros(n_tasks, dtype=np.int64)
-    for task in prange(n_tasks):
-        state = np.empty(2 * r)
+    evaluated = np.zeros(n_vel, dtype=np.int64)
+    for v in prange(n_vel):
         a = np.empty(r)
-        idx = np.empty(2 * r, dtype=np.int64)
+        shift = np.empty(r)
+        w_land = np.empty(r)
         frac = np.empty(2 * r)
-        for node in range(task * _CHUNK, min(n, (task + 1) * _CHUNK)):
-            if not ok[node]:
+        lo = np.empty(r, dtype=np.int64)
+        hi = np.empty(r, dtype=np.int64)
+        weights = np.empty(n_corners)
+        offsets = np.empty(n_corners, dtype=np.int64)
+        best = np.full(n_pos, np.inf)
+        best_c = np.full(n_pos, -1, dtype=np.int64)
+        for p in range(n_pos):
+            if ok[p * n_vel + v]:
+                evaluated[v] += n_c
+        for c in range(n_c):
+            for d in range(r):  # the acceleration: the stop on the last step, else the control's
+                w = velocities[v, d]
+                a[d] = -w / dt if last else controls[c, d]
+                shift[d] = (w * dt + 0.5 * a[d] * dt * dt) / steps[d]
+                w_land[d] = 0.0 if last else w + a[d] * dt  # at rest exactly on the last step
+            m = _landing_corners(shift, w_land, origins, steps, counts, strides, r, frac, lo, hi, weights, offsets)
+            if m == 0:
                 continue
-            evaluated[task] += 1 if last else n_c
-            p = node // n_vel
-            v = node % n_vel
-            best = np.inf
-            best_c = -1
-            for c in range(1 if last else n_c):
-                for d in range(r):  # the acceleration: the stop on the last step, else the control's
-                    a[d] = -velocities[v, d] / dt if last else controls[c, d]
+            for p in range(n_pos):
+                node = p * n_vel + v
+                if not ok[node]:
+                    continue
+                inside = True
+                for d in range(r):
+                    i = position_index[p, d]
+                    if i < lo[d] or i > hi[d]:
+                        inside = False
+                        break
+                if not inside:
+                    continue
                 feasible = True
                 if last or torque_control:  # within the control bounds (grid accelerations are, by construction)
                     for d in range(r):
@@ -176,6 +224,7 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                                 u += B[p, d, e] * a[e]
                         if u < u_lo[d] - 1e-9 or u > u_hi[d] + 1e-9:
                             feasible = False
+                            break
                 if feasible and use_effort:
                     for joint in range(nv):
                         tau = tc[node, joint]
@@ -186,29 +235,32 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                             break
                 if not feasible:
                     continue
+                # the landing value: multilinear over the feasible corners, infeasible below FEASIBLE_WEIGHT
+                anchor = p * n_vel
+                total = 0.0
+                weight = 0.0
+                for k in range(m):
+                    value = V_next[anchor + offsets[k]]
+                    if value < np.inf:
+                        total += weights[k] * value
+                        weight += weights[k]
+                if weight < FEASIBLE_WEIGHT:
+                    continue
+                if weight < 1.0 - 1e-12:
+                    total /= weight
                 cost = p0[node]
                 for d in range(r):
                     cost += p1[node, d] * a[d]
                     for e in range(r):
                         cost += p2[node, d, e] * a[d] * a[e]
-                cost *= dt
-                for d in range(r):
-                    w = velocities[v, d]
-                    state[d] = positions[p, d] + w * dt + 0.5 * a[d] * dt * dt
-                    state[r + d] = w + a[d] * dt
-                if last:  # at rest exactly: only the position corners of V_next (the terminal values) matter
-                    for d in range(r):
-                        state[r + d] = 0.0
-                value = _interpolate(V_next, state, origins, steps, counts, strides, idx, frac)
-                if value == np.inf:
-                    continue
-                value += cost
-                if value < best:
-                    best = value
-                    best_c = c
-            if best_c >= 0:
-                V[node] = best
-                policy[node] = STOP if last else best_c
+                total += cost * dt
+                if total < best[p]:
+                    best[p] = total
+                    best_c[p] = c
+        for p in range(n_pos):
+            if best_c[p] >= 0:
+                V[p * n_vel + v] = best[p]
+                policy[p * n_vel + v] = STOP if last else best_c[p]
     return V, policy, evaluated.sum()
 
 
@@ -221,8 +273,10 @@ class NDBackend:
         strides = np.ones(len(axes), dtype=np.int64)
         for d in range(len(axes) - 2, -1, -1):
             strides[d] = strides[d + 1] * counts[d + 1]
+        position_index = np.stack(np.unravel_index(np.arange(len(grid.positions)), counts[:len(axes) // 2]), axis=1)
         self.lattice = Lattice(grid.positions, grid.velocities, float(grid.dt), np.array([a[0] for a in axes]),
-                               np.array([a[1] - a[0] for a in axes]), counts, strides)
+                               np.array([a[1] - a[0] for a in axes]), counts, strides,
+                               np.ascontiguousarray(position_index, dtype=np.int64))
         self.controls = Controls(grid.controls, np.array([a[0] for a in grid.control_axes]),
                                  np.array([a[-1] for a in grid.control_axes]), problem.control_type == "torque")
         self.effort = Effort(problem.robot.effort_limits(), bool(problem.effort_limits))
