@@ -148,6 +148,24 @@ def elbow_stop(tmp_path_factory):
     return problem_from_dict(spec, base_dir=folder)
 
 
+
+def test_backtracking_finds_the_feasible_end_of_a_segment():
+    """A run that left the feasible region is cut back to the farthest feasible point of its segment."""
+
+    class Disc:  # the table is feasible where every sample's |a| <= 1 (a disc in a-space per sample)
+        N = 3
+
+        def evaluate(self, a, derivatives=False):
+            return float(np.sum(a**2)), None, None, None, None, np.append(np.hypot(a[:, 0], a[:, 1]) <= 1.0, True)
+
+    start, end = np.zeros((3, 2)), np.array([[0.2, 0.1], [1.5, 1.5], [0.0, -0.3]])
+    a = polish_module._backtrack(Disc(), start, end)
+    reach = 1.0 / np.hypot(1.5, 1.5)  # the fraction where sample 1 leaves the disc
+    fraction = a[1, 0] / 1.5
+    assert reach - 2.0**-polish_module.BACKTRACK_STEPS <= fraction <= reach
+    np.testing.assert_allclose(a, fraction * end)
+    assert polish_module._backtrack(Disc(), np.full((3, 2), 2.0), end) is None  # nothing feasible on the way
+
 def test_a_moving_joint_stop_does_not_make_the_dp_infeasible(elbow_stop):
     problem = elbow_stop
     np.testing.assert_allclose(problem.task.desired(0.0), [1.6, -0.9], atol=1e-6)

@@ -32,7 +32,12 @@ polish goes on from there on exact node data
 (:class:`~jdt_pin.dp.exact.ExactNodes`: inverse kinematics and node
 polynomials solved at the points themselves); so it does from the start
 where the DP's motion lies outside the region the table's centred stencils
-cover (the table phase's model is not defined there). The polished motion is re-evaluated with
+cover (the table phase's model is not defined there). The motion is kept
+where the table is feasible by per-axis corridors (:func:`_corridor`); for
+r >= 2 the box they span can hold infeasible corners, so a run that ends
+outside the feasible region is backtracked along its segment from its start
+(:func:`_backtrack`) and polished again from there (``restored`` in the
+report counts these). The polished motion is re-evaluated with
 Pinocchio like every result; if it is not better than the DP's motion, or
 breaks a constraint, the DP's result is returned unchanged with the reason in
 its metadata.
@@ -81,6 +86,9 @@ ACTIVE = 1e-4
 CONVERGED = 1e-6
 #: Re-centrings of the corridors at most, while one of their bounds holds the polished motion back.
 CORRIDOR_ROUNDS = 4
+#: A run that ends outside the knot table's feasible region is backtracked towards its start (halvings of
+#: the segment) and polished again from there, this many times at most.
+BACKTRACK_STEPS, RESTORE_ROUNDS = 10, 3
 #: Relative difference between the knot-table model's objective and the exact one at the table's optimum
 #: above which the polish goes on with exact node data (:class:`~jdt_pin.dp.exact.ExactNodes`). Below it
 #: the interpolation error is well inside the accuracy the presets aim at (0.3 %): on the shipped problems
@@ -410,11 +418,33 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                                  rounds=run.rounds + again.rounds)
         return run
 
-    exact_rounds, model_error = None, None
+    def restored(m, a_from, run, shift):  # a run that left the feasible region: backtracked, then polished again
+        for attempt in range(RESTORE_ROUNDS):
+            if run.ok.all():
+                break
+            a_safe = _backtrack(m, a_from, run.a)
+            if a_safe is None:
+                break
+            safe = run._replace(a=a_safe, J=m.evaluate(a_safe, derivatives=False)[0], ok=np.ones_like(run.ok),
+                                success=False, message="backtracked into the feasible region")
+            m.corridor = _corridor(table, times, m.states(a_safe)[0], x_range, step, shift)
+            again = in_corridors(m, a_safe, shift)
+            again = again._replace(J_start=run.J_start, iterations=run.iterations + again.iterations,
+                                   rounds=run.rounds + again.rounds)
+            restores[0] += 1
+            if again.ok.all():
+                run = again if again.J <= safe.J else safe
+            elif attempt == RESTORE_ROUNDS - 1:
+                run = safe
+            else:
+                run, a_from = again, a_safe
+        return run
+
+    exact_rounds, model_error, restores = None, None, [0]
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
-        run = in_corridors(model, a0, False)
+        run = restored(model, a0, in_corridors(model, a0, False), False)
         J0 = run.J_start
         exact = exact_model(run.a, _configurations(problem, model, run.a))
         J_exact = exact.evaluate(run.a, derivatives=False)[0]
@@ -429,7 +459,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
         # region), where the table phase's smooth model is not defined: exact node data from the start
-        run = in_corridors(exact_model(a0, result.q), a0, True)
+        exact = exact_model(a0, result.q)
+        run = restored(exact, a0, in_corridors(exact, a0, True), True)
         J0, exact_rounds = run.J_start, run.rounds
     a, J, ok = run.a, run.J, run.ok
     x, w = model.states(a)
@@ -438,7 +469,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     optimizer = {"objective": objective, "success": run.success, "message": run.message,
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
-                 "model_error": model_error, "exact_rounds": exact_rounds}
+                 "model_error": model_error, "exact_rounds": exact_rounds, "restored": restores[0]}
     polished = None
     reason = ""
     if not ok.all():
@@ -461,6 +492,24 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     if reason:
         return result.with_meta(polish=info, timings=timings)
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
+
+
+def _backtrack(model: _Model, a_from: np.ndarray, a_to: np.ndarray) -> np.ndarray | None:
+    """The point of the segment a_from -> a_to farthest towards a_to whose samples the knot table solves.
+
+    Bisection (:data:`BACKTRACK_STEPS` halvings) on the fraction of the
+    segment; None when no fraction above 0 is feasible. The corridors are
+    per-axis runs of feasible points: for r >= 2 the box they span can hold
+    infeasible corners, which an SQP step may reach.
+    """
+    lo, hi = 0.0, 1.0
+    for _ in range(BACKTRACK_STEPS):
+        mid = 0.5 * (lo + hi)
+        if model.evaluate(a_from + mid * (a_to - a_from), derivatives=False)[5].all():
+            lo = mid
+        else:
+            hi = mid
+    return a_from + lo * (a_to - a_from) if lo > 0.0 else None
 
 
 def _configurations(problem: Problem, model: _Model, a: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ come from Pinocchio's RNEA; nothing here re-derives the dynamics.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 from typing import NamedTuple
@@ -64,8 +65,16 @@ class DisturbanceTerms(NamedTuple):
 
 def inertia_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
     """Joint-space inertia matrix D(q) (nv, nv) [kg·m^2, kg·m, kg]: CRBA, both triangles filled."""
-    M = pin.crba(model, data, np.asarray(q, dtype=float))
-    return np.triu(M) + np.triu(M, 1).T
+    M = pin.crba(model, data, np.asarray(q, dtype=float))  # a fresh array, upper triangle filled
+    lower = _strict_lower(model.nv)
+    M[lower] = M.T[lower]
+    return M
+
+
+@functools.cache
+def _strict_lower(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the strict lower triangle of an (n, n) matrix (np.triu costs ~15 µs a call at this size)."""
+    return np.tril_indices(n, -1)
 
 
 def constant_inertia(model: pin.Model) -> np.ndarray:

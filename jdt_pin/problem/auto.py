@@ -42,7 +42,7 @@ VELOCITY_NODES = 80
 SPEED_FACTOR = 2.0
 #: r >= 2: stages, and (position, velocity, control) steps per axis (velocity: see the module docstring).
 ND_STAGES = 20
-ND_NODES = (22, ND_STAGES // 2, 8)
+ND_NODES = (32, ND_STAGES // 2, 8)
 #: Torque range [N·m or N] for a joint without a finite effort limit.
 UNBOUNDED_EFFORT = 1e4
 
