@@ -78,6 +78,26 @@ def test_exact_nodes_match_inverse_kinematics_and_node_polynomials(corner_case):
     assert np.allclose(tau[k], result.tau[k], rtol=1e-6, atol=1e-6)
 
 
+
+def test_exact_difference_stencils_follow_the_tangent_as_accurately_as_solving_each_point(corner_case, monkeypatch):
+    """A point and its +-h shifts: the centre solved, the shifts along dq/dx; derivatives as from solving each."""
+    from jdt_pin.dp import exact
+
+    grid = corner_case.grid("auto")
+    result = solve(corner_case, grid, polish=False)
+    rmap, n, h = corner_case.redundancy, len(result.t), 1e-6
+    x = result.q[:, rmap.independent_index]
+    ts, xs = np.tile(result.t, 3), np.concatenate([x, x + h, x - h])
+    stepped = ExactNodes(rmap, result.t, result.q).points(ts, xs)
+    monkeypatch.setattr(exact, "TANGENT_RADIUS", 0.0)  # every point solved by inverse kinematics
+    solved = ExactNodes(rmap, result.t, result.q).points(ts, xs)
+    assert stepped.ok.all() and solved.ok.all()
+    w, a = result.qd[:, rmap.independent_index], result.qdd[:, rmap.independent_index]
+    ta, tb = (p.disturbance(np.tile(w, (3, 1)), np.tile(a, (3, 1))) for p in (stepped.poly, solved.poly))
+    np.testing.assert_allclose(ta, tb, rtol=0, atol=1e-8 * np.abs(tb).max())
+    slope_a, slope_b = ((t[n:2 * n] - t[2 * n:]) / (2 * h) for t in (ta, tb))
+    np.testing.assert_allclose(slope_a, slope_b, rtol=0, atol=1e-6 * np.abs(slope_b).max())
+
 def test_a_dp_motion_outside_the_tables_centred_region_is_polished_on_exact_data():
     """bench_local's first r = 2 arm (seed 1), P1: the DP's motion runs where only shifted stencils reach.
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 
 from ..redundancy.map import RedundancyMap
 from ..redundancy.polynomial import NodePolynomial
@@ -24,6 +25,9 @@ TOLERANCE = 1e-12
 #: A point whose solve from its warm start fails is approached from the warm start's independent
 #: coordinates in steps of at most this [rad or m] (continuation; at most CONTINUATION_STEPS of them).
 CONTINUATION_STEP, CONTINUATION_STEPS = 0.1, 32
+#: Points of one time closer than this [rad or m] to one another are a difference stencil: only its
+#: centre is solved, the others follow along the tangent (:meth:`ExactNodes.points`).
+TANGENT_RADIUS = 1e-5
 
 
 class ExactNodes:
@@ -62,7 +66,10 @@ class ExactNodes:
         sample = np.clip(np.searchsorted(self.times, unique[:, 0] - 1e-12), 0, len(self.times) - 1)
         qs = np.empty((n, self.warm.shape[1]))
         ok = np.zeros(n, dtype=bool)
+        tangent = self._tangent_groups(unique)
         for i, (row, k) in enumerate(zip(unique, sample)):
+            if tangent[i] >= 0:
+                continue  # a difference step around a solved centre: set below
             # rows are sorted by time, then x: a neighbour at the same time is the closer warm start
             same_time = i > 0 and ok[i - 1] and unique[i - 1, 0] == row[0]
             warm = qs[i - 1] if same_time else self.warm[k]
@@ -70,10 +77,53 @@ class ExactNodes:
             qs[i], ok[i] = sol.q, sol.ok
             if sol.ok and row[0] == self.times[k]:
                 self.warm[k] = sol.q  # the next call starts from the latest solution at this sample
+        self._step_along_tangents(unique, tangent, qs, ok)
         coords = rmap.robot.coordinates(qs)
         poly = rmap.dynamics_polynomials(qs, unique[:, 0])
         fields = [f[inverse] for f in poly]
         return NodeData(ok[inverse], coords[inverse], NodePolynomial(*fields))
+
+    @staticmethod
+    def _tangent_groups(unique: np.ndarray) -> np.ndarray:
+        """Per row of ``unique`` (sorted (t, x) rows), the row of its centre, or -1 for a row solved itself.
+
+        A time whose points all lie within :data:`TANGENT_RADIUS` of one
+        another is a difference stencil (a point and its ±h shifts): its
+        centre, the point nearest to all others, is solved; the others follow
+        it along the tangent of the solution manifold.
+        """
+        out = np.full(len(unique), -1)
+        starts = np.flatnonzero(np.r_[True, unique[1:, 0] != unique[:-1, 0]])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(unique)]):
+            if hi - lo < 2:
+                continue
+            x = unique[lo:hi, 1:]
+            spread = np.max(np.abs(x[:, None, :] - x[None, :, :]), axis=2)
+            if spread.max() > TANGENT_RADIUS:
+                continue
+            centre = lo + int(np.argmin(spread.max(axis=1)))
+            out[lo:hi] = centre
+            out[centre] = -1
+        return out
+
+    def _step_along_tangents(self, unique, tangent, qs, ok) -> None:
+        """Rows with a centre: its solution moved along dq/dx_ind = [-J_dep^-1 J_ind; I] (error O(h²) = 1e-12).
+
+        The error is the same at +h and -h (the manifold's curvature), so a
+        central difference across the centre keeps its O(h²) accuracy.
+        """
+        rmap = self.rmap
+        model = rmap.robot.model
+        dep, ind = rmap.dependent_index, rmap.independent_index
+        for centre in np.unique(tangent[tangent >= 0]):
+            rows = np.flatnonzero(tangent == centre)
+            ok[rows] = ok[centre]
+            J = rmap.task.jacobian(qs[centre])
+            V1 = np.zeros((model.nv, self.r))
+            V1[ind] = np.eye(self.r)
+            V1[dep] = -np.linalg.solve(J[:, dep], J[:, ind])
+            for i in rows:
+                qs[i] = pin.integrate(model, qs[centre], V1 @ (unique[i, 1:] - unique[centre, 1:]))
 
     def _solve(self, x: np.ndarray, t: float, warm: np.ndarray):
         """IK at ``x`` (r,), time ``t`` from ``warm``; failing that, by continuation from the warm start's x.
