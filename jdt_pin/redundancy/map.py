@@ -33,7 +33,7 @@ import pinocchio as pin
 from ..errors import RedundancyError, format_choices
 from ..model.robot import Robot
 from ..task.end_effector import EndEffectorTask
-from .newton import damped_newton_step
+from .newton import damped_newton_step, determinant_and_norm, largest_entry
 from .polynomial import NodePolynomial
 
 
@@ -218,9 +218,9 @@ class RedundancyMap:
                 it,
             )
         J_dep = J[:, dep]
-        det = float(np.linalg.det(J_dep))
+        det, norm = determinant_and_norm(J_dep)
         # sigma_min >= |det| / sigma_max^(m-1) >= |det| / |J_dep|_F^(m-1): an SVD only near the threshold
-        sigma_min = abs(det) / max(float(np.linalg.norm(J_dep)), 1e-300) ** (len(dep) - 1)
+        sigma_min = abs(det) / max(norm, 1e-300) ** (len(dep) - 1)
         if sigma_min < self.singular_threshold:
             sigma_min = float(np.linalg.svd(J_dep, compute_uv=False)[-1])
         if sigma_min < self.singular_threshold:
@@ -234,7 +234,7 @@ class RedundancyMap:
                 err_norm, it, sigma_min,
             )
         if max_jump is not None:
-            jump = float(np.max(np.abs(pin.difference(model, q_start, q)[dep])))
+            jump = largest_entry(pin.difference(model, q_start, q), dep)
             if jump > max_jump:
                 return IKSolution(
                     q, "branch_jump",

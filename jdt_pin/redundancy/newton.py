@@ -70,3 +70,41 @@ def damped_newton_step(jacobian, error, max_step, tolerance):
         for i in range(n):
             step[i] *= max_step / largest
     return step, norm
+
+
+@njit(cache=True)
+def determinant_and_norm(matrix):
+    """det(A) and the Frobenius norm |A|_F of a small square matrix (LU with partial pivoting on a copy)."""
+    n = matrix.shape[0]
+    A = matrix.copy()
+    norm2 = 0.0
+    for i in range(n):
+        for j in range(n):
+            norm2 += A[i, j] * A[i, j]
+    det = 1.0
+    for col in range(n):
+        pivot = col
+        for row in range(col + 1, n):
+            if abs(A[row, col]) > abs(A[pivot, col]):
+                pivot = row
+        if A[pivot, col] == 0.0:
+            return 0.0, np.sqrt(norm2)
+        if pivot != col:
+            for j in range(n):
+                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+            det = -det
+        det *= A[col, col]
+        for row in range(col + 1, n):
+            factor = A[row, col] / A[col, col]
+            for j in range(col, n):
+                A[row, j] -= factor * A[col, j]
+    return det, np.sqrt(norm2)
+
+
+@njit(cache=True)
+def largest_entry(vector, index):
+    """max_i |vector[index[i]]|."""
+    out = 0.0
+    for i in index:
+        out = max(out, abs(vector[i]))
+    return out
