@@ -48,13 +48,15 @@ class ExactNodes:
         self.warm = np.array(q, dtype=float)
         self.branch = rmap.branch(self.warm[0])
         self.max_jump = float(max_jump)
+        self._memo: dict = {}  # the last call's points: (t, x) bytes -> (q, ok, packed polynomial)
 
     def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
         """Node data at n points, each with its own time: ``ts`` (n,) [s], ``x`` (n, r) [rad or m].
 
         ``shift`` is accepted for the knot table's interface and has no effect (nothing is interpolated).
 
-        Repeated points are solved once. A point whose inverse kinematics fails
+        Repeated points are solved once, and so are the points of the previous
+        call (an optimiser evaluates a point, then its derivatives there). A point whose inverse kinematics fails
         (or leaves the initial branch) is not ``ok``; its data are those of the
         last Newton iterate, finite but meaningless.
         """
@@ -66,10 +68,15 @@ class ExactNodes:
         sample = np.clip(np.searchsorted(self.times, unique[:, 0] - 1e-12), 0, len(self.times) - 1)
         qs = np.empty((n, self.warm.shape[1]))
         ok = np.zeros(n, dtype=bool)
+        keys = [row.tobytes() for row in unique]
+        known = np.array([key in self._memo for key in keys], dtype=bool)
+        for i in np.flatnonzero(known):
+            qs[i], ok[i] = self._memo[keys[i]][:2]
         tangent = self._tangent_groups(unique)
+        tangent[known] = -1
         for i, (row, k) in enumerate(zip(unique, sample)):
-            if tangent[i] >= 0:
-                continue  # a difference step around a solved centre: set below
+            if tangent[i] >= 0 or known[i]:
+                continue  # a difference step around a solved centre (set below), or solved by the last call
             # rows are sorted by time, then x: a neighbour at the same time is the closer warm start
             same_time = i > 0 and ok[i - 1] and unique[i - 1, 0] == row[0]
             warm = qs[i - 1] if same_time else self.warm[k]
@@ -79,9 +86,15 @@ class ExactNodes:
                 self.warm[k] = sol.q  # the next call starts from the latest solution at this sample
         self._step_along_tangents(unique, tangent, qs, ok)
         coords = rmap.robot.coordinates(qs)
-        poly = rmap.dynamics_polynomials(qs, unique[:, 0])
-        fields = [f[inverse] for f in poly]
-        return NodeData(ok[inverse], coords[inverse], NodePolynomial(*fields))
+        nv = rmap.robot.nv
+        packed = np.empty((n, NodePolynomial.width(nv, self.r)))
+        for i in np.flatnonzero(known):
+            packed[i] = self._memo[keys[i]][2]
+        todo = np.flatnonzero(~known)
+        if len(todo):
+            packed[todo] = rmap.dynamics_polynomials(qs[todo], unique[todo, 0]).pack()
+        self._memo = {key: (qs[i], ok[i], packed[i]) for i, key in enumerate(keys)}
+        return NodeData(ok[inverse], coords[inverse], NodePolynomial.unpack(packed[inverse], nv, self.r))
 
     @staticmethod
     def _tangent_groups(unique: np.ndarray) -> np.ndarray:
@@ -92,18 +105,22 @@ class ExactNodes:
         centre, the point nearest to all others, is solved; the others follow
         it along the tangent of the solution manifold.
         """
-        out = np.full(len(unique), -1)
+        n = len(unique)
+        out = np.full(n, -1)
+        if n < 2:
+            return out
         starts = np.flatnonzero(np.r_[True, unique[1:, 0] != unique[:-1, 0]])
-        for lo, hi in zip(starts, np.r_[starts[1:], len(unique)]):
-            if hi - lo < 2:
-                continue
-            x = unique[lo:hi, 1:]
-            spread = np.max(np.abs(x[:, None, :] - x[None, :, :]), axis=2)
-            if spread.max() > TANGENT_RADIUS:
-                continue
-            centre = lo + int(np.argmin(spread.max(axis=1)))
-            out[lo:hi] = centre
-            out[centre] = -1
+        group = np.cumsum(np.r_[True, unique[1:, 0] != unique[:-1, 0]]) - 1
+        x = unique[:, 1:]
+        lo, hi = np.minimum.reduceat(x, starts, axis=0), np.maximum.reduceat(x, starts, axis=0)
+        stencil = (np.max(hi - lo, axis=1) <= TANGENT_RADIUS) & (np.diff(np.r_[starts, n]) >= 2)
+        # per row, its max-norm distance to the farthest row of its time; the nearest-to-all is the centre
+        reach = np.max(np.maximum(x - lo[group], hi[group] - x), axis=1)
+        order = np.lexsort((reach, group))  # by time, then by reach: each group's first row is its centre
+        centre = order[np.r_[0, np.flatnonzero(np.diff(group[order])) + 1]]
+        rows = stencil[group]
+        out[rows] = centre[group[rows]]
+        out[centre[stencil]] = -1
         return out
 
     def _step_along_tangents(self, unique, tangent, qs, ok) -> None:
