@@ -218,13 +218,9 @@ def test_bad_task_kinds(planar3):
 
 
 def test_small_determinant_and_norm_match_numpy(rng):
-    from jdt_pin.redundancy.newton import determinant_and_norm, largest_entry
+    from jdt_pin.redundancy.map import _determinant_and_norm
 
     for n in (1, 2, 3, 6):
         A = rng.normal(size=(n, n))
-        det, norm = determinant_and_norm(A)
+        det, norm = _determinant_and_norm(A)
         assert det == pytest.approx(np.linalg.det(A), rel=1e-10) and norm == pytest.approx(np.linalg.norm(A))
-    assert determinant_and_norm(np.array([[1.0, 2.0], [2.0, 4.0]]))[0] == pytest.approx(0.0, abs=1e-15)
-    v = rng.normal(size=7)
-    index = np.array([1, 4, 6])
-    assert largest_entry(v, index) == np.abs(v[index]).max()

@@ -33,7 +33,7 @@ import pinocchio as pin
 from ..errors import RedundancyError, format_choices
 from ..model.robot import Robot
 from ..task.end_effector import EndEffectorTask
-from .newton import damped_newton_step, determinant_and_norm, largest_entry
+from .newton import damped_newton_step
 from .polynomial import NodePolynomial
 
 
@@ -71,6 +71,21 @@ class IKSolution:
 
 #: Newton iterations without halving the best task error after which a target is unreachable.
 STAGNATION_ITERATIONS = 6
+
+
+def _determinant_and_norm(A: np.ndarray) -> tuple[float, float]:
+    """det(A) and |A|_F of a small square matrix: closed forms up to 3 x 3 (numpy's det costs ~14 µs a call)."""
+    n = A.shape[0]
+    if n > 3:
+        return float(np.linalg.det(A)), float(np.linalg.norm(A))
+    a = A.tolist()
+    norm = math.sqrt(sum(v * v for row in a for v in row))
+    if n == 1:
+        return a[0][0], norm
+    if n == 2:
+        return a[0][0] * a[1][1] - a[0][1] * a[1][0], norm
+    return (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])), norm
 
 
 @dataclass
@@ -218,7 +233,7 @@ class RedundancyMap:
                 it,
             )
         J_dep = J[:, dep]
-        det, norm = determinant_and_norm(J_dep)
+        det, norm = _determinant_and_norm(J_dep)
         # sigma_min >= |det| / sigma_max^(m-1) >= |det| / |J_dep|_F^(m-1): an SVD only near the threshold
         sigma_min = abs(det) / max(norm, 1e-300) ** (len(dep) - 1)
         if sigma_min < self.singular_threshold:
@@ -234,7 +249,7 @@ class RedundancyMap:
                 err_norm, it, sigma_min,
             )
         if max_jump is not None:
-            jump = largest_entry(pin.difference(model, q_start, q), dep)
+            jump = float(np.abs(pin.difference(model, q_start, q)[dep]).max())
             if jump > max_jump:
                 return IKSolution(
                     q, "branch_jump",
