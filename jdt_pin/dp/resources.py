@@ -28,11 +28,12 @@ from .table import DynamicsTable
 
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
 SECONDS_PER_NODE_R1 = 3e-7
-#: Backward-pass seconds per (node, control) pair for r = 2 (planar4 default: 5.7 s for 6.7e7 pairs on
+#: Backward-pass seconds per (node, control) pair for r = 2 (planar4 default: 0.92 s for 6.7e7 pairs on
 #: 2 threads); each further independent joint multiplies the interpolation corners by 4.
-SECONDS_PER_TRANSITION_R2 = 9e-8
-#: Knot-table seconds per knot (inverse kinematics and node polynomials: 0.25 to 0.3 ms measured).
-SECONDS_PER_KNOT = 3e-4
+SECONDS_PER_TRANSITION_R2 = 1.4e-8
+#: Knot-table seconds per knot (inverse kinematics and node polynomials: 0.16 ms on planar4, 0.18 ms on
+#: the Panda, 0.11 ms where most knots are unreachable).
+SECONDS_PER_KNOT = 1.8e-4
 #: Node arrays alive at once: the stage being solved and the one being built.
 STAGES_ALIVE = 2
 
