@@ -100,8 +100,11 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     per node), with about ``f^(3r+1)`` fewer nodes. The knot table scales with
     the knots; the forward pass and the evaluation with the stages; the
     backward pass as ``a * stages + b * nodes`` (a per-stage overhead and a
-    per-node cost), fitted to the two samples. Returns (estimated seconds,
-    how many times smaller the larger sample was, its seconds).
+    per-node cost), fitted to the two samples. For r >= 2 the samples are
+    too small for that fit: their time over the per-item estimate of
+    :func:`~jdt_pin.dp.resources.estimate` is the machine's speed, applied to
+    the estimate of the real grid. Returns (estimated seconds, how many times
+    smaller the larger sample was, its seconds).
     """
     from ..dp.driver import solve
 
@@ -126,6 +129,12 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
         timings = solve(problem, small, polish=False).meta.timings or {}
         measured.append((time.perf_counter() - start, timings, small_needs))
     (mini, t1, n1) = measured[0]
+    if problem.redundancy.r >= 2:
+        # the samples are thousands of times smaller (nodes fall as f^(3r+1)): fixed costs decide their
+        # times, and a fit extrapolates them (30x too high on planar4's auto grid). Their ratio to the
+        # per-item estimate is this machine's speed; the estimate of the real grid is scaled by it.
+        speed = sum(m[0] for m in measured) / max(sum(m[2].total_seconds for m in measured), 1e-9)
+        return needs.total_seconds * speed, needs.nodes / max(n1.nodes, 1), mini
     seconds = t1.get("precompute", 0.0) * needs.knots / max(n1.knots, 1)
     seconds += (t1.get("forward", 0.0) + t1.get("evaluate", 0.0)) * needs.stages / max(n1.stages, 1)
     if len(measured) == 2:
