@@ -224,3 +224,22 @@ def test_small_determinant_and_norm_match_numpy(rng):
         A = rng.normal(size=(n, n))
         det, norm = _determinant_and_norm(A)
         assert det == pytest.approx(np.linalg.det(A), rel=1e-10) and norm == pytest.approx(np.linalg.norm(A))
+
+
+@pytest.mark.parametrize("name", ["planar4", "panda"])
+def test_a_solve_ended_by_the_newton_bound_meets_its_tolerance(name, rng):
+    """The last step is not re-evaluated when NEWTON_CURVATURE |s|^2 is below the tolerance: the real error is."""
+    from jdt_pin import load_problem
+
+    problem = load_problem(name)
+    rmap = problem.redundancy
+    x0 = rmap.independent_coordinates(problem.q0)
+    solved = 0
+    for _ in range(20):
+        t = float(rng.uniform(0.0, problem.task.duration))
+        for tolerance in (1e-9, 1e-12):
+            sol = rmap.solve(x0 + rng.normal(scale=0.05, size=rmap.r), t, problem.q0, tolerance=tolerance)
+            if sol.ok:
+                solved += 1
+                assert np.linalg.norm(problem.task.residual(sol.q, t)[0]) < tolerance
+    assert solved >= 20

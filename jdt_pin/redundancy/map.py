@@ -71,6 +71,11 @@ class IKSolution:
 
 #: Newton iterations without halving the best task error after which a target is unreachable.
 STAGNATION_ITERATIONS = 6
+#: A bound [1/m] on the task's second derivative in the joints (|e(q + s)| <= NEWTON_CURVATURE |s|^2
+#: after a full Newton step s): once it puts the next error below the tolerance, the step is the last
+#: one and the error is not evaluated again. The task error's curvature is the reach (about 1 m) for
+#: positions and 1 for rotations, so 100 leaves two orders of magnitude.
+NEWTON_CURVATURE = 100.0
 
 
 def _determinant_and_norm(A: np.ndarray) -> tuple[float, float]:
@@ -192,7 +197,10 @@ class RedundancyMap:
             branch: If given (+1 or -1, see :meth:`branch`), a solution on the
                 other side of a singularity is a ``branch_jump``.
             tolerance: Convergence threshold on the task error norm [m; rad]
-                for this call (default: the map's ``tolerance``).
+                for this call (default: the map's ``tolerance``). A full
+                Newton step s with ``NEWTON_CURVATURE`` |s|^2 below it ends
+                the solve without another evaluation (the error is then
+                that bound).
         """
         model = self.robot.model
         dep = self.dependent_index
@@ -222,6 +230,10 @@ class RedundancyMap:
                     break
             dq[dep] = step
             q = pin.integrate(model, q, dq)
+            predicted = NEWTON_CURVATURE * float(np.dot(step, step))
+            if predicted < tolerance and predicted < err_norm:  # quadratic convergence: below the tolerance now
+                err_norm, converged = predicted, True
+                break
         it = min(it, self.max_iterations)
         if not converged:
             return IKSolution(
