@@ -150,13 +150,19 @@ def elbow_stop(tmp_path_factory):
 
 
 def test_backtracking_finds_the_feasible_end_of_a_segment():
-    """A run that left the feasible region is cut back to the farthest feasible point of its segment."""
+    """A run that left the feasible region or broke a bound is cut back to the farthest valid point of its segment."""
 
     class Disc:  # the table is feasible where every sample's |a| <= 1 (a disc in a-space per sample)
         N = 3
 
         def evaluate(self, a, derivatives=False):
-            return float(np.sum(a**2)), None, None, None, None, np.append(np.hypot(a[:, 0], a[:, 1]) <= 1.0, True)
+            ok = np.append(np.hypot(a[:, 0], a[:, 1]) <= 1.0, True)
+            return float(np.sum(a**2)), np.zeros((4, 1)), None, None, None, ok
+
+    class Bound(Disc):  # and a constraint row a[2, 1] >= -0.09 (scaled rows are >= 0 when met)
+        def evaluate(self, a, derivatives=False):
+            J, _, *rest, ok = super().evaluate(a)
+            return J, np.full((4, 1), a[2, 1] + 0.09), *rest, ok
 
     start, end = np.zeros((3, 2)), np.array([[0.2, 0.1], [1.5, 1.5], [0.0, -0.3]])
     a = polish_module._backtrack(Disc(), start, end)
@@ -165,6 +171,8 @@ def test_backtracking_finds_the_feasible_end_of_a_segment():
     assert reach - 2.0**-polish_module.BACKTRACK_STEPS <= fraction <= reach
     np.testing.assert_allclose(a, fraction * end)
     assert polish_module._backtrack(Disc(), np.full((3, 2), 2.0), end) is None  # nothing feasible on the way
+    bounded = polish_module._backtrack(Bound(), start, end)  # the row breaks at 0.3 of the way, before the disc
+    assert 0.3 - 2.0**-polish_module.BACKTRACK_STEPS <= bounded[2, 1] / end[2, 1] <= 0.3 + 1e-12
 
 def test_a_moving_joint_stop_does_not_make_the_dp_infeasible(elbow_stop):
     problem = elbow_stop

@@ -243,3 +243,19 @@ def test_a_solve_ended_by_the_newton_bound_meets_its_tolerance(name, rng):
                 solved += 1
                 assert np.linalg.norm(problem.task.residual(sol.q, t)[0]) < tolerance
     assert solved >= 20
+
+
+def test_trace_reaches_a_far_node_on_the_same_branch_by_substeps():
+    """A fast motion between two coarse samples is not a branch jump: the trace continues through substeps."""
+    from jdt_pin import load_problem
+
+    problem = load_problem("planar4")
+    rmap = problem.redundancy
+    x0 = rmap.independent_coordinates(problem.q0)
+    far = x0 + np.array([0.8, -0.6])
+    direct = rmap.solve(far, 0.0, problem.q0, max_jump=0.5, branch=rmap.branch(problem.q0))
+    assert direct.status == "branch_jump"  # one step: the dependent joints move more than max_jump
+    first, second = rmap.trace([0.0, 0.0], [x0, far], problem.q0, max_jump=0.5)
+    assert first.ok and second.ok, second.reason
+    assert rmap.branch(second.q) == rmap.branch(problem.q0)
+    np.testing.assert_allclose(problem.task.residual(second.q, 0.0)[0], 0.0, atol=1e-9)

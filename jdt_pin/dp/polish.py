@@ -420,7 +420,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
 
     def restored(m, a_from, run, shift):  # a run that left the feasible region: backtracked, then polished again
         for attempt in range(RESTORE_ROUNDS):
-            if run.ok.all():
+            if _within(m, run.a):
                 break
             a_safe = _backtrack(m, a_from, run.a)
             if a_safe is None:
@@ -432,7 +432,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             again = again._replace(J_start=run.J_start, iterations=run.iterations + again.iterations,
                                    rounds=run.rounds + again.rounds)
             restores[0] += 1
-            if again.ok.all():
+            if _within(m, again.a):
                 run = again if again.J <= safe.J else safe
             elif attempt == RESTORE_ROUNDS - 1:
                 run = safe
@@ -494,18 +494,25 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
 
 
+def _within(model: _Model, a: np.ndarray) -> bool:
+    """Whether the knot table solves every sample of ``a`` and every constraint row holds (model terms)."""
+    _, G, *_, ok = model.evaluate(a, derivatives=False)
+    return bool(ok.all() and np.all(G >= 0.0))
+
+
 def _backtrack(model: _Model, a_from: np.ndarray, a_to: np.ndarray) -> np.ndarray | None:
-    """The point of the segment a_from -> a_to farthest towards a_to whose samples the knot table solves.
+    """The point of the segment a_from -> a_to farthest towards a_to that is :func:`_within` the problem.
 
     Bisection (:data:`BACKTRACK_STEPS` halvings) on the fraction of the
-    segment; None when no fraction above 0 is feasible. The corridors are
-    per-axis runs of feasible points: for r >= 2 the box they span can hold
-    infeasible corners, which an SQP step may reach.
+    segment; None when no fraction above 0 is. The corridors are per-axis
+    runs of feasible points: for r >= 2 the box they span can hold
+    infeasible corners, which an SQP step may reach; and a run stopped by
+    its line search can end with a bound broken.
     """
     lo, hi = 0.0, 1.0
     for _ in range(BACKTRACK_STEPS):
         mid = 0.5 * (lo + hi)
-        if model.evaluate(a_from + mid * (a_to - a_from), derivatives=False)[5].all():
+        if _within(model, a_from + mid * (a_to - a_from)):
             lo = mid
         else:
             hi = mid

@@ -76,6 +76,8 @@ STAGNATION_ITERATIONS = 6
 #: one and the error is not evaluated again. The task error's curvature is the reach (about 1 m) for
 #: positions and 1 for rotations, so 100 leaves two orders of magnitude.
 NEWTON_CURVATURE = 100.0
+#: Substeps tried, in turn, between two nodes of :meth:`RedundancyMap.trace` whose direct solve fails.
+TRACE_SUBSTEPS = (4, 16)
 
 
 def _determinant_and_norm(A: np.ndarray) -> tuple[float, float]:
@@ -284,18 +286,41 @@ class RedundancyMap:
         Returns:
             One :class:`IKSolution` per node; after an infeasible node the next
             one is still warm-started from the last feasible solution.
+
+        A node that fails from the previous node's solution (its dependent
+        joints moved more than ``max_jump``, or Newton did not converge) is
+        approached from the previous node in :data:`TRACE_SUBSTEPS` equal
+        steps of (t, q_ind), each checked the same way: a fast motion between
+        coarse samples is then told from a jump to another branch.
         """
         times = np.asarray(times, dtype=float)
         q_ind = np.asarray(q_ind, dtype=float).reshape(len(times), -1)
         guess = np.asarray(q_start, dtype=float)
         branch = self.branch(guess) if same_branch else None
         out = []
+        previous = None  # (t, q_ind) of the last solved node
         for t, qi in zip(times, q_ind):
             sol = self.solve(qi, t, guess, max_jump=max_jump, branch=branch)
+            if not sol.ok and previous is not None and sol.status in ("branch_jump", "unreachable"):
+                sol = self._continue(previous, (t, qi), guess, max_jump, branch) or sol
             out.append(sol)
             if sol.ok:
-                guess = sol.q
+                guess, previous = sol.q, (t, qi)
         return out
+
+    def _continue(self, start, end, guess, max_jump, branch) -> IKSolution | None:
+        """The solution at ``end`` = (t, q_ind) reached from ``guess`` (solved at ``start``) in substeps, or None."""
+        (t0, x0), (t1, x1) = start, end
+        for substeps in TRACE_SUBSTEPS:
+            q = guess
+            for s in np.linspace(0.0, 1.0, substeps + 1)[1:]:
+                sol = self.solve(x0 + s * (x1 - x0), t0 + s * (t1 - t0), q, max_jump=max_jump, branch=branch)
+                if not sol.ok:
+                    break
+                q = sol.q
+            else:
+                return sol
+        return None
 
     # ------------------------------------------------------- rate maps
     def _split_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
