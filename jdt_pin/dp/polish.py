@@ -414,8 +414,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             again = _sqp(m, run.a, terminal, tol, maxiter)
             if not (again.ok.all() and again.J < run.J * (1 - 1e-9)):
                 break
-            run = again._replace(J_start=run.J_start, iterations=run.iterations + again.iterations,
-                                 rounds=run.rounds + again.rounds)
+            run = _chained(run, again)
         return run
 
     def restored(m, a_from, run, shift):  # a run that left the feasible region: backtracked, then polished again
@@ -428,9 +427,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             safe = run._replace(a=a_safe, J=m.evaluate(a_safe, derivatives=False)[0], ok=np.ones_like(run.ok),
                                 success=False, message="backtracked into the feasible region")
             m.corridor = _corridor(table, times, m.states(a_safe)[0], x_range, step, shift)
-            again = in_corridors(m, a_safe, shift)
-            again = again._replace(J_start=run.J_start, iterations=run.iterations + again.iterations,
-                                   rounds=run.rounds + again.rounds)
+            again = _chained(run, in_corridors(m, a_safe, shift))
             restores[0] += 1
             if _within(m, again.a):
                 run = again if again.J <= safe.J else safe
@@ -454,8 +451,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
             if finish.ok.all() and finish.J < J_exact:
-                run = finish._replace(iterations=run.iterations + finish.iterations,
-                                      rounds=run.rounds + finish.rounds)
+                run = _chained(run, finish)
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
         # region), where the table phase's smooth model is not defined: exact node data from the start
@@ -492,6 +488,12 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     if reason:
         return result.with_meta(polish=info, timings=timings)
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
+
+
+def _chained(first: _Run, then: _Run) -> _Run:
+    """``then``, a run started where ``first`` ended, reported as one: ``first``'s start, both runs' counts."""
+    return then._replace(J_start=first.J_start, iterations=first.iterations + then.iterations,
+                         rounds=first.rounds + then.rounds)
 
 
 def _within(model: _Model, a: np.ndarray) -> bool:
