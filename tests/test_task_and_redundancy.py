@@ -217,13 +217,25 @@ def test_bad_task_kinds(planar3):
         EndEffectorTask(planar3, line2, kind="position")
 
 
-def test_small_determinant_and_norm_match_numpy(rng):
-    from jdt_pin.redundancy.map import _determinant_and_norm
+def test_newton_update_matches_numpy(rng):
+    """The compiled update: the damped step, det and norm of the selected block, and |s|^2, against numpy."""
+    from jdt_pin.redundancy.newton import damped_newton_update
 
     for n in (1, 2, 3, 6):
-        A = rng.normal(size=(n, n))
-        det, norm = _determinant_and_norm(A)
-        assert det == pytest.approx(np.linalg.det(A), rel=1e-10) and norm == pytest.approx(np.linalg.norm(A))
+        J = rng.normal(size=(n, n + 2))
+        columns = np.sort(rng.choice(n + 2, n, replace=False))
+        e = rng.normal(size=n) * 1e-2
+        dq, norm, step_sq, det, fro = damped_newton_update(J, columns, e, 10.0, 1e-12)
+        B = J[:, columns]
+        mu = (1e-3 * np.linalg.norm(e)) ** 2
+        step = -np.linalg.solve(B.T @ B + mu * np.eye(n), B.T @ e)
+        assert det == pytest.approx(np.linalg.det(B), rel=1e-10) and fro == pytest.approx(np.linalg.norm(B))
+        assert np.allclose(dq[columns], step, rtol=1e-9, atol=1e-14) and norm == pytest.approx(np.linalg.norm(e))
+        assert np.all(np.delete(dq, columns) == 0.0) and step_sq == pytest.approx(step @ step)
+        capped, *_ = damped_newton_update(J, columns, e, 0.5 * np.abs(step).max(), 1e-12)
+        assert np.allclose(capped[columns], 0.5 * step)
+        zero, *_ = damped_newton_update(J, columns, e, 10.0, 1.0)  # |e| below the tolerance: no step
+        assert np.all(zero == 0.0)
 
 
 @pytest.mark.parametrize("name", ["planar4", "panda"])

@@ -143,7 +143,7 @@ class Robot:
             raise ArgumentError(f"expected {self.nv} joint coordinates, got shape {coords.shape}")
         if coords.ndim == 2:
             return np.array([self.configuration(c) for c in coords])
-        return pin.integrate(self.model, pin.neutral(self.model), coords)
+        return pin.integrate(self.model, self._neutral, coords)
 
     def coordinates(self, q: np.ndarray) -> np.ndarray:
         """Joint coordinates (nv,) [rad or m] of a configuration ``q`` (nq,).
@@ -154,7 +154,12 @@ class Robot:
         q = np.asarray(q, dtype=float)
         if q.ndim == 2:
             return np.array([self.coordinates(x) for x in q])
-        return pin.difference(self.model, pin.neutral(self.model), q)
+        return pin.difference(self.model, self._neutral, q)
+
+    @cached_property
+    def _neutral(self) -> np.ndarray:
+        """The model's neutral configuration (nq,): coordinates are measured from it."""
+        return pin.neutral(self.model)
 
     def position_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper joint coordinate limits (nv,) [rad or m]; ±inf if unlimited."""

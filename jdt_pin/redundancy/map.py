@@ -33,7 +33,7 @@ import pinocchio as pin
 from ..errors import RedundancyError, format_choices
 from ..model.robot import Robot
 from ..task.end_effector import EndEffectorTask
-from .newton import damped_newton_step
+from .newton import damped_newton_update
 from .polynomial import NodePolynomial
 
 
@@ -78,21 +78,6 @@ STAGNATION_ITERATIONS = 6
 NEWTON_CURVATURE = 100.0
 #: Substeps tried, in turn, between two nodes of :meth:`RedundancyMap.trace` whose direct solve fails.
 TRACE_SUBSTEPS = (4, 16)
-
-
-def _determinant_and_norm(A: np.ndarray) -> tuple[float, float]:
-    """det(A) and |A|_F of a small square matrix: closed forms up to 3 x 3 (numpy's det costs ~14 µs a call)."""
-    n = A.shape[0]
-    if n > 3:
-        return float(np.linalg.det(A)), float(np.linalg.norm(A))
-    a = A.tolist()
-    norm = math.sqrt(sum(v * v for row in a for v in row))
-    if n == 1:
-        return a[0][0], norm
-    if n == 2:
-        return a[0][0] * a[1][1] - a[0][1] * a[1][0], norm
-    return (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
-            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])), norm
 
 
 @dataclass
@@ -168,9 +153,11 @@ class RedundancyMap:
 
     def with_independent(self, q: np.ndarray, q_ind) -> np.ndarray:
         """``q`` with the independent joints set to coordinates ``q_ind`` (r,)."""
+        q = np.asarray(q, dtype=float)
         dq = np.zeros(self.robot.nv)
-        dq[self.independent_index] = np.atleast_1d(np.asarray(q_ind, dtype=float)) - self.independent_coordinates(q)
-        return pin.integrate(self.robot.model, np.asarray(q, dtype=float), dq)
+        ind = self.independent_index
+        dq[ind] = np.atleast_1d(np.asarray(q_ind, dtype=float)) - self.robot.coordinates(q)[ind]
+        return pin.integrate(self.robot.model, q, dq)
 
     # -------------------------------------------------------------- IK
     def branch(self, q: np.ndarray) -> float:
@@ -207,8 +194,7 @@ class RedundancyMap:
         model = self.robot.model
         dep = self.dependent_index
         q = self.with_independent(q_guess, q_ind)
-        q_start = q.copy()
-        dq = np.zeros(model.nv)
+        q_start = q
         err_norm = np.inf
         converged = False
         it = 0
@@ -216,11 +202,11 @@ class RedundancyMap:
         best, since_best = np.inf, 0
         for it in range(1, self.max_iterations + 2):
             err, J = self.task.residual(q, t)
-            step, err_norm = damped_newton_step(J[:, dep], err, self.max_newton_step, tolerance)
+            dq, err_norm, step_sq, det, norm = damped_newton_update(J, dep, err, self.max_newton_step, tolerance)
             if err_norm < tolerance:
                 converged = True
                 break
-            if not (math.isfinite(err_norm) and math.isfinite(step[0])) or it > self.max_iterations:
+            if not (math.isfinite(err_norm) and math.isfinite(step_sq)) or it > self.max_iterations:
                 break
             # Newton converging (even with capped steps) halves the error within a few
             # iterations; an error that does not is an unreachable target, not a slow one.
@@ -230,9 +216,8 @@ class RedundancyMap:
                 since_best += 1
                 if since_best >= STAGNATION_ITERATIONS:
                     break
-            dq[dep] = step
             q = pin.integrate(model, q, dq)
-            predicted = NEWTON_CURVATURE * float(np.dot(step, step))
+            predicted = NEWTON_CURVATURE * step_sq
             if predicted < tolerance and predicted < err_norm:  # quadratic convergence: below the tolerance now
                 err_norm, converged = predicted, True
                 break
@@ -246,12 +231,11 @@ class RedundancyMap:
                 err_norm,
                 it,
             )
-        J_dep = J[:, dep]
-        det, norm = _determinant_and_norm(J_dep)
+        # det and norm: of J_dep at the last evaluated point (damped_newton_update)
         # sigma_min >= |det| / sigma_max^(m-1) >= |det| / |J_dep|_F^(m-1): an SVD only near the threshold
         sigma_min = abs(det) / max(norm, 1e-300) ** (len(dep) - 1)
         if sigma_min < self.singular_threshold:
-            sigma_min = float(np.linalg.svd(J_dep, compute_uv=False)[-1])
+            sigma_min = float(np.linalg.svd(J[:, dep], compute_uv=False)[-1])
         if sigma_min < self.singular_threshold:
             return IKSolution(
                 q, "singular", f"dependent Jacobian is singular (sigma_min = {sigma_min:.3g}) at t = {t:.6g} s",

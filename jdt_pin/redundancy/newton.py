@@ -1,6 +1,7 @@
-"""Damped Newton steps for inverse kinematics, compiled with numba.
+"""Damped Newton updates for inverse kinematics, compiled with numba.
 
-numpy's per-call overhead would dominate at this size.
+numpy's per-call overhead (slicing, ``det``, ``dot``: a few µs each) would
+dominate at this size, where one update is a few hundred flops.
 """
 
 from __future__ import annotations
@@ -11,35 +12,73 @@ from ..jit import njit
 
 
 @njit(cache=True)
-def damped_newton_step(jacobian, error, max_step, tolerance):
-    """Damped Gauss-Newton step ``-(J^T J + mu I)^-1 J^T e`` with ``mu = (1e-3 |e|)^2``.
+def damped_newton_update(jacobian, columns, error, max_step, tolerance):
+    """One damped Gauss-Newton update of the joints ``columns`` of a task Jacobian, and that block's conditioning.
 
-    Returns ``(step, |e|)``; the step is zero once ``|e| < tolerance`` and is
-    scaled so that no component exceeds ``max_step``. A numerically singular
-    system gives a non-finite step (the caller reports the node).
+    With J_c = ``jacobian[:, columns]`` (m, k) and e = ``error`` (m,), the step
+    is ``s = -(J_c^T J_c + mu I)^-1 J_c^T e`` with ``mu = (1e-3 |e|)^2``,
+    scaled so that no component exceeds ``max_step`` [rad or m].
+
+    Returns ``(dq, |e|, |s|^2, det J_c, |J_c|_F)``: dq (nv,) holds s at
+    ``columns`` and zero elsewhere; the step is zero once ``|e| < tolerance``;
+    a numerically singular system gives a non-finite step (the caller
+    reports the node); ``det J_c`` is NaN unless J_c is square.
     """
-    m, n = jacobian.shape
+    m = jacobian.shape[0]
+    n = columns.shape[0]
+    nv = jacobian.shape[1]
     e2 = 0.0
     for i in range(m):
         e2 += error[i] * error[i]
     norm = np.sqrt(e2)
-    step = np.zeros(n)
+    dq = np.zeros(nv)
+    # det and Frobenius norm of the block (LU with partial pivoting on a copy)
+    fro2 = 0.0
+    B = np.empty((m, n))
+    for i in range(m):
+        for j in range(n):
+            B[i, j] = jacobian[i, columns[j]]
+            fro2 += B[i, j] * B[i, j]
+    det = np.nan
+    if m == n:
+        det = 1.0
+        for col in range(n):
+            pivot = col
+            for row in range(col + 1, n):
+                if abs(B[row, col]) > abs(B[pivot, col]):
+                    pivot = row
+            if B[pivot, col] == 0.0:
+                det = 0.0
+                break
+            if pivot != col:
+                det = -det
+                for j in range(n):
+                    B[col, j], B[pivot, j] = B[pivot, j], B[col, j]
+            det *= B[col, col]
+            for row in range(col + 1, n):
+                factor = B[row, col] / B[col, col]
+                for j in range(col, n):
+                    B[row, j] -= factor * B[col, j]
+    fro = np.sqrt(fro2)
     if norm < tolerance:
-        return step, norm
+        return dq, norm, 0.0, det, fro
     mu = (1e-3 * norm) ** 2
     A = np.empty((n, n))
     b = np.empty(n)
     for i in range(n):
+        ci = columns[i]
         acc = 0.0
         for k in range(m):
-            acc -= jacobian[k, i] * error[k]
+            acc -= jacobian[k, ci] * error[k]
         b[i] = acc
         for j in range(n):
+            cj = columns[j]
             acc = 0.0
             for k in range(m):
-                acc += jacobian[k, i] * jacobian[k, j]
+                acc += jacobian[k, ci] * jacobian[k, cj]
             A[i, j] = acc
         A[i, i] += mu
+    step = np.zeros(n)
     # Gaussian elimination with partial pivoting.
     for col in range(n):
         pivot = col
@@ -47,8 +86,9 @@ def damped_newton_step(jacobian, error, max_step, tolerance):
             if abs(A[row, col]) > abs(A[pivot, col]):
                 pivot = row
         if A[pivot, col] == 0.0:
-            step[:] = np.nan
-            return step, norm
+            for i in range(n):
+                dq[columns[i]] = np.nan
+            return dq, norm, np.nan, det, fro
         if pivot != col:
             for j in range(n):
                 A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
@@ -66,7 +106,9 @@ def damped_newton_step(jacobian, error, max_step, tolerance):
     largest = 0.0
     for i in range(n):
         largest = max(largest, abs(step[i]))
-    if largest > max_step:
-        for i in range(n):
-            step[i] *= max_step / largest
-    return step, norm
+    scale = max_step / largest if largest > max_step else 1.0
+    s2 = 0.0
+    for i in range(n):
+        dq[columns[i]] = step[i] * scale
+        s2 += dq[columns[i]] * dq[columns[i]]
+    return dq, norm, s2, det, fro

@@ -26,6 +26,8 @@ from .path import CartesianPath, TaskReference, task_coordinates
 TASK_KINDS: dict[str, int] = {"planar": 2, "position": 3, "pose": 6}
 
 _WORLD = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+#: Task references kept by :meth:`EndEffectorTask.reference` (a few hundred bytes each).
+REFERENCE_CACHE = 4096
 
 
 class EndEffectorTask:
@@ -79,7 +81,8 @@ class EndEffectorTask:
     def reference(self, t: float) -> TaskReference:
         """Desired task state at ``t`` [s], restricted to this task's coordinates.
 
-        The last few results are cached (callers evaluate many nodes at one time).
+        Up to :data:`REFERENCE_CACHE` results are cached (callers evaluate many
+        nodes at one time, and the polish the same sample times again and again).
         """
         t = float(t)
         cached = self._reference_cache.get(t)
@@ -88,7 +91,7 @@ class EndEffectorTask:
         ref = self.path.reference(t)
         if self.kind != "pose":
             ref = TaskReference(ref.position, None, ref.velocity[: self.dim], ref.acceleration[: self.dim])
-        if len(self._reference_cache) > 8:
+        if len(self._reference_cache) >= REFERENCE_CACHE:
             self._reference_cache.clear()
         self._reference_cache[t] = ref
         return ref
