@@ -107,3 +107,22 @@ def test_missing_meshes_do_not_stop_a_solve_and_the_viewer_warns(tmp_path):
     with pytest.warns(UserWarning, match="drawing a sphere at every joint instead"):
         html = write_html([result], tmp_path / "anim.html")
     assert "MeshCat.Viewer" in html.read_text()
+
+
+def test_check_warns_when_an_r2_grid_cannot_change_speed_by_a_velocity_step():
+    """planar4: a_max dt = 20 rad/s^2 x 0.05 s = 1 rad/s; a 2 rad/s velocity step is warned about, 0.5 is not."""
+    from dataclasses import replace
+
+    problem = load_problem(ROBOTS / "planar4.toml")
+    base = problem.grids["coarse"]
+
+    def with_velocity_step(step):
+        joints = {name: replace(g, velocity=replace(g.velocity, lower=-2 * step, upper=2 * step, step=step))
+                  for name, g in base.joints.items()}
+        return replace(problem, grids={"g": replace(base, dt=0.05, joints=joints)})
+
+    lines, _ = check_problem(with_velocity_step(2.0), "g")
+    warned = [line for line in lines if "less than the velocity step" in line]
+    assert len(warned) == 2 and "joint3: the largest acceleration changes its speed by 1 per time step" in warned[0]
+    lines, _ = check_problem(with_velocity_step(0.5), "g")
+    assert not any("less than the velocity step" in line for line in lines)

@@ -232,6 +232,30 @@ def start_effort_problem(problem: Problem) -> str:
             f"{names[k]!r} needs {tau0[k]:.4g} N·m (limit {effort[k]:.4g})")
 
 
+def slow_velocity_steps(lattice, joints) -> list[str]:
+    """Warnings for the joints of an r >= 2 lattice whose largest acceleration changes the speed by < a velocity step.
+
+    The r >= 2 DP enumerates accelerations and interpolates its landing
+    states: when a_max dt < dw, no control reaches a neighbouring velocity
+    node, every landing is a blend of the node's own speed, and the last step
+    (which must stop the joint) is feasible only from the slowest nodes.
+    """
+    if lattice.r < 2:
+        return []
+    out = []
+    for name, accelerations, velocities in zip(joints, lattice.acceleration_axes, lattice.velocity_axes):
+        if len(velocities) < 2:
+            continue
+        reach = max(abs(accelerations[0]), abs(accelerations[-1])) * lattice.dt
+        dw = velocities[1] - velocities[0]
+        if reach < dw * (1.0 - 1e-9):
+            out.append(f"{name}: the largest acceleration changes its speed by {reach:.3g} per time step "
+                       f"(a_max dt), less than the velocity step {dw:.3g}: no control reaches a neighbouring "
+                       "velocity node, and only the slowest nodes can stop on the last step; use a velocity step "
+                       f"<= {reach:.3g}, a larger control range or a longer time step")
+    return out
+
+
 def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str], bool]:
     """Report lines, and whether the problem looks solvable (every check passed)."""
     robot, task, rmap = problem.robot, problem.task, problem.redundancy
@@ -280,6 +304,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
             good = False
             continue  # nothing below may allocate what this grid would need
         lattice = discretise(problem, grid)  # the grid's own checks (control combinations, steps): ProblemError
+        lines += [f"  WARNING: {text}" for text in slow_velocity_steps(lattice, rmap.independent_joints)]
         if problem.terminal_position is not None:
             tol = problem.terminal_window(grid)
             for name, x, axis in zip(rmap.independent_joints, np.atleast_1d(problem.terminal_position),
