@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import numba
 
@@ -77,6 +78,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=1, help="solves to take the median of")
     parser.add_argument("--no-polish", action="store_true", help="the DP alone")
     parser.add_argument("--cold", action="store_true", help="time first solves with an empty numba cache")
+    parser.add_argument("--knot-step", type=float, default=None,
+                        help="override the preset's knot_position_step [rad or m] (knot convergence studies)")
+    parser.add_argument("--knot-dt", type=float, default=None, help="override the preset's knot_dt [s]")
     args = parser.parse_args(argv)
     if args.cold:
         return cold(args)
@@ -84,10 +88,15 @@ def main(argv=None) -> int:
     if args.criterion:
         problem = problem.with_criterion(args.criterion)
     warm_up(problem)
+    grid = problem.grid(args.preset)
+    if args.knot_step is not None or args.knot_dt is not None:
+        grid = replace(grid, knot_position_step=args.knot_step or grid.knot_position_step,
+                       knot_dt=args.knot_dt or grid.knot_dt)
+        print(f"knots: {grid.knot_position_step:g} apart, every {grid.knot_dt:g} s")
     runs = []
     for _ in range(args.repeat):
         start = time.perf_counter()
-        result = solve(problem, args.preset, polish=not args.no_polish)
+        result = solve(problem, grid, polish=not args.no_polish)
         runs.append((time.perf_counter() - start, result.meta.timings))
     wall = statistics.median(w for w, _ in runs)
     t = {k: statistics.median(r[k] for _, r in runs) for k in runs[0][1]}
