@@ -109,7 +109,9 @@ def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_ou
         assert "Traceback" not in err
         if proc.returncode == 130:
             assert "interrupted" in err
-            assert out.read_bytes() == before
+            assert out.read_bytes() == before  # the previous output, untouched
+        else:  # the solve finished before the signal: its output is the one the next interrupted run keeps
+            before = out.read_bytes()
         assert load_result(out).ok
         assert _temporaries(tmp_path) == []
     assert 130 in codes, codes
