@@ -65,7 +65,8 @@ def test_offline_html_renders_the_robot_and_animates(two_results, tmp_path):
     text = html.read_text()
     assert "MeshCat.Viewer" in text and "http://" not in text.split("<script>")[0]
     legend = text[text.index('id="jdt-legend"'):]
-    assert "</span>disturbance</div>" in legend and "</span>torque</div>" in legend  # which robot is which
+    # which robot is which: the file and its criterion
+    assert "</span>disturbance.npz (disturbance)</div>" in legend and "</span>torque.npz (torque)</div>" in legend
     early = screenshot(f"file://{html}#t=0.05", tmp_path / "early.png", tmp_path)
     late = screenshot(f"file://{html}#t=0.9", tmp_path / "late.png", tmp_path)
     for image in (early, late):
@@ -176,3 +177,30 @@ def test_live_viewer_honours_loops_with_a_browser_connected(two_results, tmp_pat
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0
+
+
+def test_the_legend_names_each_result_file_and_its_criterion(two_results, tmp_path):
+    """The label is the file's name and the result's own criterion, whatever the file is called; any text is safe."""
+    import shutil
+
+    from jdt_pin.viz import viewer
+
+    (dist, dist_path), (torq, torq_path) = two_results["disturbance"], two_results["torque"]
+    a, b = tmp_path / "run a.npz", tmp_path / "sub"
+    b.mkdir()
+    shutil.copy(torq_path, a)  # a torque result under a neutral name
+    shutil.copy(dist_path, b / "run a.npz")  # a disturbance result of the same name
+    html = tmp_path / "legend.html"
+    assert main(["animate", str(a), str(b / "run a.npz"), "--html", str(html)]) == 0
+    legend = html.read_text()
+    legend = legend[legend.index('id="jdt-legend"'):]
+    assert "</span>run a.npz (torque)</div>" in legend and "</span>run a.npz (disturbance)</div>" in legend
+    shutil.copy(torq_path, b / "run a.npz")  # the same name and criterion: told apart by the path
+    assert main(["animate", str(a), str(b / "run a.npz"), "--html", str(html)]) == 0
+    legend = html.read_text()
+    legend = legend[legend.index('id="jdt-legend"'):]
+    assert "</span>run a.npz (torque)</div>" in legend and f"</span>{b / 'run a.npz'} (torque)</div>" in legend
+    # without labels: the problem and the criterion; labels that are no scene path ("/", spaces) still draw
+    assert viewer._labels([dist, torq], None) == [f"{dist.meta.problem} · disturbance",
+                                                  f"{torq.meta.problem} · torque"]
+    assert viewer._node_names(["a/b c", "a/b c", "?"]) == ["a_b_c", "a_b_c_2", "robot"]

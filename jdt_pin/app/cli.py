@@ -472,6 +472,18 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _result_labels(paths, results) -> list[str]:
+    """One legend label per result file: its name and its criterion (``P1.npz (disturbance)``)."""
+    labels = []
+    for path, result in zip(paths, results):
+        criterion = result.meta.criterion.name if result.meta.criterion else "no criterion"
+        label = f"{Path(path).name} ({criterion})"
+        if label in labels:
+            label = f"{path} ({criterion})"
+        labels.append(label)
+    return labels
+
+
 def _cmd_animate(args) -> int:
     from ..viz import viewer
 
@@ -486,8 +498,9 @@ def _cmd_animate(args) -> int:
     results = _load_results(args.results)
     if _without_motion("animate", list(zip(args.results, results))):
         return EXIT_INFEASIBLE
+    labels = _result_labels(args.results, results)
     if html:
-        print(f"wrote {viewer.write_html(results, html)}")
+        print(f"wrote {viewer.write_html(results, html, labels=labels)}")
         return 0
 
     def ready(url, pid, legend):
@@ -504,7 +517,7 @@ def _cmd_animate(args) -> int:
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
 
-    viewer.play(results, loops=args.loops, speed=args.speed, on_ready=ready, host=args.host)
+    viewer.play(results, labels=labels, loops=args.loops, speed=args.speed, on_ready=ready, host=args.host)
     print("viewer stopped; meshcat server ended", flush=True)
     return 0
 

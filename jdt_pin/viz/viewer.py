@@ -220,10 +220,10 @@ class _Scene:
         centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.0])
         self.box = (lo - centre, hi - centre)  # the whole scene, as placed [m]
         self.extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
-        for k, (res, label) in enumerate(zip(results, labels)):
+        for k, (res, node) in enumerate(zip(results, _node_names(labels))):
             robot, geom = robots[k], geoms[k]
             offset = np.array([0.0, shifts[k], 0.0]) - centre
-            root = f"jdt/{label}"
+            root = f"jdt/{node}"
             drawer = None
             if geom is not None:
                 drawer = MeshcatVisualizer(robot.model, geom, geom)
@@ -246,7 +246,7 @@ class _Scene:
                 meshcat.geometry.PointsGeometry((path + offset).T.astype(np.float64)),
                 meshcat.geometry.LineBasicMaterial(color=PATH_COLOURS[k % len(PATH_COLOURS)], linewidth=3),
             )
-            vis[f"jdt/path_{label}"].set_object(line)
+            vis[f"jdt/path_{node}"].set_object(line)
             self.drawers.append((drawer, robot, root, offset))
         self._camera()
 
@@ -311,11 +311,24 @@ def _translation(offset) -> np.ndarray:
 
 
 def _labels(results: Sequence[Result], labels: Sequence[str] | None) -> list[str]:
+    """The legend's text per robot: ``labels``, or the result's problem and criterion (``planar3 · disturbance``)."""
     if labels:
         return list(labels)
     out = []
     for r in results:
-        name = r.meta.criterion.name if r.meta.criterion else "result"
+        name = " · ".join(part for part in (r.meta.problem, r.meta.criterion.name if r.meta.criterion else "")
+                          if part) or "result"
+        while name in out:
+            name += " (2)"
+        out.append(name)
+    return out
+
+
+def _node_names(labels: Sequence[str]) -> list[str]:
+    """Scene-tree names for the labels (meshcat paths: no ``/``, spaces or punctuation), unique."""
+    out = []
+    for label in labels:
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("_") or "robot"
         while name in out:
             name += "_2"
         out.append(name)
