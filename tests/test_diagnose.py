@@ -114,4 +114,36 @@ independent_joints = ["panda_joint1", "panda_joint3", "panda_joint5", "panda_joi
     code = main(["check", str(path)])
     out = capsys.readouterr().out
     assert "WARNING: r = 4 independent joints" in out and "lock 3 of them" in out
+    # which joints: the three most distal locked at their start values, and the independent joint named
+    line = next(line for line in out.splitlines() if line.strip().startswith("suggestion:"))
+    assert "locked_joints = { panda_joint7 = 0.785, panda_joint6 = 1.9, panda_joint5 = 0 }" in line, line
+    chosen = line.split("make '")[1].split("'")[0]
+    assert chosen in ("panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4"), line
     assert code in (0, 1)
+
+
+def test_the_lock_suggestion_keeps_the_best_conditioned_joint_independent(tmp_path):
+    """planar4 (r = 2): the suggestion locks joint4 and keeps the best-conditioned joint independent.
+
+    That joint's held start keeps the dependent Jacobian best conditioned along the path: checked against
+    every other choice.
+    """
+    from jdt_pin import load_problem
+    from jdt_pin.analysis.check import lock_suggestion
+    from jdt_pin.redundancy import RedundancyMap
+
+    problem = load_problem("planar4")
+    text = lock_suggestion(problem)
+    assert "locked_joints = { joint4 = " in text, text
+    chosen = text.split("make '")[1].split("'")[0]
+    times = np.linspace(0.0, problem.task.duration, 21)
+    x0 = problem.robot.coordinates(problem.q0)
+
+    def worst_sigma(name):
+        probe = RedundancyMap(problem.task, ["joint4", name])
+        sols = probe.trace(times, np.tile(x0[probe.independent_index], (21, 1)), problem.q0)
+        return min(s.sigma_min if s.ok else -np.inf for s in sols)
+
+    sigmas = {name: worst_sigma(name) for name in ("joint1", "joint2", "joint3")}
+    assert chosen == max(sigmas, key=sigmas.get), (text, sigmas)
+    assert f">= {sigmas[chosen]:.3g}" in text

@@ -19,6 +19,7 @@ from ..dp.discretisation import discretise
 from ..dp.resources import available_memory, estimate, format_bytes
 from ..errors import ProblemError, RobotFileError
 from ..problem.problem import Problem
+from ..redundancy import RedundancyMap
 
 #: Estimated solve time above which ``jdt check`` warns [s].
 TIME_BUDGET = 600.0
@@ -232,6 +233,50 @@ def start_effort_problem(problem: Problem) -> str:
             f"{names[k]!r} needs {tau0[k]:.4g} N·m (limit {effort[k]:.4g})")
 
 
+def lock_suggestion(problem: Problem, samples: int = 21) -> str:
+    """For r >= 2: which joints to lock, and which to keep independent, to bring r to 1 ("" for r = 1).
+
+    The locks follow ``jdt init``'s rule: joints that do not move the task
+    frame first, then the most distal joints of its chain (they matter least
+    to the frame's position). Among the other joints, the independent one is
+    the joint whose dependent Jacobian (the m joints left) stays best
+    conditioned along the path with the locked and independent joints held
+    at their start values: the smallest singular value over ``samples``
+    times, by inverse kinematics along the path.
+    """
+    rmap, task, robot = problem.redundancy, problem.task, problem.robot
+    if rmap.r < 2:
+        return ""
+    model = robot.model
+    chain = [j for j in model.supports[model.frames[task.frame_id].parentJoint] if j > 0 and model.joints[j].nv > 0]
+    on_chain = [model.joints[j].idx_v for j in chain]  # root to tip
+    off_chain = [i for i in range(robot.nv) if i not in on_chain]
+    locks = (off_chain + on_chain[::-1])[: rmap.r - 1]
+    x0 = robot.coordinates(problem.q0)
+    names = robot.joint_names
+    times = np.linspace(0.0, task.duration, samples)
+    best, best_sigma = None, -np.inf
+    for i in range(robot.nv):
+        if i in locks:
+            continue
+        held = [names[k] for k in locks] + [names[i]]
+        probe = RedundancyMap(task, held, tolerance=rmap.tolerance, singular_threshold=rmap.singular_threshold)
+        values = np.tile(x0[probe.independent_index], (samples, 1))
+        sigma = min((s.sigma_min if s.ok else -np.inf for s in probe.trace(times, values, problem.q0)), default=-np.inf)
+        if sigma > best_sigma:
+            best, best_sigma = i, sigma
+    units = ["m" if robot.joint_kinds[k] == "prismatic" else "rad" for k in locks]
+    lock_text = ", ".join(f"{names[k]} = {x0[k]:.4g}" for k in locks)
+    snippet = f"[robot] locked_joints = {{ {lock_text} }} ({', '.join(sorted(set(units)))})"
+    if best is None or not np.isfinite(best_sigma):
+        return (f"to bring r to 1, lock {', '.join(names[k] for k in locks)} at their start values ({snippet}); "
+                "with those locked, no remaining joint held at its start keeps the path solvable on the initial "
+                "branch: choose another start or unlock other joints")
+    return (f"to bring r to 1: lock the most distal joints at their start values ({snippet}) and make "
+            f"{names[best]!r} independent: with it held, the dependent Jacobian's smallest singular value stays "
+            f">= {best_sigma:.3g} along the path, the best of the joints left")
+
+
 def slow_velocity_steps(lattice, joints) -> list[str]:
     """Warnings for the joints of an r >= 2 lattice whose largest acceleration changes the speed by < a velocity step.
 
@@ -272,11 +317,13 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     lines.append(f"task: {task.kind} (m = {task.dim}) with frame {task.frame!r}, {task.duration:g} s; "
                  f"initial configuration on the path at t = 0 (error {err:.2g})")
     good = True
+    suggestion = lock_suggestion(problem) if rmap.r >= 2 else ""
     if rmap.r > 2:
         lines.append(f"WARNING: r = {rmap.r} independent joints ({', '.join(rmap.independent_joints)}): the DP's work "
                      "grows with the r-th power of the nodes and controls per joint, and r > 2 is rarely solvable in "
                      f"minutes; lock {rmap.r - 1} of them (locked_joints) or use a larger task (pose instead of "
                      "position) to bring r to 1")
+        lines.append(f"  suggestion: {suggestion}")
     try:
         robot.visual_geometry()
     except RobotFileError as exc:
@@ -323,6 +370,8 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         if seconds > TIME_BUDGET:
             lines.append(f"  WARNING: the estimated solve time is above {TIME_BUDGET:g} s: use larger steps, "
                          "narrower ranges or fewer independent joints")
+            if suggestion and rmap.r == 2:
+                lines.append(f"  suggestion: {suggestion}")
         reach, _ = probe_reachability(problem, preset_name)
         frac = float(reach.mean())
         per_time = reach.mean(axis=0)
