@@ -18,7 +18,7 @@ import subprocess
 import sys
 
 CASES = [("planar3", "default"), ("planar3", "default", "0.005", "0.02"), ("panda", "default"),
-         ("planar4", "default"), ("xarm7", "default")]
+         ("planar4", "default"), ("planar4", "auto"), ("xarm7", "default")]
 
 
 def measure(name: str, preset: str, steps: list[str]) -> str:

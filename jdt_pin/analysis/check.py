@@ -102,9 +102,9 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     the knots; the forward pass and the evaluation with the stages; the
     backward pass as ``a * stages + b * nodes`` (a per-stage overhead and a
     per-node cost), fitted to the two samples. For r >= 2 the samples are
-    too small for that fit: their time over the per-item estimate of
-    :func:`~jdt_pin.dp.resources.estimate` is the machine's speed, applied to
-    the estimate of the real grid. Returns (estimated seconds, how many times
+    too small for that fit (fixed costs decide their times): the knot table's
+    seconds per knot and one real backward stage are measured instead
+    (:func:`_measured_stages`). Returns (estimated seconds, how many times
     smaller the larger sample was, its seconds).
     """
     from ..dp.driver import solve
@@ -132,10 +132,9 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     (mini, t1, n1) = measured[0]
     if problem.redundancy.r >= 2:
         # the samples are thousands of times smaller (nodes fall as f^(3r+1)): fixed costs decide their
-        # times, and a fit extrapolates them (30x too high on planar4's auto grid). Their ratio to the
-        # per-item estimate is this machine's speed; the estimate of the real grid is scaled by it.
-        speed = sum(m[0] for m in measured) / max(sum(m[2].total_seconds for m in measured), 1e-9)
-        return needs.total_seconds * speed, needs.nodes / max(n1.nodes, 1), mini
+        # times, and neither a fit nor a ratio to them extrapolates (2-30x too high on planar4). Measure
+        # the real grid's own work instead: IK per knot, and one whole stage of the backward pass.
+        return _measured_stages(problem, grid, samples[0][0], needs), needs.nodes / max(n1.nodes, 1), mini
     seconds = t1.get("precompute", 0.0) * needs.knots / max(n1.knots, 1)
     seconds += (t1.get("forward", 0.0) + t1.get("evaluate", 0.0)) * needs.stages / max(n1.stages, 1)
     if len(measured) == 2:
@@ -152,6 +151,34 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     else:
         seconds += t1.get("backward", 0.0) * needs.nodes / max(n1.nodes, 1)
     return seconds, needs.nodes / max(n1.nodes, 1), mini
+
+
+def _measured_stages(problem: Problem, grid, small, needs) -> float:
+    """Seconds of an r >= 2 solve on ``grid`` without the polish, from two measurements on this machine.
+
+    The knot table over the real position range with ``small``'s (coarser)
+    knots gives the seconds per knot; one real stage of the backward pass
+    (its node data interpolated from that table, the backend's kernel on
+    every node, all feasible: an upper bound) gives the seconds per stage.
+    """
+    from ..dp.backend_nd import NDBackend
+    from ..dp.stage import build_stage
+    from ..dp.table import DynamicsTable
+
+    rmap, task = problem.redundancy, problem.task
+    lattice = discretise(problem, grid)
+    start = time.perf_counter()
+    table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes], task.duration,
+                          small.knot_position_step, small.knot_dt)
+    per_knot = (time.perf_counter() - start) / max(table.knot_count, 1)
+    backend = NDBackend(problem, lattice)
+    start = time.perf_counter()
+    nodes = backend.prepare(build_stage(problem, table.nodes(lattice.times[lattice.n_steps // 2], lattice.positions),
+                                        lattice.velocities))
+    nodes = nodes._replace(ok=np.ones_like(nodes.ok))
+    backend.backward(nodes, np.zeros(lattice.shape), False, None)
+    per_stage = time.perf_counter() - start
+    return per_knot * needs.knots + per_stage * lattice.n_steps
 
 
 def coarsened_grid(grid, f: float):
