@@ -368,3 +368,26 @@ def test_init_writes_a_starter_problem_that_checks(tmp_path, capsys):
     text = budget.read_text()
     assert "[grid.default]" in text and "for --budget 1 s: about" in text and "# No [grid]" not in text
     assert main(["init", "ur5", "--ee", "tool0", "--by", "0", "0.2", "0", "--budget", "-1", "-o", str(out)]) == 2
+
+
+def test_init_on_a_tree_locks_the_joints_that_do_not_move_the_frame(tmp_path, capsys):
+    """Baxter: a pose task on the right gripper locks the left arm and the head, never a right-arm joint.
+
+    (Two arms and a head, 15 joints without the grippers' mimic pairs.) A frame carried by too few joints is
+    refused in one line; init used to try to lock 'universe' once the chain was used up.
+    """
+    out = tmp_path / "baxter.toml"
+    assert main(["init", "erd:baxter", "--ee", "right_gripper", "--task", "pose", "--by", "0", "0.15", "0",
+                 "-o", str(out)]) == 0, capsys.readouterr().err
+    text = out.read_text()
+    locked = text.split("locked_joints = {")[1].split("}")[0]
+    for joint in ("left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2", "head_pan"):
+        assert f"{joint} = " in locked and f"# {joint} locked" in text and "does not move the frame" in text
+    assert "right_" not in locked
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 0
+    assert "check: OK" in capsys.readouterr().out
+    assert main(["init", "erd:baxter", "--ee", "head", "--task", "pose", "--by", "0", "0.1", "0",
+                 "-o", str(tmp_path / "head.toml")]) == 2
+    assert "only 1 moving joint(s) carry the frame 'head' (head_pan): a 'pose' task needs at least 6" in \
+        capsys.readouterr().err

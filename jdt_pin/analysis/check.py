@@ -274,9 +274,7 @@ def lock_suggestion(problem: Problem, samples: int = 21) -> str:
     rmap, task, robot = problem.redundancy, problem.task, problem.robot
     if rmap.r < 2:
         return ""
-    model = robot.model
-    chain = [j for j in model.supports[model.frames[task.frame_id].parentJoint] if j > 0 and model.joints[j].nv > 0]
-    on_chain = [model.joints[j].idx_v for j in chain]  # root to tip
+    on_chain = robot.frame_chain(task.frame)  # root to tip
     off_chain = [i for i in range(robot.nv) if i not in on_chain]
     locks = (off_chain + on_chain[::-1])[: rmap.r - 1]
     x0 = robot.coordinates(problem.q0)

@@ -188,6 +188,17 @@ class Robot:
         return np.array(self.model.effortLimit, dtype=float)
 
     # ------------------------------------------------------------- kinematics
+    def frame_chain(self, frame: str | None = None) -> list[int]:
+        """Velocity indices of the moving joints that carry ``frame`` (default: the end effector), root to tip.
+
+        The other joints (another arm, a head) do not move the frame: a task
+        on it cannot use them.
+        """
+        fid = self.ee_frame_id if frame is None else frame_id(self.model, frame)
+        model = self.model
+        parent = model.frames[fid].parentJoint
+        return [model.joints[j].idx_v for j in model.supports[parent] if j > 0 and model.joints[j].nv > 0]
+
     def frame_placement(self, q: np.ndarray, frame: str | None = None) -> pin.SE3:
         """World placement of ``frame`` (default: the end-effector frame) at ``q``."""
         fid = self.ee_frame_id if frame is None else frame_id(self.model, frame)

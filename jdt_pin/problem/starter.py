@@ -5,7 +5,8 @@ chooses what a new user would otherwise find by trial:
 
 * **locked joints**: mimic joints (follower and leader, at values that keep
   the coupling); then, while more than one joint would be independent
-  (r = n - m > 1), the most distal joint of the chain to the frame (a wrist
+  (r = n - m > 1), the joints that do not move the frame (another arm, a
+  head), then the most distal joint of the chain to the frame (a wrist
   joint), until r = 1 — the DP's work grows with the r-th power of the grid;
 * **initial configuration**: the best conditioned (largest smallest
   singular value of the task Jacobian) of :data:`START_SAMPLES` random
@@ -69,10 +70,18 @@ def starter_problem(source: str, ee_frame: str, kind: str, target, duration: flo
                                "choose a smaller task (position or planar) or unlock joints")
         if r == 1:
             break
-        joint = _most_distal_joint(robot)
+        chain = robot.frame_chain()
+        if len(chain) < m:
+            raise ProblemError(f"only {len(chain)} moving joint(s) carry the frame {ee_frame!r} "
+                               f"({', '.join(robot.joint_names[i] for i in chain) or 'none'}): a {kind!r} task needs "
+                               f"at least {m}; choose a smaller task or another frame")
+        off_chain = [i for i in range(robot.nv) if i not in chain]
+        joint = robot.joint_names[off_chain[-1] if off_chain else chain[-1]]
         locks[joint] = float(robot.coordinates(q0)[robot.joint_index(joint)])
+        why = ("it does not move the frame (another branch of the tree)" if off_chain else
+               "the most distal joint (a wrist joint) matters least to the frame's position")
         notes.append(f"{joint} locked at {locks[joint]:.6g}: r = n - m = {r} independent joints would be too many; "
-                     "the most distal joint (a wrist joint) matters least to the frame's position")
+                     + why)
     independent, sigma = _best_independent(robot, q0, kind)
     start = robot.frame_placement(q0)
     coords = robot.coordinates(q0)
@@ -145,13 +154,6 @@ def _task_rows(robot: Robot, q0, kind: str) -> np.ndarray:
     frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED  # the frame origin's velocity, world axes
     J = pin.computeFrameJacobian(robot.model, robot.data, q0, robot.ee_frame_id, frame)
     return J[{"planar": [0, 1], "position": [0, 1, 2], "pose": list(range(6))}[kind]]
-
-
-def _most_distal_joint(robot: Robot) -> str:
-    """The last moving joint of the chain to the end-effector frame (a wrist joint on an arm)."""
-    model = robot.model
-    joint = model.frames[robot.ee_frame_id].parentJoint
-    return model.names[joint]
 
 
 def _best_independent(robot: Robot, q0, kind: str) -> tuple[str, float]:
