@@ -217,3 +217,33 @@ def test_atomic_write_cleans_up_and_follows_the_umask(tmp_path):
     finally:
         os.umask(umask)
     assert (tmp_path / "new.csv").stat().st_mode & 0o777 == 0o644
+
+
+def test_segment_durations_from_the_problem_file_time_the_path_and_travel_with_the_result(tmp_path):
+    """[task].segment_durations: each waypoint is reached at its time, stored in the result, used by simulate."""
+    from jdt_pin.analysis.simulate import _path_error
+
+    def with_task(lines):
+        text = base_toml().replace('waypoints = ["initial", [1.36, 1.32]]\nduration = 1.01', lines)
+        return write_toml(tmp_path, text)
+
+    waypoints = 'waypoints = ["initial", [1.5, 1.2], [1.36, 1.32]]\nduration = 1.01'
+    problem = load_problem(with_task(waypoints + "\nsegment_durations = [0.3, 0.71]"))
+    path = problem.task.path
+    np.testing.assert_allclose(path.segment_durations, [0.3, 0.71])
+    np.testing.assert_allclose(path.reference(0.3).position, [1.5, 1.2], atol=1e-12)
+    default_split = load_problem(with_task(waypoints)).task.path  # by length: the first segment is the longer
+    assert default_split.segment_durations[0] > 0.7
+    with pytest.raises(ProblemError, match=r"\[task\]: segment_durations sum to 0.9 s but the duration is 1.01 s"):
+        load_problem(with_task(waypoints + "\nsegment_durations = [0.6, 0.3]"))
+    with pytest.raises(ProblemError, match=r"\[task\]: segment_durations must be 2 positive numbers"):
+        load_problem(with_task(waypoints + "\nsegment_durations = [1.01]"))
+    with pytest.raises(ProblemError, match=r"\[task\].segment_durations\[1\] must be a positive finite number"):
+        load_problem(with_task(waypoints + "\nsegment_durations = [1.01, 0]"))
+    result = solve(problem, "auto", polish=False)
+    assert result.ok, result.reason
+    again = load_result(result.save(tmp_path / "r.npz"))
+    assert again.meta.task.segment_durations == pytest.approx([0.3, 0.71])
+    # the simulation's path error is measured against the same timing: zero along the DP's own motion
+    coords = again.robot.coordinates(again.q)
+    assert np.max(_path_error(again.robot, again, again.t, coords)) < 1e-6

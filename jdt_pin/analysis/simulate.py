@@ -238,7 +238,8 @@ def _path_error(robot, result: Result, times, coords) -> np.ndarray:
     """Distance [m] of the end effector from the desired position at each time."""
     task = result.meta.task
     m = 2 if task.kind == "planar" else 3
-    path = CartesianPath(np.asarray(task.waypoints)[:, :m], task.duration, task.scaling)
+    path = CartesianPath(np.asarray(task.waypoints)[:, :m], task.duration, task.scaling,
+                         segment_durations=task.segment_durations)
     frame = task.frame
     out = np.empty(len(times))
     for k, (t, c) in enumerate(zip(times, coords)):

@@ -20,7 +20,9 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     [task]
     kind = "planar"                      # "planar", "position" or "pose"
     waypoints = ["initial", [1.36, 1.32]]   # "initial": the initial end-effector point/pose
-    duration = 1.01                      # [s]
+    duration = 1.01                      # [s], the whole path
+    # segment_durations = [0.4, 0.61]    # optional [s], one per segment (summing to duration);
+    #                                    # default: the duration split by segment length
     scaling = "quintic"                  # "quintic", "cubic" or "trapezoidal"
 
     [redundancy]
@@ -136,7 +138,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     start = robot.frame_placement(q0, frame)
     waypoints = [_waypoint(w, start, ts["kind"]) for w in ts["waypoints"]]
     try:
-        path = CartesianPath(waypoints, ts["duration"], ts["scaling"])
+        path = CartesianPath(waypoints, ts["duration"], ts["scaling"], segment_durations=ts["segment_durations"])
         task = EndEffectorTask(robot, path, kind=ts["kind"], frame=frame)
     except JdtPinError as exc:
         raise ProblemError(f"[task]: {exc}") from exc

@@ -329,8 +329,11 @@ SECTIONS: dict[str, Table] = {
                      required=("joints",), defaults={"unit": "rad"}),
     "task": Table(
         {"kind": Choice(tuple(TASK_KINDS)), "waypoints": ListOf(Waypoint(), "a list of at least 2 waypoints", 2),
-         "duration": Number(positive=True, unit="s"), "scaling": Choice(tuple(TIME_SCALINGS)), "frame": Text()},
-        required=("waypoints", "duration"), defaults={"scaling": "quintic", "kind": None, "frame": None}),
+         "duration": Number(positive=True, unit="s"), "scaling": Choice(tuple(TIME_SCALINGS)), "frame": Text(),
+         "segment_durations": ListOf(Number(positive=True, unit="s"),
+                                     "a list of positive durations [s], one per segment", 1)},
+        required=("waypoints", "duration"),
+        defaults={"scaling": "quintic", "kind": None, "frame": None, "segment_durations": None}),
     "redundancy": Table(
         {"independent_joints": ListOf(Text(), "a joint name or a list of joint names", 1, single=True)},
         required=("independent_joints",)),

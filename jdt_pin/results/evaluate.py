@@ -28,7 +28,8 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
             ee_frame=task.frame, locked_joints=dict(robot.locked_joints), gravity=robot.gravity.tolist(),
             package_dirs=list(robot.package_dirs), urdf_xml=robot.urdf_xml,
         ),
-        task=TaskInfo(task.kind, task.frame, task.duration, task.path.positions.tolist(), task.path.scaling.name),
+        task=TaskInfo(task.kind, task.frame, task.duration, task.path.positions.tolist(), task.path.scaling.name,
+                      task.path.segment_durations.tolist()),
         criterion=CriterionInfo(
             crit.name, None if crit.weights is None else crit.weights.tolist(),
             None if crit.function is None else getattr(crit.function, "__qualname__", repr(crit.function)),

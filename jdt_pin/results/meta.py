@@ -159,13 +159,15 @@ class RobotInfo(_Section):
 @dataclass(frozen=True)
 class TaskInfo(_Section):
     """The task: ``kind`` ("planar", "position", "pose"), ``frame``, ``duration`` [s],
-    ``waypoints`` (positions [m], one row each) and the time ``scaling``'s name."""
+    ``waypoints`` (positions [m], one row each), the time ``scaling``'s name and
+    ``segment_durations`` [s] (one per segment; None in files written before they were stored)."""
 
     kind: str
     frame: str
     duration: float
     waypoints: list
     scaling: str = "quintic"
+    segment_durations: list | None = None
 
 
 @dataclass(frozen=True)
