@@ -247,3 +247,27 @@ def test_segment_durations_from_the_problem_file_time_the_path_and_travel_with_t
     # the simulation's path error is measured against the same timing: zero along the DP's own motion
     coords = again.robot.coordinates(again.q)
     assert np.max(_path_error(again.robot, again, again.t, coords)) < 1e-6
+
+
+def test_joint_limits_in_the_problem_file_bound_the_motion_and_travel_with_the_result(tmp_path):
+    """[robot].joint_limits: an elbow stop the free optimum crosses is honoured, and a reloaded result keeps it."""
+    free = solve(load_problem(write_toml(tmp_path, base_toml(), "free.toml")), "auto", polish=False)
+    assert free.ok
+    elbow = free.robot.coordinates(free.q)[:, 1]
+    stop = float(elbow.max() - 0.05)  # [rad] below the free motion's largest elbow angle
+    text = base_toml().replace('gravity = false', 'gravity = false\n'
+                               f'joint_limits = {{ joint2 = {{ position = [-3.0, {stop!r}] }}, '
+                               'joint3 = { velocity = 2.5 } }')
+    problem = load_problem(write_toml(tmp_path, text, "stop.toml"))
+    lower, upper = problem.robot.position_limits()
+    assert upper[1] == stop and problem.robot.velocity_limits()[2] == 2.5
+    assert problem.grid("auto").joints["joint3"].velocity.upper <= 2.5  # the derived grid follows the limit
+    result = solve(problem, "auto")
+    assert result.ok, result.reason
+    assert result.robot.coordinates(result.q)[:, 1].max() <= stop + 1e-9
+    again = load_result(result.save(tmp_path / "stop.npz"))
+    assert again.meta.robot.joint_limits == {"joint2": {"position": [-3.0, stop]}, "joint3": {"velocity": 2.5}}
+    assert again.robot.position_limits()[1][1] == stop
+    with pytest.raises(ProblemError, match=r"\[robot\].joint_limits.joint2.position must be a list of 2 finite"):
+        load_problem(write_toml(tmp_path, base_toml().replace(
+            'gravity = false', 'gravity = false\njoint_limits = { joint2 = { position = 1.0 } }'), "bad.toml"))

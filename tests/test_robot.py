@@ -181,3 +181,26 @@ def test_leaf_frames_suggest_end_effectors():
     assert "panda_hand" in leaves and "panda_hand_tcp" in leaves and "panda_link3" not in leaves
     planar = jdt_pin.load_robot(PLANAR3_URDF, "tool")
     assert leaf_frames(planar.model)[-1] == "tool"
+
+
+def test_joint_limits_replace_the_urdfs_and_are_checked(tmp_path):
+    urdf = write_urdf(tmp_path / "c.urdf", [("continuous", "0 0 1", "0 0 0"), ("prismatic", "1 0 0", "0.5 0 0"),
+                                            ("revolute", "0 0 1", "0.5 0 0")])
+    robot = jdt_pin.load_robot(urdf, "tip", joint_limits={"j1": {"position": [-0.1, 0.2], "velocity": 0.3},
+                                                          "j2": {"effort": 7.0}})
+    lower, upper = robot.position_limits()
+    assert (lower[1], upper[1]) == (-0.1, 0.2) and robot.velocity_limits()[1] == 0.3  # m, m/s
+    assert robot.effort_limits()[2] == 7.0 and robot.effort_limits()[1] == 10.0  # the URDF's elsewhere
+    assert robot.joint_limits == {"j1": {"position": [-0.1, 0.2], "velocity": 0.3}, "j2": {"effort": 7.0}}
+    with pytest.raises(jdt_pin.JointNotFoundError, match=r"joint_limits.jx: 'jx' is not a moving joint"):
+        jdt_pin.load_robot(urdf, "tip", joint_limits={"jx": {"effort": 1.0}})
+    with pytest.raises(jdt_pin.JointNotFoundError, match=r"joint_limits.j2: 'j2' is locked"):
+        jdt_pin.load_robot(urdf, "tip", locked_joints={"j2": 0.0}, joint_limits={"j2": {"effort": 1.0}})
+    with pytest.raises(jdt_pin.RobotOptionError, match=r"'j0' is a continuous joint, which has no position limits"):
+        jdt_pin.load_robot(urdf, "tip", joint_limits={"j0": {"position": [-1.0, 1.0]}})
+    with pytest.raises(jdt_pin.RobotOptionError, match=r"j2.position must be \[lower, upper\] \[rad\] with lower < "):
+        jdt_pin.load_robot(urdf, "tip", joint_limits={"j2": {"position": [1.0, -1.0]}})
+    with pytest.raises(jdt_pin.RobotOptionError, match=r"j1.velocity must be a positive number \[m/s\]"):
+        jdt_pin.load_robot(urdf, "tip", joint_limits={"j1": {"velocity": 0.0}})
+    with pytest.raises(jdt_pin.RobotOptionError, match=r"j1 must be a table with some of 'position', 'velocity'"):
+        jdt_pin.load_robot(urdf, "tip", joint_limits={"j1": {"speed": 1.0}})

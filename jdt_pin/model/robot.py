@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import io
 import logging
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
@@ -73,6 +74,10 @@ class Robot:
             example-robot-data name.
         mimic_joints: Mimic couplings of moving joints ``{follower: (leader,
             multiplier, offset)}``: empty unless loaded with ``refuse_mimic=False``.
+        joint_limits: The limits that replace the URDF's, as given to
+            :func:`load_robot` (``{joint: {"position": [lower, upper],
+            "velocity": v, "effort": e}}``, each key optional); the model's
+            limit arrays already hold them.
     """
 
     def __init__(
@@ -93,6 +98,7 @@ class Robot:
         self.locked_joints = dict(locked_joints or {})
         self.source = source or str(urdf_path)
         self.mimic_joints: dict[str, tuple[str, float, float]] = {}
+        self.joint_limits: dict[str, dict] = {}
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.joint_kinds: tuple[str, ...] = tuple(joint_kind(model, j) for j in range(1, model.njoints))
         self.ee_frame = ee_frame
@@ -309,6 +315,7 @@ def load_robot(
     gravity: GravityLike = True,
     package_dirs: Sequence[str | Path] | str | Path | None = None,
     refuse_mimic: bool = True,
+    joint_limits: Mapping[str, Mapping] | None = None,
 ) -> Robot:
     r"""Load a fixed-base arm from a URDF file or an example-robot-data name.
 
@@ -328,6 +335,10 @@ def load_robot(
             (see :func:`_check_mimic_joints`); False only to inspect a robot
             (``jdt robot``): the couplings are then listed in ``mimic_joints``
             but not enforced.
+        joint_limits: Limits that replace the URDF's for some moving joints:
+            ``{joint: {"position": [lower, upper], "velocity": v, "effort": e}}``
+            (each key optional) in rad, rad/s, N·m — m, m/s, N for a prismatic
+            joint. A joint stop or a slower drive without editing the URDF.
 
     Returns:
         The validated :class:`Robot`.
@@ -347,7 +358,7 @@ def load_robot(
     except (OSError, UnicodeDecodeError) as exc:
         raise RobotFileError(f"cannot read robot file {str(urdf_path)!r}: {exc}") from exc
     return _build(xml, str(urdf_path), ee_frame, locked_joints, gravity,
-                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic)
+                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic, joint_limits)
 
 
 def load_robot_from_urdf_string(
@@ -358,6 +369,7 @@ def load_robot_from_urdf_string(
     package_dirs: Sequence[str | Path] = (),
     urdf_path: str | Path | None = None,
     source: str = "",
+    joint_limits: Mapping[str, Mapping] | None = None,
 ) -> Robot:
     """:func:`load_robot` from the URDF's text; the same validation and the same errors.
 
@@ -365,11 +377,12 @@ def load_robot_from_urdf_string(
     only serve to find meshes for the viewer; ``source`` labels the robot.
     """
     return _build(urdf_xml, "the URDF text" if urdf_path is None else str(urdf_path), ee_frame, locked_joints,
-                  gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source)
+                  gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source,
+                  joint_limits=joint_limits)
 
 
 def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source,
-           refuse_mimic: bool = True) -> Robot:
+           refuse_mimic: bool = True, joint_limits=None) -> Robot:
     links_without_inertial, mimics = _check_urdf_text(xml, where)
     try:
         full = pin.buildModelFromXML(xml)
@@ -383,9 +396,11 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
         _check_mimic_joints(mimics, locks)
     model.gravity = pin.Motion(gravity_vector, np.zeros(3))
     _check_inertias(model, links_without_inertial)
+    overrides = _override_limits(model, joint_limits or {}, locks)
     frame_id(model, ee_frame)  # clear error before anything else uses it
     robot = Robot(model, ee_frame, urdf_path, xml, dirs, locks, source=source or where)
     robot.mimic_joints = {k: v for k, v in mimics.items() if k not in locks}
+    robot.joint_limits = overrides
     logger.debug("loaded %r", robot)
     return robot
 
@@ -603,6 +618,57 @@ def lock_configuration(model: pin.Model, locks: Mapping[str, float]) -> tuple[li
             q_ref[joint.idx_q] = value
         ids.append(jid)
     return sorted(ids), q_ref
+
+
+LIMIT_KEYS = ("position", "velocity", "effort")
+
+
+def _override_limits(model: pin.Model, limits: Mapping[str, Mapping], locks: Mapping[str, float]) -> dict:
+    """Write ``limits`` (see :func:`load_robot`) into ``model``'s limit arrays; the normalised overrides."""
+    moving = list(model.names[1:])
+    lower, upper = model.lowerPositionLimit.copy(), model.upperPositionLimit.copy()
+    velocity, effort = model.velocityLimit.copy(), model.effortLimit.copy()
+    out = {}
+    for name, spec in limits.items():
+        where = f"joint_limits.{name}"
+        if name not in moving:
+            state = "is locked" if name in locks else "is not a moving joint of the model"
+            raise JointNotFoundError(f"{where}: {name!r} {state}; moving joints: {format_choices(moving)}")
+        if not isinstance(spec, Mapping) or not spec or set(spec) - set(LIMIT_KEYS):
+            raise RobotOptionError(f"{where} must be a table with some of {format_choices(LIMIT_KEYS)}, "
+                                   f"got {spec!r}")
+        j = model.getJointId(name)
+        iq, iv = model.joints[j].idx_q, model.joints[j].idx_v
+        kind = joint_kind(model, j)
+        units = ("m", "m/s", "N") if kind == "prismatic" else ("rad", "rad/s", "N·m")
+        entry = {}
+        if "position" in spec:
+            value = spec["position"]
+            if kind == "continuous":
+                raise RobotOptionError(f"{where}.position: {name!r} is a continuous joint, which has no position "
+                                       "limits (its coordinate wraps); make it revolute in the URDF to stop it")
+            if (not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2
+                    or not all(_finite_number(v) for v in value) or not float(value[0]) < float(value[1])):
+                raise RobotOptionError(f"{where}.position must be [lower, upper] [{units[0]}] with lower < upper, "
+                                       f"got {value!r}")
+            lower[iq], upper[iq] = float(value[0]), float(value[1])
+            entry["position"] = [float(value[0]), float(value[1])]
+        for key, array, unit in (("velocity", velocity, units[1]), ("effort", effort, units[2])):
+            if key in spec:
+                value = spec[key]
+                if not _finite_number(value) or not float(value) > 0:
+                    raise RobotOptionError(f"{where}.{key} must be a positive number [{unit}], got {value!r}")
+                array[iv] = float(value)
+                entry[key] = float(value)
+        out[name] = entry
+    model.lowerPositionLimit, model.upperPositionLimit = lower, upper
+    model.velocityLimit, model.effortLimit = velocity, effort
+    return out
+
+
+def _finite_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and \
+        math.isfinite(float(value))
 
 
 def _lock_joints(model: pin.Model, locks: Mapping[str, float]) -> pin.Model:

@@ -12,6 +12,8 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     gravity = false                      # true, false or [gx, gy, gz] m/s^2
     locked_joints = {}                   # {joint = value [rad or m]}
     package_dirs = []                    # folders resolving package:// (meshes)
+    joint_limits = {}                    # replace the URDF's: {joint = {position = [lo, hi],
+                                         #   velocity = v, effort = e}} (each optional; SI units)
 
     [initial]
     unit = "deg"                         # "rad" (default) or "deg" (revolute joints)
@@ -116,6 +118,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         locked_joints=rs["locked_joints"],
         gravity=rs["gravity"],
         package_dirs=[str((base_dir / d).resolve()) for d in rs["package_dirs"]] or None,
+        joint_limits=rs["joint_limits"],
     )
 
     # initial configuration

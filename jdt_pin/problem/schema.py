@@ -318,13 +318,21 @@ def terminal_position_field(r: int) -> Field:
 NAME = Text(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*",
             "letters, digits, '_', '.', '+' or '-' (it names output files; no folders)")
 JOINT_VALUES = NameTable(Number(), "a table {joint = value}")
+JOINT_LIMITS = NameTable(
+    Table({"position": Numbers((2,), "rad or m"), "velocity": Number(positive=True, unit="rad/s or m/s"),
+           "effort": Number(positive=True, unit="N·m or N")},
+          hint="some of position = [lower, upper], velocity, effort",
+          description="a table {position = [lower, upper], velocity = v, effort = e} (each optional)"),
+    "a table {joint = {position = [lower, upper], velocity = v, effort = e}}")
 
 SECTIONS: dict[str, Table] = {
     "robot": Table(
         {"urdf": Text(), "example_robot_data": Text(), "ee_frame": Text(),
          "gravity": OneOf((Flag(), Numbers((3,))), "true, false or [gx, gy, gz] (m/s^2)"),
-         "locked_joints": JOINT_VALUES, "package_dirs": ListOf(Text(), "a list of folder names")},
-        required=("ee_frame",), defaults={"gravity": True, "locked_joints": {}, "package_dirs": []}),
+         "locked_joints": JOINT_VALUES, "package_dirs": ListOf(Text(), "a list of folder names"),
+         "joint_limits": JOINT_LIMITS},
+        required=("ee_frame",), defaults={"gravity": True, "locked_joints": {}, "package_dirs": [],
+                                          "joint_limits": {}}),
     "initial": Table({"unit": Choice(("rad", "deg")), "joints": JOINT_VALUES},
                      required=("joints",), defaults={"unit": "rad"}),
     "task": Table(

@@ -139,6 +139,9 @@ class RobotInfo(_Section):
         locked_joints: Locked joints and their coordinates [rad or m].
         gravity: Gravity [m/s^2] (3,).
         package_dirs: Folders that resolved ``package://`` URIs (meshes).
+        joint_limits: Limits that replaced the URDF's (``load_robot``'s
+            ``joint_limits``; the problem file's ``[robot].joint_limits``),
+            applied again when the robot is rebuilt.
         urdf_xml: The URDF's text (stored in the results file beside the JSON).
             When present it wins: the robot is rebuilt from it, wherever the
             file was copied; meshes are then looked for in ``package_dirs``,
@@ -152,6 +155,7 @@ class RobotInfo(_Section):
     urdf: str | None = None
     locked_joints: dict = field(default_factory=dict)
     gravity: list = field(default_factory=lambda: [0.0, 0.0, -9.81])
+    joint_limits: dict = field(default_factory=dict)
     package_dirs: list = field(default_factory=list)
     urdf_xml: str | None = field(default=None, metadata={"json": False}, repr=False, compare=False)
 
