@@ -82,7 +82,7 @@ def test_exit_2_bad_input_is_one_line_before_any_work(tmp_path, gravity):
     ("dt = 0.0505", "dt = 0.0505\nknot_dt = inf", "knot_dt must be a positive finite number"),
     ("dt = 0.0505", "dt = 0.5", "grid.tiny.dt = 0.5 s gives 2 step(s)"),
     ("duration = 1.01", "duration = 1e308", "steps over the 1e+308 s task"),
-    ("effort_limits = false", 'terminal_position = ["a"]', "terminal_position must be 'free' or 1 number(s)"),
+    ("effort_limits = false", 'terminal_position = ["a"]', "terminal_position must be 'free', 1 number(s)"),
 ])
 def test_values_of_the_wrong_kind_are_refused_in_one_line(tmp_path, old, new, message):
     text = base_toml(extra="[optimisation]\neffort_limits = false")

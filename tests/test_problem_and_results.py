@@ -271,3 +271,26 @@ def test_joint_limits_in_the_problem_file_bound_the_motion_and_travel_with_the_r
     with pytest.raises(ProblemError, match=r"\[robot\].joint_limits.joint2.position must be a list of 2 finite"):
         load_problem(write_toml(tmp_path, base_toml().replace(
             'gravity = false', 'gravity = false\njoint_limits = { joint2 = { position = 1.0 } }'), "bad.toml"))
+
+
+def test_a_terminal_range_is_reached_anywhere_inside_it(tmp_path):
+    """terminal_position = { joint3 = [lower, upper] }: the motion ends in the range (the free optimum ends outside)."""
+    free = solve(load_problem(write_toml(tmp_path, base_toml(), "free.toml")), "auto")
+    assert free.ok
+    end = float(free.robot.coordinates(free.q)[-1, 2])
+    lower, upper = end + 0.1, end + 0.3  # [rad] beyond the free end
+    extra = f"[optimisation]\nterminal_position = {{ joint3 = [{lower!r}, {upper!r}] }}"
+    problem = load_problem(write_toml(tmp_path, base_toml(extra=extra), "range.toml"))
+    np.testing.assert_allclose(problem.terminal_position, [0.5 * (lower + upper)])
+    np.testing.assert_allclose(problem.terminal_window(problem.grid("auto")), [0.1])
+    for polish in (False, True):
+        result = solve(problem, "auto", polish=polish)
+        assert result.ok, result.reason
+        x_end = float(result.robot.coordinates(result.q)[-1, 2])
+        assert lower - 1e-6 <= x_end <= upper + 1e-6, (polish, x_end)
+    assert result.meta.terminal_halfwidth == pytest.approx([0.1])
+    assert result.objective > free.objective  # the range binds
+    for bad, message in (("{ joint3 = [0.5, 0.2] }", r"terminal_position.joint3: lower \(0.5\) must be below upper"),
+                         ("{ joint2 = [0.1, 0.2] }", r"terminal_position: name every independent joint \('joint3'\)")):
+        with pytest.raises(ProblemError, match=message):
+            load_problem(write_toml(tmp_path, base_toml(extra=f"[optimisation]\nterminal_position = {bad}"), "b.toml"))

@@ -82,8 +82,8 @@ def _with(section, key, value):
     ("redundancy", "independent_joints", [], "[redundancy].independent_joints must be a joint name or a list"),
     ("optimisation", "criterion", ["disturbance"], "[optimisation].criterion must be one of 'disturbance', 'torque'"),
     ("optimisation", "weights", [1.0, -1.0, 1.0], "[optimisation].weights[1] must be a non-negative finite number"),
-    ("optimisation", "terminal_position", [0.1, 0.2], "terminal_position must be 'free' or 1 number(s) [rad or m]"),
-    ("optimisation", "terminal_position", "fixed", "terminal_position must be 'free' or 1 number(s)"),
+    ("optimisation", "terminal_position", [0.1, 0.2], "terminal_position must be 'free', 1 number(s) [rad or m] or a"),
+    ("optimisation", "terminal_position", "fixed", "terminal_position must be 'free', 1 number(s)"),
     ("optimisation", "terminal_tolerance", 0.0, "terminal_tolerance must be a positive finite number [rad or m]"),
     ("optimisation", "speed", 1.0, "[optimisation]: unknown key(s) ['speed']; valid keys: 'control', 'criterion'"),
 ])
@@ -137,7 +137,7 @@ def test_grid_presets_through_the_python_api_follow_the_same_schema(table, messa
 def test_build_problem_uses_the_schemas_fields(coarse_problem):
     p = coarse_problem
     args = (p.task, ["joint3"], p.q0)
-    with pytest.raises(ProblemError, match="terminal_position must be 'free' or 1 number"):
+    with pytest.raises(ProblemError, match="terminal_position must be 'free', 1 number"):
         jdt_pin.build_problem(*args, terminal_position="0.1")
     with pytest.raises(ProblemError, match="terminal_tolerance must be a positive finite number"):
         jdt_pin.build_problem(*args, terminal_position=0.1, terminal_tolerance=float("nan"))

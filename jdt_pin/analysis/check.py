@@ -379,9 +379,9 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         lines += [f"  WARNING: {text}" for text in slow_velocity_steps(lattice, rmap.independent_joints)]
         if problem.terminal_position is not None:
             tol = problem.terminal_window(grid)
-            for name, x, axis in zip(rmap.independent_joints, np.atleast_1d(problem.terminal_position),
-                                     lattice.position_axes):
-                if not axis[0] - tol <= x <= axis[-1] + tol:
+            for name, x, axis, d in zip(rmap.independent_joints, np.atleast_1d(problem.terminal_position),
+                                        lattice.position_axes, tol):
+                if not axis[0] - d <= x <= axis[-1] + d:
                     lines.append(f"  PROBLEM: the terminal position {name} = {x:.4g} is outside the grid's position "
                                  f"range [{axis[0]:.4g}, {axis[-1]:.4g}]: no motion can end there")
                     good = False

@@ -118,7 +118,7 @@ def refine(problem: Problem, result: Result, preset: str = "default", samples_pe
     vlim = problem.robot.velocity_limits()
     q_lower, q_upper = problem.robot.position_limits()
     finite = np.isfinite(q_lower) & np.isfinite(q_upper)
-    terminal_tol = problem.terminal_window(grid)
+    terminal_tol = float(problem.terminal_window(grid)[0])  # r = 1
     tq, wq = gauss_nodes(times)
     n_q = len(tq)
     t_all = np.concatenate([tq, times])  # quadrature nodes, then the samples (for the constraints)

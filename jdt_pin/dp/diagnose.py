@@ -83,13 +83,14 @@ def infeasibility_reason(problem: Problem, grid: Grid, lattice: StateGrid, table
                 term = np.atleast_1d(problem.terminal_position)
                 tol = problem.terminal_window(grid)
                 outside = [f"{n} = {x:.4g} outside [{a[0]:.4g}, {a[-1]:.4g}]"
-                           for n, x, a in zip(rmap.independent_joints, term, lattice.position_axes)
-                           if not a[0] - tol <= x <= a[-1] + tol]
+                           for n, x, a, d in zip(rmap.independent_joints, term, lattice.position_axes, tol)
+                           if not a[0] - d <= x <= a[-1] + d]
                 if outside:
                     return (f"terminal condition: the terminal position is outside the grid ({'; '.join(outside)}): "
                             "widen the position range or change terminal_position")
-                return (f"terminal condition: no node within {tol:.4g} of the terminal position "
-                        f"{term.tolist()} is feasible at rest at T = {T:g} s")
+                window = ", ".join(f"{n} in [{x - d:.4g}, {x + d:.4g}]"
+                                   for n, x, d in zip(rmap.independent_joints, term, tol))
+                return f"terminal condition: no node with {window} is feasible at rest at T = {T:g} s"
             return f"terminal condition: no position node is feasible at rest at T = {T:g} s"
     when = "" if emptied_stage is None else (f" (the backward pass found no motion from t = "
                                               f"{lattice.times[emptied_stage]:.4g} s on)")

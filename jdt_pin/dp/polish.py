@@ -263,7 +263,7 @@ class _Run(NamedTuple):
     kkt: float
 
 
-def _sqp(model: _Model, a0: np.ndarray, terminal, tol: float, maxiter: int) -> _Run:
+def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int) -> _Run:
     """SLSQP on ``model`` from accelerations ``a0`` (N, r), in rounds (module docstring)."""
     # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
     N, r = model.N, model.r
@@ -593,7 +593,7 @@ def _kkt_residual(grad, dG, G, eq, model, Jx, terminal, tol, a) -> float:
     if terminal is not None:
         xN = model.states(a)[0][N]
         for sign, slack in ((-1.0, tol - (xN - terminal)), (1.0, tol + (xN - terminal))):
-            rows.append((sign * Jx)[slack < ACTIVE * max(tol, 1e-12) * 10])
+            rows.append((sign * Jx)[slack < ACTIVE * np.maximum(tol, 1e-12) * 10])
     A = np.vstack(rows)
     M = np.vstack([A, eq]).T  # (n, m_active + r)
     n_ineq = A.shape[0]

@@ -35,7 +35,9 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     weights = [1.0, 1.0, 1.0]            # optional diagonal weights
     control = "torque"                   # or "acceleration"
     effort_limits = false                # enforce URDF effort limits on all joints
-    terminal_position = "free"           # or the independent coordinate(s) at T
+    terminal_position = "free"           # or the independent coordinate(s) at T, or a table
+                                         # { joint3 = [lower, upper] } (anywhere in the range;
+                                         # a number for a joint: that value)
     terminal_tolerance = 0.01            # optional [rad or m]
 
     [grid.default]                       # one table per preset

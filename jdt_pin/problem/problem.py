@@ -39,8 +39,11 @@ class Problem:
         criterion: What P is.
         control_type: ``"torque"`` or ``"acceleration"``.
         grids: Named grid presets (e.g. ``"default"``, ``"paper"``).
-        terminal_position: Independent coordinates (r,) required at T, or None (free).
+        terminal_position: Independent coordinates (r,) required at T, or None (free);
+            the middle of the range for a joint given a range.
         terminal_tolerance: Allowed distance [rad or m] from ``terminal_position``.
+        terminal_halfwidth: (r,) half the width [rad or m] of each joint's terminal
+            range, NaN for a joint given one value; None when no range was given.
         effort_limits: Enforce the URDF effort limits on every joint torque.
         name: Problem name; source: the file it came from, if any.
     """
@@ -55,6 +58,7 @@ class Problem:
     effort_limits: bool = False
     name: str = "problem"
     source: str = ""
+    terminal_halfwidth: np.ndarray | None = None
 
     @property
     def task(self) -> EndEffectorTask:
@@ -89,14 +93,20 @@ class Problem:
                              self.task.duration, self.control_type)
         raise ProblemError(f"unknown grid preset {preset!r}; this problem has: {format_choices(self.presets)}")
 
-    def terminal_window(self, grid: Grid) -> float:
-        """Allowed distance [rad or m] from ``terminal_position`` at T on ``grid``.
+    def terminal_window(self, grid: Grid) -> np.ndarray:
+        """Allowed distance (r,) [rad or m] of each independent joint from ``terminal_position`` at T on ``grid``.
 
-        ``terminal_tolerance`` when given, else the grid's smallest position step.
+        Half the range for a joint given a range; otherwise ``terminal_tolerance``
+        when given, else the grid's smallest position step.
         """
-        if self.terminal_tolerance:
-            return float(self.terminal_tolerance)
-        return min(grid.joints[n].position.step for n in self.redundancy.independent_joints)
+        joints = self.redundancy.independent_joints
+        default = float(self.terminal_tolerance) if self.terminal_tolerance else min(
+            grid.joints[n].position.step for n in joints)
+        window = np.full(len(joints), default)
+        if self.terminal_halfwidth is not None:
+            ranged = np.isfinite(self.terminal_halfwidth)
+            window[ranged] = self.terminal_halfwidth[ranged]
+        return window
 
     def with_criterion(self, criterion) -> Problem:
         """A copy of the problem with another criterion."""
@@ -166,11 +176,32 @@ def build_problem(
         parsed[key] = grid
     term = terminal_position_field(rmap.r).check(terminal_position if terminal_position is not None else "free",
                                                  "terminal_position")
+    halfwidth = None
+    if isinstance(term, Mapping):
+        term, halfwidth = _terminal_ranges(term, rmap.independent_joints)
     if terminal_tolerance is not None:
         terminal_tolerance = Number(positive=True, unit="rad or m").check(terminal_tolerance, "terminal_tolerance")
         if term is None:
             raise ProblemError("terminal_tolerance is given but terminal_position is 'free': give a terminal position")
     term = None if term is None else np.atleast_1d(np.asarray(term, dtype=float))
     return Problem(
-        rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source
+        rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source, halfwidth
     )
+
+
+def _terminal_ranges(table: Mapping, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (r,) and half-widths (r,) (NaN: one value) of a ``{joint = value or [lower, upper]}`` table."""
+    if set(table) != set(joints):
+        raise ProblemError(f"terminal_position: name every independent joint ({format_choices(joints)}) with a "
+                           f"value or a [lower, upper] range, got {format_choices(list(table))}")
+    centres, halfwidths = np.empty(len(joints)), np.full(len(joints), np.nan)
+    for k, name in enumerate(joints):
+        value = table[name]
+        if isinstance(value, list):
+            lower, upper = value
+            if not lower < upper:
+                raise ProblemError(f"terminal_position.{name}: lower ({lower:g}) must be below upper ({upper:g})")
+            centres[k], halfwidths[k] = 0.5 * (lower + upper), 0.5 * (upper - lower)
+        else:
+            centres[k] = value
+    return centres, halfwidths

@@ -308,10 +308,16 @@ def grid_preset(independent: Sequence[str]) -> Table:
 
 
 def terminal_position_field(r: int) -> Field:
-    """``"free"`` (read as None) or the ``r`` independent coordinates [rad or m] at T (one number alone if r = 1)."""
+    """The terminal position's field: ``"free"`` (None), r coordinates [rad or m] at T, or a per-joint table.
+
+    One number alone when r = 1. The table ``{joint = value or [lower, upper]}``
+    names every independent joint; a range means anywhere in it.
+    """
     numbers = Numbers((r,), "rad or m")
-    fields = (Literal("free"), numbers) + ((Number(),) if r == 1 else ())
-    return OneOf(fields, f"'free' or {r} number(s) [rad or m]")
+    per_joint = NameTable(OneOf((Number(), Numbers((2,), "rad or m")), "a number or [lower, upper] [rad or m]"),
+                          "a table {joint = value or [lower, upper]}")
+    fields = (Literal("free"), numbers) + ((Number(),) if r == 1 else ()) + (per_joint,)
+    return OneOf(fields, f"'free', {r} number(s) [rad or m] or a table {{joint = value or [lower, upper]}}")
 
 
 #: A problem's name becomes part of output file names: no folders, no leading dot.

@@ -37,6 +37,8 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
         control_type=problem.control_type,
         effort_limits=problem.effort_limits,
         terminal_position=None if problem.terminal_position is None else problem.terminal_position.tolist(),
+        terminal_halfwidth=None if problem.terminal_halfwidth is None else [
+            None if np.isnan(h) else float(h) for h in problem.terminal_halfwidth],
         version=__version__,
         **fields,
     )

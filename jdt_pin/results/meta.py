@@ -16,6 +16,7 @@ key                  content (SI units)
 ``criterion``        :class:`CriterionInfo`: what P is
 ``control_type``     ``"torque"`` or ``"acceleration"``; ``effort_limits``: enforced?
 ``terminal_position`` independent coordinates required at T (absent: free)
+``terminal_halfwidth`` half the width of each joint's terminal range (null: one value; absent: none)
 ``grid``             the grid preset as plain data (DP results)
 ``discretisation``   :class:`Discretisation`: sizes of the DP's grid (DP results)
 ``objective_dp``     the DP's own prediction of the objective (DP results)
@@ -281,6 +282,7 @@ class ResultMeta(_Section):
     control_type: str | None = None
     effort_limits: bool | None = None
     terminal_position: list | None = None
+    terminal_halfwidth: list | None = None
     grid: dict | None = None
     discretisation: Discretisation | None = None
     objective_dp: float | None = None
