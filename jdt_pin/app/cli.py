@@ -137,6 +137,22 @@ def get_argument_parser() -> argparse.ArgumentParser:
                             "(no torque step at the ends) [default: free]")
     solve.set_defaults(handler=_cmd_solve)
 
+    local = sub.add_parser("local", help="the local optimiser on the same discretised problem, from the held "
+                                         "start and seeded random ones (the baseline to compare the DP with)")
+    local.add_argument("problem", help="problem file (TOML) or a shipped problem's name")
+    local.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
+                       help="override the file's criterion")
+    local.add_argument("--preset", default="default", help=PRESET_HELP)
+    local.add_argument("--starts", type=int, default=0,
+                       help="seeded smooth random starts besides the held one [default: 0]")
+    local.add_argument("--seed", type=int, default=0, help="seed of the random starts [default: 0]")
+    local.add_argument("--objective", choices=("samples", "continuous"), default="samples",
+                       help="what the optimiser minimises [default: samples, as the DP]")
+    local.add_argument("-o", "--output", default=None,
+                       help="results file (.npz); default results/<problem>_<criterion>_<preset>_local.npz")
+    local.add_argument("--quiet", action="store_true", help="no progress bar")
+    local.set_defaults(handler=_cmd_local)
+
     info = sub.add_parser("info", help="print a saved result's summary")
     info.add_argument("result", help="results file (.npz)")
     info.set_defaults(handler=_cmd_info)
@@ -418,6 +434,37 @@ def _cmd_solve(args) -> int:
         if not refined.ok:
             print(f"jdt solve --refine: {refined.status}: {refined.reason}", file=sys.stderr)
             return EXIT_INFEASIBLE
+    return EXIT_OK
+
+
+def _cmd_local(args) -> int:
+    from ..analysis.local import local_optimum
+    from ..problem.file import load_problem
+
+    problem = load_problem(args.problem)
+    if args.criterion is not None:
+        problem = problem.with_criterion(args.criterion)
+    problem.grid(args.preset)  # unknown preset: clear error before any work
+    if args.starts < 0:
+        raise ArgumentError(f"--starts must be a non-negative number of random starts, got {args.starts}")
+    default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}_local.npz"
+    requested = Path(args.output or default_output)
+    if not requested.suffix:
+        requested = requested.with_name(requested.name + ".npz")
+    output = check_output(requested, inputs=[args.problem] if Path(args.problem).exists() else [],
+                          suffixes=(".npz",), what="results file")
+    result = local_optimum(problem, args.preset, starts=args.starts, seed=args.seed, objective=args.objective,
+                           progress=not args.quiet)
+    path = result.save(output)
+    args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE
+    for o in result.meta.local["starts"]:
+        value = f"{o['objective']:.6g}" if o["objective"] is not None else f"{o['status']}: {o['reason']}"
+        print(f"  start {o['start']}: {value} ({o['time']:.2f} s)")
+    print(result.summary())
+    print(f"saved: {path}")
+    if not result.ok:
+        print(f"jdt local: {result.status}: {result.reason}", file=sys.stderr)
+        return EXIT_INFEASIBLE
     return EXIT_OK
 
 

@@ -17,6 +17,8 @@ key                  content (SI units)
 ``control_type``     ``"torque"`` or ``"acceleration"``; ``effort_limits``: enforced?
 ``terminal_position`` independent coordinates required at T (absent: free)
 ``terminal_halfwidth`` half the width of each joint's terminal range (null: one value; absent: none)
+``local``            :func:`~jdt_pin.analysis.local.local_optimum`'s starts: each one's move, objective
+                     (or why it failed) and time, the seed, the best start
 ``grid``             the grid preset as plain data (DP results)
 ``discretisation``   :class:`Discretisation`: sizes of the DP's grid (DP results)
 ``objective_dp``     the DP's own prediction of the objective (DP results)
@@ -283,6 +285,7 @@ class ResultMeta(_Section):
     effort_limits: bool | None = None
     terminal_position: list | None = None
     terminal_halfwidth: list | None = None
+    local: dict | None = None
     grid: dict | None = None
     discretisation: Discretisation | None = None
     objective_dp: float | None = None

@@ -131,7 +131,8 @@ class Result:
             ]
             if m.polish is not None:
                 po = m.polish
-                lines.append(f"polish: DP motion {po.objective_before:.6g} -> " + (
+                origin = f"start motion ({m.local['best']})" if m.local and m.local.get("best") else "DP motion"
+                lines.append(f"polish: {origin} {po.objective_before:.6g} -> " + (
                     f"{po.objective_after:.6g} ({po.optimizer.get('iterations', '?')} SQP iterations, first-order "
                     f"residual {po.optimizer.get('kkt_residual', float('nan')):.2g}, {po.time:.3g} s)"
                     if po.accepted else f"not taken: {po.reason}"))
