@@ -150,3 +150,61 @@ def test_a_local_baseline_that_breaks_down_is_a_diverged_result(tmp_path):
     result = run_baseline(problem_from_dict(spec, base_dir=tmp_path), "local_disturbance", n_samples=101)
     assert result.status == "diverged", result.reason
     assert 1 < len(result.t) < 101 and "t = " in result.reason
+
+
+@pytest.fixture(scope="module")
+def panda_feedforward():
+    """The Panda's coarse problem solved with and without servos that feed gravity forward."""
+    from jdt_pin import solve
+
+    problem = load_problem(ROBOTS / "panda.toml")
+    fed = problem.with_gravity_feedforward(True)
+    return problem, fed, solve(problem, "coarse"), solve(fed, "coarse")
+
+
+def test_gravity_feedforward_takes_gravity_out_of_the_disturbance(panda_feedforward, tmp_path):
+    problem, fed, plain, result = panda_feedforward
+    assert fed.robot.gravity_feedforward and not problem.robot.gravity_feedforward
+    # the node polynomials: the disturbance's constant term loses g(q), nothing else changes
+    q = plain.q[len(plain.q) // 2]
+    t = float(plain.t[len(plain.t) // 2])
+    a, b = problem.redundancy.dynamics_polynomial(q, t), fed.redundancy.dynamics_polynomial(q, t)
+    g = problem.robot.disturbance_model.gravity_torque(q[None])[0]
+    np.testing.assert_allclose(b.taud0, a.taud0 - g, atol=1e-9)
+    for name in ("taud1", "taud2", "taud_u", "tau0", "tau_u"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), atol=1e-12, err_msg=name)
+    # the results: tau_d = tau - D̂ q̈ - g(q), P1 without the gravity that dominated it
+    assert plain.ok and result.ok
+    d_hat = fed.robot.constant_inertia()
+    np.testing.assert_allclose(result.tau_d, result.tau - d_hat * result.qdd - result.tau_g, atol=1e-9)
+    np.testing.assert_allclose(plain.tau_d, plain.tau - d_hat * plain.qdd, atol=1e-9)
+    assert result.objective < 0.01 * plain.objective and plain.meta.gravity_share > 0.99
+    again = load_result(result.save(tmp_path / "fed.npz"))
+    assert again.robot.gravity_feedforward and again.meta.gravity_share is None
+    assert "the servos feed gravity forward: tau_d and P1 exclude g(q)" in again.summary()
+
+
+def test_a_servo_that_feeds_gravity_forward_does_not_sag(panda_feedforward):
+    """simulate: the fed-forward result is simulated with g(q) fed forward (its default), far better tracked."""
+    _, _, _, result = panda_feedforward
+    fed = simulate(result)
+    constant = simulate(result, feedforward="constant")
+    assert fed.metrics["feedforward"] == "gravity" and constant.metrics["feedforward"] == "constant"
+    assert fed.metrics["ee_max"] < 0.1 * constant.metrics["ee_max"], (fed.metrics["ee_max"],
+                                                                      constant.metrics["ee_max"])
+    with pytest.raises(JdtPinError, match="unknown feedforward 'gravity_too'"):
+        simulate(result, feedforward="gravity_too")
+
+
+def test_gravity_feedforward_in_the_problem_file_and_the_cli(tmp_path, capsys):
+    text = (ROBOTS / "panda.toml").read_text().replace('urdf = "', 'urdf = "' + str(ROBOTS) + "/") \
+        if 'urdf = "' in (ROBOTS / "panda.toml").read_text() else (ROBOTS / "panda.toml").read_text()
+    path = write_toml(tmp_path, text.replace("[robot]", "[robot]\ngravity_feedforward = true", 1), "fed.toml")
+    assert load_problem(path).robot.gravity_feedforward
+    bad = write_toml(tmp_path, text.replace("[robot]", '[robot]\ngravity_feedforward = "yes"', 1), "bad.toml")
+    with pytest.raises(JdtPinError, match=r"\[robot\].gravity_feedforward must be true or false"):
+        load_problem(bad)
+    out = tmp_path / "f.npz"
+    assert main(["solve", "panda", "--preset", "coarse", "--gravity-feedforward", "-o", str(out), "--quiet"]) == 0
+    assert "the servos feed gravity forward" in capsys.readouterr().out
+    assert load_result(out).meta.robot.gravity_feedforward

@@ -57,6 +57,8 @@ def local_acceleration(problem: Problem, weight: str):
         b = ref.acceleration + KD * de + KP * e - drift
         M = inertia_matrix(model, data, q)
         h = pin.nonLinearEffects(model, data, q, v)
+        if weight == "disturbance" and robot.gravity_feedforward:  # g(q) is fed forward: no disturbance
+            h = h - pin.computeGeneralizedGravity(model, data, q)
         E = M - np.diag(d_hat) if weight == "disturbance" else M
         J_pinv = np.linalg.pinv(J)
         particular = J_pinv @ b

@@ -30,7 +30,8 @@ def metrics(result: Result) -> dict:
         "excursion": np.ptp(result.joint_coordinates(), axis=0),
         "solve_time": float(sum(timings.values())),
         "gravity_share": float(np.sum(result.tau_g[:-1] ** 2) / max(np.sum(result.tau_d[:-1] ** 2), 1e-300))
-        if result.tau_g is not None else float("nan"),
+        if result.tau_g is not None and not (result.meta.robot and result.meta.robot.gravity_feedforward)
+        else float("nan"),
         "final_speed": float(np.max(np.abs(result.qd[-1]))),
     }
 

@@ -9,6 +9,9 @@ Controller, per joint i, knowing only its constant inertia D̂_ii (paper eq. 2):
 
     τ_i = D̂_ii (q̈_ref,i + K_d,i ė_i + K_p,i e_i + K_i,i ∫e_i),   e = q_ref − q,
 
+plus g_i(q) when the servos feed gravity forward (the robot's
+``gravity_feedforward``, or ``feedforward="gravity"``),
+
 with K_p = ω_n², K_d = 2 ζ ω_n (and optional integral gain), optionally
 saturated at the URDF effort limits. Everything D̂ does not model — the
 disturbance torque τd — is rejected by feedback only, so a motion with a
@@ -141,7 +144,10 @@ def reference(result: Result):
     return at
 
 
-def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, feedforward: str = "constant",
+FEEDFORWARDS = ("constant", "gravity", "model")
+
+
+def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, feedforward: str | None = None,
              hold: bool = True, robot=None) -> Simulation:
     """Simulate independent joint control of ``result``'s motion.
 
@@ -152,13 +158,21 @@ def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, 
             divides the result's sample interval, so the reference's
             acceleration changes only at step boundaries.
         feedforward: ``"constant"`` (τ_ff = D̂ ⊙ q̈_ref: the independent-joint
-            controller) or ``"model"`` (τ_ff = RNEA(q_ref, q̇_ref, q̈_ref): a
-            perfect model, for consistency checks).
+            controller), ``"gravity"`` (that plus g(q) at the measured position,
+            from the model the servo knows: a servo that feeds gravity forward) or
+            ``"model"`` (τ_ff = RNEA(q_ref, q̇_ref, q̈_ref): a perfect model, for
+            consistency checks). Default: ``"gravity"`` when the result's robot
+            feeds gravity forward (``gravity_feedforward``), else ``"constant"``.
         hold: Hold the torque over each step (a digital servo); False
             re-evaluates the control law at every Runge–Kutta stage.
         robot: The robot (default: rebuilt from the result's metadata).
     """
     robot = robot or result.robot
+    if feedforward is None:
+        feedforward = "gravity" if robot.gravity_feedforward else "constant"
+    if feedforward not in FEEDFORWARDS:
+        raise ArgumentError(f"unknown feedforward {feedforward!r}; valid choices: "
+                            + ", ".join(repr(f) for f in FEEDFORWARDS))
     gains = gains or ServoGains()
     model, data = robot.model, robot.model.createData()
     nv = robot.nv
@@ -193,6 +207,8 @@ def simulate(result: Result, gains: ServoGains | None = None, dt: float = 1e-3, 
             tau = pin.rnea(model, data, robot.configuration(q_r), v_r, a_r) + d_hat * (kd * de + kp * e)
         else:
             tau = d_hat * (a_r + kd * de + kp * e + ki * integral)
+            if feedforward == "gravity":
+                tau = tau + pin.computeGeneralizedGravity(model, data, robot.configuration(xc))
         if gains.saturate:
             tau = np.clip(tau, -effort, effort)
         return tau, q_r, e

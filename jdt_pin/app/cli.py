@@ -118,6 +118,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
                        help="override the file's criterion")
     solve.add_argument("--preset", default="default", help=PRESET_HELP)
+    solve.add_argument("--gravity-feedforward", action="store_true",
+                       help="the servos feed g(q) forward: the disturbance torque (and P1) excludes gravity "
+                            "(the problem file's [robot].gravity_feedforward)")
     solve.add_argument("-o", "--output", default=None,
                        help="results file (.npz); default results/<problem>_<criterion>_<preset>.npz")
     solve.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -198,6 +201,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     sim.add_argument("--ki", type=float, default=0.0, help="integral gain [1/s^3] (default 0)")
     sim.add_argument("--saturate", action="store_true", help="clip torques at the URDF effort limits")
     sim.add_argument("--dt", type=float, default=1e-3, help="largest integration step [s] (default 1 ms)")
+    sim.add_argument("--feedforward", choices=("constant", "gravity", "model"), default=None,
+                     help="servo feedforward: D̂ q̈_ref (constant), plus g(q) (gravity), or full RNEA (model) "
+                          "[default: gravity when the result's robot feeds gravity forward, else constant]")
     sim.add_argument("-o", "--output", default=None, help="simulation file (default NAME.sim.npz beside the result)")
     sim.set_defaults(handler=_cmd_simulate)
 
@@ -385,6 +391,8 @@ def _cmd_solve(args) -> int:
     problem = load_problem(args.problem)
     if args.criterion is not None:
         problem = problem.with_criterion(args.criterion)
+    if args.gravity_feedforward:
+        problem = problem.with_gravity_feedforward(True)
     problem.grid(args.preset)  # unknown preset: clear error before any work
     max_memory = None
     if args.max_memory is not None:
@@ -600,7 +608,7 @@ def _cmd_simulate(args) -> int:
         raise ArgumentError(f"--wn and --zeta must be finite and non-negative, --dt between {MIN_SIM_STEP:g} "
                             f"and 1 s; got --wn {args.wn}, --zeta {args.zeta}, --dt {args.dt:g}")
     gains = ServoGains(np.array(args.wn), np.array(args.zeta), args.ki, args.saturate)
-    sim = simulate(result, gains, dt=args.dt)
+    sim = simulate(result, gains, dt=args.dt, feedforward=args.feedforward)
     print(sim.summary())
     print(f"saved: {sim.save(out)}")
     label = result.meta.criterion.name if result.meta.criterion else ""

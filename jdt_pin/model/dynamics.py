@@ -143,10 +143,15 @@ class DisturbanceModel:
     Args:
         model: Pinocchio model with the gravity to use.
         num_threads: Threads for batched calls (default: all cores, at most 8).
+        gravity_fed_forward: The servos feed the gravity torque g(q) forward, so
+            it is no disturbance: ``disturbance`` then excludes it (the
+            ``gravity`` field still holds g(q)). Default False: the paper's
+            definition, gravity included.
     """
 
-    def __init__(self, model: pin.Model, num_threads: int | None = None) -> None:
+    def __init__(self, model: pin.Model, num_threads: int | None = None, gravity_fed_forward: bool = False) -> None:
         self.model = model
+        self.gravity_fed_forward = bool(gravity_fed_forward)
         self.constant_inertia = constant_inertia(model)
         self.has_gravity = bool(np.any(model.gravity.linear != 0.0))
         self.model_no_gravity = pin.Model(model)
@@ -186,11 +191,19 @@ class DisturbanceModel:
         constant = a2 * self.constant_inertia
         variation = inertial - constant
         torque = inertial + coriolis + gravity
-        disturbance = variation + coriolis + gravity
+        disturbance = variation + coriolis + (0.0 if self.gravity_fed_forward else gravity)
         fields = (torque, constant, variation, coriolis, gravity, disturbance)
         if single:
             fields = tuple(f[0] for f in fields)
         return DisturbanceTerms(*fields)
+
+    def gravity_torque(self, q) -> np.ndarray:
+        """g(q) [N·m or N] for configurations (N, nq): (N, nv), zero without gravity."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        zeros = np.zeros((q.shape[0], self.model.nv))
+        if not self.has_gravity:
+            return zeros
+        return self._parallel_rnea(self._get_pools()[0], q, zeros, zeros).reshape(zeros.shape)
 
     def torque(self, q, v, a) -> np.ndarray:
         """Joint torque from RNEA (with the model's gravity) for one state or a batch (N, ...)."""

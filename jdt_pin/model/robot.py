@@ -78,6 +78,8 @@ class Robot:
             :func:`load_robot` (``{joint: {"position": [lower, upper],
             "velocity": v, "effort": e}}``, each key optional); the model's
             limit arrays already hold them.
+        gravity_feedforward: The joint servos feed g(q) forward: the disturbance
+            torque then excludes gravity (:class:`~jdt_pin.model.dynamics.DisturbanceModel`).
     """
 
     def __init__(
@@ -99,6 +101,7 @@ class Robot:
         self.source = source or str(urdf_path)
         self.mimic_joints: dict[str, tuple[str, float, float]] = {}
         self.joint_limits: dict[str, dict] = {}
+        self.gravity_feedforward = False
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.joint_kinds: tuple[str, ...] = tuple(joint_kind(model, j) for j in range(1, model.njoints))
         self.ee_frame = ee_frame
@@ -266,7 +269,7 @@ class Robot:
     @cached_property
     def disturbance_model(self) -> dynamics.DisturbanceModel:
         """The :class:`~jdt_pin.model.dynamics.DisturbanceModel` of this robot (built on first use)."""
-        return dynamics.DisturbanceModel(self.model)
+        return dynamics.DisturbanceModel(self.model, gravity_fed_forward=self.gravity_feedforward)
 
     def constant_inertia(self) -> np.ndarray:
         r"""Constant diagonal inertia :math:`\hat D` (nv,), paper eq. (3).
@@ -287,7 +290,7 @@ class Robot:
         r"""Joint disturbance torque :math:`\tau_d = \tau - \hat D \odot a` (paper eq. 4).
 
         Same shapes as :meth:`inverse_dynamics`; gravity is included when the
-        model has gravity.
+        model has gravity, unless the servos feed it forward (``gravity_feedforward``).
         """
         return self.disturbance_model.terms(q, v, a).disturbance
 
@@ -316,6 +319,7 @@ def load_robot(
     package_dirs: Sequence[str | Path] | str | Path | None = None,
     refuse_mimic: bool = True,
     joint_limits: Mapping[str, Mapping] | None = None,
+    gravity_feedforward: bool = False,
 ) -> Robot:
     r"""Load a fixed-base arm from a URDF file or an example-robot-data name.
 
@@ -339,6 +343,9 @@ def load_robot(
             ``{joint: {"position": [lower, upper], "velocity": v, "effort": e}}``
             (each key optional) in rad, rad/s, N·m — m, m/s, N for a prismatic
             joint. A joint stop or a slower drive without editing the URDF.
+        gravity_feedforward: The joint servos feed the gravity torque g(q)
+            forward (as real drives do): the disturbance torque excludes it.
+            Default False, the paper's definition (gravity is a disturbance).
 
     Returns:
         The validated :class:`Robot`.
@@ -358,7 +365,8 @@ def load_robot(
     except (OSError, UnicodeDecodeError) as exc:
         raise RobotFileError(f"cannot read robot file {str(urdf_path)!r}: {exc}") from exc
     return _build(xml, str(urdf_path), ee_frame, locked_joints, gravity,
-                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic, joint_limits)
+                  _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic, joint_limits,
+                  gravity_feedforward)
 
 
 def load_robot_from_urdf_string(
@@ -370,6 +378,7 @@ def load_robot_from_urdf_string(
     urdf_path: str | Path | None = None,
     source: str = "",
     joint_limits: Mapping[str, Mapping] | None = None,
+    gravity_feedforward: bool = False,
 ) -> Robot:
     """:func:`load_robot` from the URDF's text; the same validation and the same errors.
 
@@ -378,11 +387,11 @@ def load_robot_from_urdf_string(
     """
     return _build(urdf_xml, "the URDF text" if urdf_path is None else str(urdf_path), ee_frame, locked_joints,
                   gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source,
-                  joint_limits=joint_limits)
+                  joint_limits=joint_limits, gravity_feedforward=gravity_feedforward)
 
 
 def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source,
-           refuse_mimic: bool = True, joint_limits=None) -> Robot:
+           refuse_mimic: bool = True, joint_limits=None, gravity_feedforward: bool = False) -> Robot:
     links_without_inertial, mimics = _check_urdf_text(xml, where)
     try:
         full = pin.buildModelFromXML(xml)
@@ -401,6 +410,9 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
     robot = Robot(model, ee_frame, urdf_path, xml, dirs, locks, source=source or where)
     robot.mimic_joints = {k: v for k, v in mimics.items() if k not in locks}
     robot.joint_limits = overrides
+    if not isinstance(gravity_feedforward, (bool, np.bool_)):
+        raise RobotOptionError(f"gravity_feedforward must be True or False, got {gravity_feedforward!r}")
+    robot.gravity_feedforward = bool(gravity_feedforward)
     logger.debug("loaded %r", robot)
     return robot
 

@@ -14,6 +14,8 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     package_dirs = []                    # folders resolving package:// (meshes)
     joint_limits = {}                    # replace the URDF's: {joint = {position = [lo, hi],
                                          #   velocity = v, effort = e}} (each optional; SI units)
+    gravity_feedforward = false          # true: the servos feed g(q) forward, so the
+                                         #   disturbance torque (and P1) excludes gravity
 
     [initial]
     unit = "deg"                         # "rad" (default) or "deg" (revolute joints)
@@ -121,6 +123,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         gravity=rs["gravity"],
         package_dirs=[str((base_dir / d).resolve()) for d in rs["package_dirs"]] or None,
         joint_limits=rs["joint_limits"],
+        gravity_feedforward=rs["gravity_feedforward"],
     )
 
     # initial configuration

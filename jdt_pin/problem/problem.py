@@ -112,6 +112,27 @@ class Problem:
         """A copy of the problem with another criterion."""
         return replace(self, criterion=get_criterion(criterion, self.robot.nv))
 
+    def with_gravity_feedforward(self, on: bool = True) -> Problem:
+        """A copy whose servos feed gravity forward (``on``) or not: the disturbance torque excludes g(q).
+
+        The robot is rebuilt from its URDF text with the same options (see
+        :func:`jdt_pin.load_robot`'s ``gravity_feedforward``).
+        """
+        robot, task, rmap = self.robot, self.task, self.redundancy
+        if robot.gravity_feedforward == bool(on):
+            return self
+        from ..model.robot import load_robot_from_urdf_string
+
+        rebuilt = load_robot_from_urdf_string(
+            robot.urdf_xml, robot.ee_frame, locked_joints=robot.locked_joints, gravity=robot.gravity.tolist(),
+            package_dirs=robot.package_dirs, urdf_path=robot.urdf_path, source=robot.source,
+            joint_limits=robot.joint_limits, gravity_feedforward=bool(on))
+        task = EndEffectorTask(rebuilt, task.path, kind=task.kind, frame=task.frame)
+        mapped = RedundancyMap(task, rmap.independent_joints, tolerance=rmap.tolerance,
+                               max_iterations=rmap.max_iterations, singular_threshold=rmap.singular_threshold,
+                               max_newton_step=rmap.max_newton_step)
+        return replace(self, redundancy=mapped)
+
 
 def build_problem(
     task: EndEffectorTask,

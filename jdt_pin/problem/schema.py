@@ -336,9 +336,9 @@ SECTIONS: dict[str, Table] = {
         {"urdf": Text(), "example_robot_data": Text(), "ee_frame": Text(),
          "gravity": OneOf((Flag(), Numbers((3,))), "true, false or [gx, gy, gz] (m/s^2)"),
          "locked_joints": JOINT_VALUES, "package_dirs": ListOf(Text(), "a list of folder names"),
-         "joint_limits": JOINT_LIMITS},
+         "joint_limits": JOINT_LIMITS, "gravity_feedforward": Flag()},
         required=("ee_frame",), defaults={"gravity": True, "locked_joints": {}, "package_dirs": [],
-                                          "joint_limits": {}}),
+                                          "joint_limits": {}, "gravity_feedforward": False}),
     "initial": Table({"unit": Choice(("rad", "deg")), "joints": JOINT_VALUES},
                      required=("joints",), defaults={"unit": "rad"}),
     "task": Table(

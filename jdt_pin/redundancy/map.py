@@ -389,6 +389,8 @@ class RedundancyMap:
         split = robot.disturbance_model
         tau = split.torque(Q, V.reshape(n * S, nv), A.reshape(n * S, nv)).reshape(n, S, nv)
         taud = tau - split.constant_inertia * A
+        if split.gravity_fed_forward:  # the servos feed g(q) forward: no disturbance (g does not depend on w, u)
+            taud = taud - split.gravity_torque(qs)[:, None, :]
         F = np.concatenate([A, tau, taud], axis=2)  # (n, S, 3 nv)
         f0 = F[:, 0]
         fp, fm = F[:, 1 : 1 + r], F[:, 1 + r : 1 + 2 * r]

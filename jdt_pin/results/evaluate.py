@@ -27,6 +27,7 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
             source=robot.source, urdf=None if robot.urdf_path is None else str(robot.urdf_path),
             ee_frame=task.frame, locked_joints=dict(robot.locked_joints), gravity=robot.gravity.tolist(),
             package_dirs=list(robot.package_dirs), urdf_xml=robot.urdf_xml, joint_limits=dict(robot.joint_limits),
+            gravity_feedforward=robot.gravity_feedforward,
         ),
         task=TaskInfo(task.kind, task.frame, task.duration, task.path.positions.tolist(), task.path.scaling.name,
                       task.path.segment_durations.tolist()),
@@ -97,7 +98,8 @@ def motion_result(problem: Problem, times, Q, V, A, meta: ResultMeta,
         integral_P1=float(np.sum(P1[:-1]) * dt),
         integral_P2=float(np.sum(P2[:-1]) * dt),
         max_task_error=task_error,
-        gravity_share=float(np.sum(terms.gravity[:-1] ** 2) / max(np.sum(terms.disturbance[:-1] ** 2), 1e-300)),
+        gravity_share=None if robot.gravity_feedforward else float(
+            np.sum(terms.gravity[:-1] ** 2) / max(np.sum(terms.disturbance[:-1] ** 2), 1e-300)),
     )
     return Result(times, Q, V, A, terms.torque, terms.disturbance, P1, P2, x_des, x,
                   robot.joint_names, problem.redundancy.independent_joints, meta, tau_g=terms.gravity)

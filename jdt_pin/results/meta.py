@@ -34,7 +34,7 @@ key                  content (SI units)
 ``integral_P1``,     the same for P1 = ‖τd‖² and P2 = ‖τ‖² [N²·m²·s]
 ``integral_P2``
 ``max_task_error``   largest task error along the motion [m; rad]
-``gravity_share``    Σ‖g‖² / Σ‖τd‖² over the rows but the last
+``gravity_share``    Σ‖g‖² / Σ‖τd‖² over the rows but the last (absent when the servos feed g forward)
 ``motion``           :class:`SplineMotion`: the continuous motion, when it is not
                      constant acceleration between samples (refined results)
 ``continuous``       :class:`ContinuousIntegrals` along the continuous motion
@@ -145,6 +145,8 @@ class RobotInfo(_Section):
         joint_limits: Limits that replaced the URDF's (``load_robot``'s
             ``joint_limits``; the problem file's ``[robot].joint_limits``),
             applied again when the robot is rebuilt.
+        gravity_feedforward: The servos fed g(q) forward: the result's τd, P1
+            and ``tau_d`` exclude gravity (``tau_g`` still holds it).
         urdf_xml: The URDF's text (stored in the results file beside the JSON).
             When present it wins: the robot is rebuilt from it, wherever the
             file was copied; meshes are then looked for in ``package_dirs``,
@@ -159,6 +161,7 @@ class RobotInfo(_Section):
     locked_joints: dict = field(default_factory=dict)
     gravity: list = field(default_factory=lambda: [0.0, 0.0, -9.81])
     joint_limits: dict = field(default_factory=dict)
+    gravity_feedforward: bool = False
     package_dirs: list = field(default_factory=list)
     urdf_xml: str | None = field(default=None, metadata={"json": False}, repr=False, compare=False)
 

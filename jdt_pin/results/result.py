@@ -138,6 +138,8 @@ class Result:
                     if po.accepted else f"not taken: {po.reason}"))
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
+            if m.robot is not None and m.robot.gravity_feedforward:
+                lines.append("the servos feed gravity forward: tau_d and P1 exclude g(q)")
         if m.timings:
             lines.append("wall time: " + ", ".join(f"{k} {v:.3g} s" for k, v in m.timings.items()))
         if m.peak_rss_bytes is not None:
