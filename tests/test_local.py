@@ -67,3 +67,16 @@ def test_cli_local_writes_a_result_that_compare_reads(tmp_path, capsys):
     assert "| ∫P1 dt [N²m²s] |" in capsys.readouterr().out
     assert main(["local", "planar3", "--starts", "-2"]) == 2
     assert "--starts must be a non-negative number" in capsys.readouterr().err
+
+
+def test_on_the_corridor_problem_the_dp_finds_the_corridor_the_held_start_misses():
+    """planar3_stop: the wrist swings down or up around the elbow stop; DP + polish takes the cheap corridor."""
+    from jdt_pin import load_problem, solve
+
+    problem = load_problem("planar3_stop")
+    assert problem.robot.position_limits()[1][1] == 1.75  # the stop comes from the problem file
+    dp = solve(problem, "default")
+    held = local_optimum(problem, "default")
+    assert dp.ok and held.ok
+    assert dp.objective < 0.6 * held.objective, (dp.objective, held.objective)  # ~1150 against ~2579
+    assert dp.robot.coordinates(dp.q)[:, 1].max() <= 1.75 + 1e-9

@@ -14,7 +14,7 @@ from jdt_pin.app.cli import main
 from jdt_pin.problem.file import problem_from_dict, tomllib
 
 
-@pytest.mark.parametrize("name", ["planar3", "planar4", "panda", "xarm7"])
+@pytest.mark.parametrize("name", ["planar3", "planar3_stop", "planar4", "panda", "xarm7"])
 def test_robot_problem_loads_and_checks(name, capsys):
     problem = load_problem(ROBOTS / f"{name}.toml")
     assert problem.redundancy.r == problem.robot.nv - problem.task.dim

@@ -11,8 +11,12 @@ DP:
   along a quintic profile (at rest at both ends, as every motion must be).
 
 It returns the best accepted polish in the results format (``meta.preset`` is
-``local``, ``meta.local`` lists every start: its move, its objective or why
-it failed, its time), so ``jdt compare`` puts it beside DP + polish. What it
+``local``, ``meta.local`` lists every start: its move, whether the start
+motion itself is valid, its objective or why it failed, its time), so
+``jdt compare`` puts it beside DP + polish. A start that runs into an
+infeasible region is repaired by the polish where it can be (exact node data,
+backtracking), which can take tens of seconds: the price of a start in the
+wrong place. What it
 shows is honest either way: on a problem whose feasible motions form one
 basin the local optimum is the DP's; where corridors split them, a start in
 the wrong one ends in the wrong local optimum.
@@ -110,7 +114,8 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
         t0 = time.perf_counter()
         x, w, a = start_motion(times, x0, move)
         start = evaluate_motion(problem, times, x, w, a, problem_meta(problem, f"{preset_name}+local-start"))
-        outcome = {"start": name, "objective": None, "status": getattr(start.status, "value", str(start.status)),
+        start_status = getattr(start.status, "value", str(start.status))
+        outcome = {"start": name, "start_status": start_status, "objective": None, "status": start_status,
                    "reason": start.reason}
         try:
             polished = polish(problem, start, grid, table, objective=objective)
