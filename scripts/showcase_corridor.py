@@ -1,6 +1,6 @@
 """Where global matters: DP, DP + polish and local optimisation on a problem with two corridors.
 
-    python scripts/showcase_corridor.py [PROBLEM] [--starts 6] [--seed 0]
+    python scripts/showcase_corridor.py [PROBLEM] [--starts 6] [--seed 0] [--figure docs/corridor.png]
 
 Default problem: ``planar3_stop`` (the paper's arm with an elbow stop; the
 wrist must swing down or up around it). For each criterion it prints one
@@ -11,6 +11,8 @@ the held start and ``--starts`` seeded smooth random starts
 (:func:`jdt_pin.analysis.local.local_optimum`); objective (left rectangles on
 the samples), peak P, the largest elbow angle, wall time and, for the
 multi-start row, how many starts reached that objective (within 0.1 %).
+With ``--figure``, the P1 results drawn over the (t, q_ind) plane with its
+infeasible region shaded (:func:`jdt_pin.viz.plots.corridor_figure`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from jdt_pin import load_problem, solve
 from jdt_pin.analysis.local import local_optimum
+from jdt_pin.viz.plots import corridor_figure
 
 
 def row(name, result, seconds, problem, extra=""):
@@ -38,6 +41,7 @@ def main(argv=None) -> int:
     parser.add_argument("problem", nargs="?", default="planar3_stop")
     parser.add_argument("--starts", type=int, default=6)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--figure", default=None, help="write the P1 (t, q_ind) figure here (PNG)")
     args = parser.parse_args(argv)
     base = load_problem(args.problem)
     solve(base, "default", polish=False)  # kernels compiled or loaded: not timed below
@@ -65,6 +69,9 @@ def main(argv=None) -> int:
         times = ", ".join(f"{o['time']:.1f}" for o in multi.meta.local["starts"])
         print(row(f"local, best of {len(values)} starts", multi, seconds, problem,
                   f"{hits} of {len(values)} starts reach it; seconds per start: {times}"))
+        if args.figure and criterion == "disturbance":
+            drawn = {"DP": dp, "DP + polish": polished, "local, held start": held}
+            print(f"\nwrote {corridor_figure(problem, drawn, args.figure)}")
     return 0
 
 

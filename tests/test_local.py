@@ -80,3 +80,28 @@ def test_on_the_corridor_problem_the_dp_finds_the_corridor_the_held_start_misses
     assert dp.ok and held.ok
     assert dp.objective < 0.6 * held.objective, (dp.objective, held.objective)  # ~1150 against ~2579
     assert dp.robot.coordinates(dp.q)[:, 1].max() <= 1.75 + 1e-9
+
+
+def test_the_corridor_map_shades_the_elbow_stop_and_draws_the_paths(tmp_path):
+    """feasible_map: the elbow stop is an island of infeasible (t, q_ind) points; the figure is written."""
+    from jdt_pin import load_problem, solve
+    from jdt_pin.analysis.check import feasible_map
+    from jdt_pin.viz.plots import corridor_figure
+
+    problem = load_problem("planar3_stop")
+    ts, xs, mask = feasible_map(problem, positions=80, times=41)
+    assert mask.shape == (41, 80) and mask[0].any() and not mask.all()
+    middle = mask[20]  # t = 0.5 s: feasible below and above the island, infeasible inside it
+    inside = (xs > -1.2) & (xs < -0.8)
+    assert not middle[inside].any()
+    assert middle[(xs > -2.0) & (xs < -1.7)].all() and middle[(xs > -0.3) & (xs < 0.0)].all()
+    # the DP's motion stays in feasible points
+    dp = solve(problem, "default")
+    k = np.clip(np.searchsorted(ts, dp.t), 0, len(ts) - 1)
+    x = dp.robot.coordinates(dp.q)[:, 2]
+    j = np.clip(np.searchsorted(xs, x), 0, len(xs) - 1)
+    assert mask[k, j].mean() > 0.95
+    png = corridor_figure(problem, {"DP + polish": dp}, tmp_path / "corridor.png")
+    assert png.stat().st_size > 10_000
+    with pytest.raises(ProblemError, match="drawn for one independent joint; planar4 has 2"):
+        feasible_map(load_problem("planar4"))

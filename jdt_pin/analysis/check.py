@@ -47,6 +47,34 @@ def probe_reachability(problem: Problem, preset: str, samples: int = 9, times: i
     return np.array(ok), (time.perf_counter() - start) / max(count, 1)
 
 
+def feasible_map(problem: Problem, preset: str = "default", positions: int = 160,
+                 times: int = 101) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the independent joint may be (r = 1): the (t, q_ind) plane the DP searches, node by node.
+
+    A point is feasible when the knot table solves it on the initial IK branch
+    and every joint is within its position limits (the DP's node rule, before
+    speeds and torques). Returns the times (times,) [s], the positions
+    (positions,) [rad or m] over the grid's range and the mask (times, positions).
+    """
+    from ..dp.table import DynamicsTable
+
+    rmap, task = problem.redundancy, problem.task
+    if rmap.r != 1:
+        raise ProblemError(f"the (t, q_ind) map is drawn for one independent joint; {problem.name} has {rmap.r}")
+    grid = problem.grid(preset)
+    g = grid.joints[rmap.independent_joints[0]].position
+    xs = np.linspace(g.lower, g.upper, positions)
+    ts = np.linspace(0.0, task.duration, times)
+    table = DynamicsTable(rmap, problem.q0, [[g.lower, g.upper]], task.duration, grid.knot_position_step,
+                          grid.knot_dt)
+    lower, upper = problem.robot.position_limits()
+    mask = np.zeros((times, positions), dtype=bool)
+    for k, t in enumerate(ts):
+        nodes = table.nodes(float(t), xs[:, None])
+        mask[k] = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
+    return ts, xs, mask
+
+
 def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
     """How fast the joint-position-limit boundary moves in (q_ind, t), against what the grid resolves (r = 1).
 

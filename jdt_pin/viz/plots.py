@@ -11,7 +11,9 @@
   acceleration (Fig. 8);
 * ``P1_overlay.png`` — P1(t) of every result on a log scale.
 
-:func:`tracking_figure` draws a simulation's tracking errors (``jdt simulate``).
+:func:`tracking_figure` draws a simulation's tracking errors (``jdt simulate``);
+:func:`corridor_figure` the (t, q_ind) plane of a problem with its infeasible
+region shaded and each result's independent-joint path.
 """
 
 from __future__ import annotations
@@ -185,6 +187,31 @@ def write_figures(results: Mapping[str, Result] | list[Result], out_dir: str | P
         written.append(end_effector_figure(next(iter(results.values())), out / "end_effector.png"))
         written.append(p1_overlay_figure(results, out / "P1_overlay.png"))
     return written
+
+
+def corridor_figure(problem, results: Mapping[str, Result], path: str | Path, preset: str = "default") -> Path:
+    """The (t, q_ind) plane (r = 1) with its infeasible points shaded and each result's path over it.
+
+    Infeasibility is :func:`~jdt_pin.analysis.check.feasible_map`'s; the paths
+    are the results' independent coordinates, labelled by ``results``' keys.
+    """
+    from ..analysis.check import feasible_map
+
+    plt = _pyplot()
+    ts, xs, mask = feasible_map(problem, preset)
+    name = problem.redundancy.independent_joints[0]
+    unit = _UNITS[problem.robot.joint_kinds[problem.robot.joint_index(name)]][0]
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    ax.pcolormesh(ts, xs, (~mask).T.astype(float), cmap="Greys", vmin=0.0, vmax=2.5, shading="nearest")
+    index = problem.robot.joint_index(name)
+    for label, result in results.items():
+        if result.ok:
+            ax.plot(result.t, result.robot.coordinates(result.q)[:, index], lw=2, label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"{name} [{unit}]")
+    ax.set_title(f"{problem.name}: where {name} may be (grey: infeasible — IK or a joint limit)")
+    ax.legend(loc="best", fontsize=8)
+    return save_figure(fig, Path(path))
 
 
 def tracking_figure(simulation: Simulation, path: Path, label: str = "") -> Path:
