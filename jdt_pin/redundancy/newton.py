@@ -12,6 +12,36 @@ from ..jit import njit
 
 
 @njit(cache=True)
+def _eliminate(A, b):
+    """Gaussian elimination with partial pivoting of the square ``A`` (in place, rows of ``b`` swapped alike).
+
+    Leaves ``A`` upper triangular and ``b`` reduced; returns det A (0.0 when
+    a pivot column is zero, the elimination then stopped).
+    """
+    n = A.shape[0]
+    det = 1.0
+    for col in range(n):
+        pivot = col
+        for row in range(col + 1, n):
+            if abs(A[row, col]) > abs(A[pivot, col]):
+                pivot = row
+        if A[pivot, col] == 0.0:
+            return 0.0
+        if pivot != col:
+            det = -det
+            for j in range(n):
+                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+            b[col], b[pivot] = b[pivot], b[col]
+        det *= A[col, col]
+        for row in range(col + 1, n):
+            factor = A[row, col] / A[col, col]
+            for j in range(col, n):
+                A[row, j] -= factor * A[col, j]
+            b[row] -= factor * b[col]
+    return det
+
+
+@njit(cache=True)
 def damped_newton_update(jacobian, columns, error, max_step, tolerance):
     """One damped Gauss-Newton update of the joints ``columns`` of a task Jacobian, and that block's conditioning.
 
@@ -39,26 +69,7 @@ def damped_newton_update(jacobian, columns, error, max_step, tolerance):
         for j in range(n):
             B[i, j] = jacobian[i, columns[j]]
             fro2 += B[i, j] * B[i, j]
-    det = np.nan
-    if m == n:
-        det = 1.0
-        for col in range(n):
-            pivot = col
-            for row in range(col + 1, n):
-                if abs(B[row, col]) > abs(B[pivot, col]):
-                    pivot = row
-            if B[pivot, col] == 0.0:
-                det = 0.0
-                break
-            if pivot != col:
-                det = -det
-                for j in range(n):
-                    B[col, j], B[pivot, j] = B[pivot, j], B[col, j]
-            det *= B[col, col]
-            for row in range(col + 1, n):
-                factor = B[row, col] / B[col, col]
-                for j in range(col, n):
-                    B[row, j] -= factor * B[col, j]
+    det = _eliminate(B, np.zeros(n)) if m == n else np.nan
     fro = np.sqrt(fro2)
     if norm < tolerance:
         return dq, norm, 0.0, det, fro
@@ -79,25 +90,10 @@ def damped_newton_update(jacobian, columns, error, max_step, tolerance):
             A[i, j] = acc
         A[i, i] += mu
     step = np.zeros(n)
-    # Gaussian elimination with partial pivoting.
-    for col in range(n):
-        pivot = col
-        for row in range(col + 1, n):
-            if abs(A[row, col]) > abs(A[pivot, col]):
-                pivot = row
-        if A[pivot, col] == 0.0:
-            for i in range(n):
-                dq[columns[i]] = np.nan
-            return dq, norm, np.nan, det, fro
-        if pivot != col:
-            for j in range(n):
-                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
-            b[col], b[pivot] = b[pivot], b[col]
-        for row in range(col + 1, n):
-            factor = A[row, col] / A[col, col]
-            for j in range(col, n):
-                A[row, j] -= factor * A[col, j]
-            b[row] -= factor * b[col]
+    if _eliminate(A, b) == 0.0:  # numerically singular
+        for i in range(n):
+            dq[columns[i]] = np.nan
+        return dq, norm, np.nan, det, fro
     for row in range(n - 1, -1, -1):
         acc = b[row]
         for j in range(row + 1, n):
