@@ -88,6 +88,16 @@ def test_results_killed_at_random_moments_of_saving_are_old_or_new_and_complete(
     assert _temporaries(tmp_path) == []
 
 
+def _default_signals():
+    """In the child: SIGINT and SIGTERM at their default dispositions.
+
+    A suite started in the background (``make test &``) hands its children SIGINT ignored, and Python then
+    keeps ignoring it, as a program started with ``nohup`` should; the test is about a delivered signal.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_output(tmp_path, signum):
     problem = write_toml(tmp_path, base_toml())
@@ -100,7 +110,8 @@ def test_ctrl_c_at_random_moments_of_a_solve_exits_130_and_keeps_the_previous_ou
     codes = []
     # 0.15 s: inside the imports (the interpreter start-up before them, ~0.03 s, is Python's own)
     for delay in (0.15, *rng.uniform(0.2, 3.0, 3)):  # imports, problem building and the solve itself
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                                preexec_fn=_default_signals)
         time.sleep(delay)
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=300)
