@@ -116,3 +116,26 @@ def test_waypoints_stop_at_each_corner_and_split_time_by_length():
 def test_bad_paths(kwargs, match):
     with pytest.raises(TaskError, match=match):
         CartesianPath(**kwargs)
+
+
+def test_a_spline_path_passes_its_waypoints_without_stopping():
+    points = [[1.9, 0.8], [1.5, 1.2], [1.36, 1.32], [1.0, 1.4]]
+    path = CartesianPath(points, 2.0, segment_durations=[0.8, 0.4, 0.8], passing="spline")
+    knots = [0.0, 0.8, 1.2, 2.0]
+    for t, p in zip(knots, points):
+        np.testing.assert_allclose(path.reference(t).position, p, atol=1e-12)  # at its time
+    for t in (0.0, 2.0, -0.5, 2.5):
+        np.testing.assert_allclose(path.reference(t).velocity, 0.0, atol=1e-12)  # at rest at both ends
+    inner = path.reference(0.8).velocity
+    assert np.linalg.norm(inner) > 0.1  # through the waypoint without stopping
+    stop = CartesianPath(points, 2.0, segment_durations=[0.8, 0.4, 0.8])
+    np.testing.assert_allclose(stop.reference(0.8).velocity, 0.0, atol=1e-12)  # the default stops there
+    h = 1e-6
+    for t in (0.3, 0.8, 1.1, 1.7):  # velocity and acceleration are the position's derivatives, continuous
+        ref, up, down = path.reference(t), path.reference(t + h), path.reference(t - h)
+        np.testing.assert_allclose(ref.velocity, (up.position - down.position) / (2 * h), atol=1e-6)
+        np.testing.assert_allclose(ref.acceleration, (up.velocity - down.velocity) / (2 * h), atol=1e-5)
+    with pytest.raises(TaskError, match="passing = 'spline' takes point waypoints"):
+        CartesianPath([pin.SE3.Identity(), pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.0]))], 1.0, passing="spline")
+    with pytest.raises(TaskError, match="unknown passing 'smooth'; valid choices: 'stop', 'spline'"):
+        CartesianPath(points, 2.0, passing="smooth")

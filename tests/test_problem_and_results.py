@@ -294,3 +294,24 @@ def test_a_terminal_range_is_reached_anywhere_inside_it(tmp_path):
                          ("{ joint2 = [0.1, 0.2] }", r"terminal_position: name every independent joint \('joint3'\)")):
         with pytest.raises(ProblemError, match=message):
             load_problem(write_toml(tmp_path, base_toml(extra=f"[optimisation]\nterminal_position = {bad}"), "b.toml"))
+
+
+def test_a_spline_task_from_the_problem_file_is_solved_without_stops(tmp_path):
+    """[task].passing = "spline": the DP's motion follows the path through its waypoint without stopping."""
+    from jdt_pin.analysis.simulate import _path_error
+
+    text = base_toml().replace('waypoints = ["initial", [1.36, 1.32]]\nduration = 1.01',
+                               'waypoints = ["initial", [1.6, 1.15], [1.36, 1.32]]\nduration = 1.01\n'
+                               'passing = "spline"')
+    problem = load_problem(write_toml(tmp_path, text))
+    assert problem.task.path.passing == "spline"
+    result = solve(problem, "auto")
+    assert result.ok, result.reason
+    np.testing.assert_allclose(result.x, result.x_des, atol=1e-6)
+    k = int(np.argmin(np.abs(result.t - problem.task.path.segment_durations[0])))
+    assert np.linalg.norm(problem.task.reference(result.t[k]).velocity) > 0.1  # moving at the waypoint
+    again = load_result(result.save(tmp_path / "s.npz"))
+    assert again.meta.task.passing == "spline"
+    assert np.max(_path_error(again.robot, again, again.t, again.robot.coordinates(again.q))) < 1e-6
+    with pytest.raises(ProblemError, match=r"\[task\].passing must be one of 'stop', 'spline'"):
+        load_problem(write_toml(tmp_path, text.replace('"spline"', '"smooth"'), "bad.toml"))

@@ -255,7 +255,7 @@ def _path_error(robot, result: Result, times, coords) -> np.ndarray:
     task = result.meta.task
     m = 2 if task.kind == "planar" else 3
     path = CartesianPath(np.asarray(task.waypoints)[:, :m], task.duration, task.scaling,
-                         segment_durations=task.segment_durations)
+                         segment_durations=task.segment_durations, passing=task.passing)
     frame = task.frame
     out = np.empty(len(times))
     for k, (t, c) in enumerate(zip(times, coords)):

@@ -28,6 +28,9 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     # segment_durations = [0.4, 0.61]    # optional [s], one per segment (summing to duration);
     #                                    # default: the duration split by segment length
     scaling = "quintic"                  # "quintic", "cubic" or "trapezoidal"
+    # passing = "spline"                 # pass interior waypoints without stopping (a C2 cubic
+    #                                    # spline in time, at rest at 0 and T; point waypoints only);
+    #                                    # default "stop": rest at every waypoint
 
     [redundancy]
     independent_joints = ["joint3"]
@@ -146,7 +149,8 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     start = robot.frame_placement(q0, frame)
     waypoints = [_waypoint(w, start, ts["kind"]) for w in ts["waypoints"]]
     try:
-        path = CartesianPath(waypoints, ts["duration"], ts["scaling"], segment_durations=ts["segment_durations"])
+        path = CartesianPath(waypoints, ts["duration"], ts["scaling"], segment_durations=ts["segment_durations"],
+                             passing=ts["passing"])
         task = EndEffectorTask(robot, path, kind=ts["kind"], frame=frame)
     except JdtPinError as exc:
         raise ProblemError(f"[task]: {exc}") from exc

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import ProblemError, format_choices
 from ..task.end_effector import TASK_KINDS
+from ..task.path import PASSING
 from ..task.timing import TIME_SCALINGS
 from .criteria import BUILTIN_CRITERIA
 
@@ -345,9 +346,11 @@ SECTIONS: dict[str, Table] = {
         {"kind": Choice(tuple(TASK_KINDS)), "waypoints": ListOf(Waypoint(), "a list of at least 2 waypoints", 2),
          "duration": Number(positive=True, unit="s"), "scaling": Choice(tuple(TIME_SCALINGS)), "frame": Text(),
          "segment_durations": ListOf(Number(positive=True, unit="s"),
-                                     "a list of positive durations [s], one per segment", 1)},
+                                     "a list of positive durations [s], one per segment", 1),
+         "passing": Choice(PASSING)},
         required=("waypoints", "duration"),
-        defaults={"scaling": "quintic", "kind": None, "frame": None, "segment_durations": None}),
+        defaults={"scaling": "quintic", "kind": None, "frame": None, "segment_durations": None,
+                  "passing": "stop"}),
     "redundancy": Table(
         {"independent_joints": ListOf(Text(), "a joint name or a list of joint names", 1, single=True)},
         required=("independent_joints",)),

@@ -30,7 +30,7 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
             gravity_feedforward=robot.gravity_feedforward,
         ),
         task=TaskInfo(task.kind, task.frame, task.duration, task.path.positions.tolist(), task.path.scaling.name,
-                      task.path.segment_durations.tolist()),
+                      task.path.segment_durations.tolist(), task.path.passing),
         criterion=CriterionInfo(
             crit.name, None if crit.weights is None else crit.weights.tolist(),
             None if crit.function is None else getattr(crit.function, "__qualname__", repr(crit.function)),

@@ -170,7 +170,8 @@ class RobotInfo(_Section):
 class TaskInfo(_Section):
     """The task: ``kind`` ("planar", "position", "pose"), ``frame``, ``duration`` [s],
     ``waypoints`` (positions [m], one row each), the time ``scaling``'s name and
-    ``segment_durations`` [s] (one per segment; None in files written before they were stored)."""
+    ``segment_durations`` [s] (one per segment; None in files written before they were stored) and
+    ``passing`` ("stop" or "spline": how the interior waypoints are passed)."""
 
     kind: str
     frame: str
@@ -178,6 +179,7 @@ class TaskInfo(_Section):
     waypoints: list
     scaling: str = "quintic"
     segment_durations: list | None = None
+    passing: str = "stop"
 
 
 @dataclass(frozen=True)

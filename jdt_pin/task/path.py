@@ -58,8 +58,12 @@ def _as_pose(p) -> tuple[np.ndarray, np.ndarray | None]:
     return arr, None
 
 
+#: How a path passes its interior waypoints: at rest (straight segments), or through them without stopping.
+PASSING = ("stop", "spline")
+
+
 class CartesianPath:
-    """Straight-line segments through waypoints, each traversed rest to rest.
+    """A path through waypoints: straight segments traversed rest to rest, or one spline through them.
 
     Args:
         waypoints: At least two points (each (2,) or (3,) [m]) or poses
@@ -71,6 +75,12 @@ class CartesianPath:
         segment_durations: Duration of each segment [s], summing to
             ``duration``. Default: proportional to segment length (to the
             rotation angle where no segment translates).
+        passing: ``"stop"`` (default): each segment a straight line traversed
+            rest to rest with ``scaling``. ``"spline"``: the interior
+            waypoints are passed without stopping — the position is the cubic
+            spline in time through the waypoints at their times (the segment
+            durations), at rest at 0 and T (clamped), with continuous velocity
+            and acceleration; ``scaling`` plays no part. Point waypoints only.
     """
 
     def __init__(
@@ -79,7 +89,10 @@ class CartesianPath:
         duration: float,
         scaling: str | TimeScaling = "quintic",
         segment_durations: Sequence[float] | None = None,
+        passing: str = "stop",
     ) -> None:
+        if passing not in PASSING:
+            raise TaskError(f"unknown passing {passing!r}; valid choices: " + ", ".join(repr(p) for p in PASSING))
         if len(waypoints) < 2:
             raise TaskError(f"a path needs at least 2 waypoints, got {len(waypoints)}")
         poses = [_as_pose(w) for w in waypoints]
@@ -112,6 +125,16 @@ class CartesianPath:
         self._starts = np.concatenate([[0.0], np.cumsum(self.segment_durations)[:-1]])
         self._start_list = [float(x) for x in self._starts]
         self._duration_list = [float(x) for x in self.segment_durations]
+        self.passing = passing
+        self._spline = None
+        if passing == "spline":
+            if self.rotations is not None:
+                raise TaskError("passing = 'spline' takes point waypoints (planar or position tasks); a pose path "
+                                "stops at each waypoint")
+            from scipy.interpolate import CubicSpline
+
+            knots = np.concatenate([self._starts, [self.duration]])
+            self._spline = CubicSpline(knots, self.positions, bc_type="clamped")
 
     @classmethod
     def line(cls, start, end, duration: float, scaling: str | TimeScaling = "quintic") -> CartesianPath:
@@ -152,6 +175,12 @@ class CartesianPath:
         Before 0 the path rests at its start, after T at its end.
         """
         t = float(t)
+        if self._spline is not None:
+            if not 0.0 <= t <= self.duration:
+                end = self.positions[0] if t < 0.0 else self.positions[-1]
+                zero = np.zeros_like(end)
+                return TaskReference(end.copy(), None, zero, zero.copy())
+            return TaskReference(self._spline(t), None, self._spline(t, 1), self._spline(t, 2))
         k = min(max(bisect.bisect_right(self._start_list, t) - 1, 0), len(self._start_list) - 1)
         s, sd, sdd = self.scaling(t - self._start_list[k], self._duration_list[k])
         delta = self._deltas[k]
