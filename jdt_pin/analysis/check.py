@@ -152,17 +152,21 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     if not samples:
         return None
     solve(problem, samples[0][0], polish=False)  # loads the compiled kernels, warms the caches
+    if problem.redundancy.r >= 2:
+        # the samples are thousands of times smaller (nodes fall as f^(3r+1)): fixed costs decide their
+        # times, and neither a fit nor a ratio to them extrapolates (2-30x too high on planar4). Measure
+        # the real grid's own work instead: IK per knot, and one whole stage of the backward pass.
+        small, small_needs = samples[0]
+        start = time.perf_counter()
+        solve(problem, small, polish=False)
+        mini = time.perf_counter() - start
+        return _measured_stages(problem, grid, small, needs), needs.nodes / max(small_needs.nodes, 1), mini
     measured = []
     for small, small_needs in samples:
         start = time.perf_counter()
         timings = solve(problem, small, polish=False).meta.timings or {}
         measured.append((time.perf_counter() - start, timings, small_needs))
     (mini, t1, n1) = measured[0]
-    if problem.redundancy.r >= 2:
-        # the samples are thousands of times smaller (nodes fall as f^(3r+1)): fixed costs decide their
-        # times, and neither a fit nor a ratio to them extrapolates (2-30x too high on planar4). Measure
-        # the real grid's own work instead: IK per knot, and one whole stage of the backward pass.
-        return _measured_stages(problem, grid, samples[0][0], needs), needs.nodes / max(n1.nodes, 1), mini
     seconds = t1.get("precompute", 0.0) * needs.knots / max(n1.knots, 1)
     seconds += (t1.get("forward", 0.0) + t1.get("evaluate", 0.0)) * needs.stages / max(n1.stages, 1)
     if len(measured) == 2:
@@ -302,9 +306,7 @@ def lock_suggestion(problem: Problem, samples: int = 21) -> str:
     rmap, task, robot = problem.redundancy, problem.task, problem.robot
     if rmap.r < 2:
         return ""
-    on_chain = robot.frame_chain(task.frame)  # root to tip
-    off_chain = [i for i in range(robot.nv) if i not in on_chain]
-    locks = (off_chain + on_chain[::-1])[: rmap.r - 1]
+    locks = robot.lock_order(task.frame)[: rmap.r - 1]
     x0 = robot.coordinates(problem.q0)
     names = robot.joint_names
     times = np.linspace(0.0, task.duration, samples)
@@ -370,7 +372,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
     lines.append(f"task: {task.kind} (m = {task.dim}) with frame {task.frame!r}, {task.duration:g} s; "
                  f"initial configuration on the path at t = 0 (error {err:.2g})")
     good = True
-    suggestion = lock_suggestion(problem) if rmap.r >= 2 else ""
+    suggestion = lock_suggestion(problem)
     if rmap.r > 2:
         lines.append(f"WARNING: r = {rmap.r} independent joints ({', '.join(rmap.independent_joints)}): the DP's work "
                      "grows with the r-th power of the nodes and controls per joint, and r > 2 is rarely solvable in "

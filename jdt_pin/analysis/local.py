@@ -16,8 +16,7 @@ motion itself is valid, its objective or why it failed, its time), so
 ``jdt compare`` puts it beside DP + polish. A start that runs into an
 infeasible region is repaired by the polish where it can be (exact node data,
 backtracking), which can take tens of seconds: the price of a start in the
-wrong place. What it
-shows is honest either way: on a problem whose feasible motions form one
+wrong place. What it shows is honest either way: on a problem whose feasible motions form one
 basin the local optimum is the DP's; where corridors split them, a start in
 the wrong one ends in the wrong local optimum.
 """
@@ -107,7 +106,7 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
     table = DynamicsTable(rmap, problem.q0, ranges, task.duration, grid.knot_position_step, grid.knot_dt)
     x0 = rmap.independent_coordinates(problem.q0)
     preset_name = preset if isinstance(preset, str) else "custom"
-    outcomes, best = [], None
+    outcomes, best, best_start = [], None, None
     motions = start_moves(problem, grid, int(starts), seed)
     bar = progress_bar(progress, len(motions), "local starts")
     for name, move in motions:
@@ -126,7 +125,7 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
             if polished.ok and info.accepted:
                 outcome.update(objective=float(polished.objective), status="ok", reason="")
                 if best is None or polished.objective < best.objective:
-                    best = polished
+                    best, best_start = polished, name
             else:
                 outcome.update(status="not converged", reason=info.reason or polished.reason)
         outcome["time"] = time.perf_counter() - t0
@@ -141,6 +140,5 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
             status=Status.INFEASIBLE, reason=f"no start reached a valid local optimum ({reasons})", local=summary,
             timings={"local": elapsed})
         return empty_result(problem, meta)
-    winner = min((o for o in outcomes if o["objective"] is not None), key=lambda o: o["objective"])
-    summary["best"] = winner["start"]
+    summary["best"] = best_start
     return best.with_meta(preset=f"{preset_name}+local", local=summary, timings={"local": elapsed})

@@ -383,6 +383,15 @@ def check_output(path, inputs=(), suffixes=(), what: str = "output") -> Path:
     return out
 
 
+def _results_output(args, problem, tag: str = "") -> Path:
+    """The checked results file of a solving command: ``-o``, or results/<problem>_<criterion>_<preset><tag>.npz."""
+    requested = Path(args.output or Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}{tag}.npz")
+    if not requested.suffix:  # `-o results/a` writes results/a.npz, as Result.save does
+        requested = requested.with_name(requested.name + ".npz")
+    return check_output(requested, inputs=[args.problem] if Path(args.problem).exists() else [],
+                        suffixes=(".npz",), what="results file")
+
+
 def _cmd_solve(args) -> int:
     from ..dp.driver import solve
     from ..dp.resources import estimate, require_memory
@@ -403,12 +412,7 @@ def _cmd_solve(args) -> int:
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
-    default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}.npz"
-    requested = Path(args.output or default_output)
-    if not requested.suffix:  # `-o results/a` writes results/a.npz, as Result.save does
-        requested = requested.with_name(requested.name + ".npz")
-    output = check_output(requested, inputs=[args.problem] if Path(args.problem).exists() else [],
-                          suffixes=(".npz",), what="results file")
+    output = _results_output(args, problem)
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective
@@ -455,12 +459,7 @@ def _cmd_local(args) -> int:
     problem.grid(args.preset)  # unknown preset: clear error before any work
     if args.starts < 0:
         raise ArgumentError(f"--starts must be a non-negative number of random starts, got {args.starts}")
-    default_output = Path("results") / f"{problem.name}_{problem.criterion.name}_{args.preset}_local.npz"
-    requested = Path(args.output or default_output)
-    if not requested.suffix:
-        requested = requested.with_name(requested.name + ".npz")
-    output = check_output(requested, inputs=[args.problem] if Path(args.problem).exists() else [],
-                          suffixes=(".npz",), what="results file")
+    output = _results_output(args, problem, "_local")
     result = local_optimum(problem, args.preset, starts=args.starts, seed=args.seed, objective=args.objective,
                            progress=not args.quiet)
     path = result.save(output)

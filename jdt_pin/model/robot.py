@@ -208,6 +208,16 @@ class Robot:
         parent = model.frames[fid].parentJoint
         return [model.joints[j].idx_v for j in model.supports[parent] if j > 0 and model.joints[j].nv > 0]
 
+    def lock_order(self, frame: str | None = None) -> list[int]:
+        """Velocity indices of the joints in the order to lock them to lower r (``jdt init``'s rule).
+
+        First the joints that do not move ``frame`` (another arm, a head; the
+        last in velocity order first), then the chain's joints from the most
+        distal (a wrist joint matters least to the frame's position) to the root.
+        """
+        chain = self.frame_chain(frame)
+        return [i for i in reversed(range(self.nv)) if i not in chain] + chain[::-1]
+
     def frame_placement(self, q: np.ndarray, frame: str | None = None) -> pin.SE3:
         """World placement of ``frame`` (default: the end-effector frame) at ``q``."""
         fid = self.ee_frame_id if frame is None else frame_id(self.model, frame)

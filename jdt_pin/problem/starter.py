@@ -75,10 +75,10 @@ def starter_problem(source: str, ee_frame: str, kind: str, target, duration: flo
             raise ProblemError(f"only {len(chain)} moving joint(s) carry the frame {ee_frame!r} "
                                f"({', '.join(robot.joint_names[i] for i in chain) or 'none'}): a {kind!r} task needs "
                                f"at least {m}; choose a smaller task or another frame")
-        off_chain = [i for i in range(robot.nv) if i not in chain]
-        joint = robot.joint_names[off_chain[-1] if off_chain else chain[-1]]
+        first = robot.lock_order()[0]
+        joint = robot.joint_names[first]
         locks[joint] = float(robot.coordinates(q0)[robot.joint_index(joint)])
-        why = ("it does not move the frame (another branch of the tree)" if off_chain else
+        why = ("it does not move the frame (another branch of the tree)" if first not in chain else
                "the most distal joint (a wrist joint) matters least to the frame's position")
         notes.append(f"{joint} locked at {locks[joint]:.6g}: r = n - m = {r} independent joints would be too many; "
                      + why)
