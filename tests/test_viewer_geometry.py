@@ -110,10 +110,15 @@ def _compare(result, label, html, tmp_path, times):
         assert worst <= 1e-4, f"t = {t}: a link is {worst:.3g} m from where Pinocchio places it"
 
 
-def test_panda_collada_meshes_are_where_pinocchio_places_them(tmp_path):
-    problem = jdt_pin.load_problem(ROBOTS / "panda.toml")
-    result = jdt_pin.solve(problem, "coarse", polish=False)
+@pytest.fixture(scope="module")
+def panda_result():
+    result = jdt_pin.solve(jdt_pin.load_problem(ROBOTS / "panda.toml"), "coarse", polish=False)
     assert result.ok
+    return result
+
+
+def test_panda_collada_meshes_are_where_pinocchio_places_them(panda_result, tmp_path):
+    result = panda_result
     html = viewer.write_html([result], tmp_path / "panda.html", labels=["p1"])
     _compare(result, "p1", html, tmp_path, (0.0, 1.0, 2.0))
 
@@ -143,9 +148,8 @@ def test_obj_meshes_are_where_pinocchio_places_them(tmp_path):
     _compare(result, "arm", html, tmp_path, (0.0, 0.5, 1.0))
 
 
-def test_two_robots_stand_clear_of_each_other(tmp_path):
-    problem = jdt_pin.load_problem(ROBOTS / "panda.toml")
-    result = jdt_pin.solve(problem, "coarse", polish=False)
+def test_two_robots_stand_clear_of_each_other(panda_result, tmp_path):
+    result = panda_result
     html = viewer.write_html([result, result], tmp_path / "two.html", labels=["a", "b"])
     page = _page_boxes(html, 1.0, tmp_path)
     rotation = np.array(page["a/"]).reshape(4, 4).T
@@ -158,3 +162,72 @@ def test_two_robots_stand_clear_of_each_other(tmp_path):
     assert spans["a"][1] < spans["b"][0], spans  # side by side, no overlap
     one = viewer.write_html([result], tmp_path / "one.html", labels=["a"])
     assert html.stat().st_size < 1.2 * one.stat().st_size  # each mesh embedded once, however many robots use it
+
+
+CAMERA_SCRIPT = """
+<script>
+(function () {
+  function dump() {
+    if (!window.jdtSceneReady) { setTimeout(dump, 50); return; }
+    viewer.render();  // the orbit controls aim the camera
+    viewer.scene.updateMatrixWorld(true);
+    var THREE = MeshCat.THREE, out = {paths: {}};
+    var root = viewer.scene_tree.find(["meshcat"]).object, nodes = viewer.scene_tree.find(["meshcat", "jdt"]).children;
+    out.origin = new THREE.Vector3().applyMatrix4(root.matrixWorld).project(viewer.camera).toArray();
+    for (var name in nodes) {
+      if (name.indexOf("path_") !== 0) { continue; }
+      var ndc = [];
+      nodes[name].object.traverse(function (o) {
+        var position = o.geometry && o.geometry.attributes && o.geometry.attributes.position;
+        if (!position) { return; }
+        for (var k = 0; k < position.count; k++) {
+          ndc.push(new THREE.Vector3().fromBufferAttribute(position, k).applyMatrix4(o.matrixWorld)
+                   .project(viewer.camera).toArray());
+        }
+      });
+      out.paths[name] = ndc;
+    }
+    var pre = document.createElement("pre");
+    pre.id = "jdt-state";
+    pre.textContent = JSON.stringify(out);
+    document.body.appendChild(pre);
+  }
+  window.addEventListener("load", function () { setTimeout(dump, 100); });
+})();
+</script>
+"""
+
+
+@pytest.mark.parametrize("count", [1, 2])
+def test_the_camera_frames_the_desired_paths(panda_result, count, tmp_path):
+    """The page's camera looks at the paths' centre (the world origin) and every path point is well inside the view."""
+    html = viewer.write_html([panda_result] * count, tmp_path / "camera.html", labels=["a", "b"][:count])
+    page = tmp_path / "camera_state.html"
+    page.write_text(html.read_text().replace("</body>", CAMERA_SCRIPT + "</body>", 1))
+    dom = dump_dom(f"file://{page}", tmp_path / "chromium")
+    match = re.search(r'<pre id="jdt-state">(.*?)</pre>', dom, re.S)
+    assert match, "the page did not report its camera"
+    state = json.loads(match.group(1).replace("&quot;", '"'))
+    assert np.allclose(state["origin"][:2], 0.0, atol=1e-6)  # the orbit centre is the centre of the screen
+    assert len(state["paths"]) == count
+    for ndc in state["paths"].values():
+        ndc = np.array(ndc)
+        assert np.all(np.abs(ndc[:, :2]) < 0.9), "a path point is outside or at the edge of the view"
+        assert np.all(np.abs(ndc[:, 2]) < 1.0)  # between the near and far planes
+    every = np.concatenate([np.array(v) for v in state["paths"].values()])
+    centre = 0.5 * (every.min(axis=0) + every.max(axis=0))
+    assert np.all(np.abs(centre[:2]) < 0.15), centre  # the paths, not the robots' bases, are in the middle
+
+
+def test_camera_distance_frames_the_paths_and_a_share_of_the_scene():
+    paths = np.array([[0.3, 0.0, 0.0], [-0.3, 0.0, 0.0]])
+    small = (np.array([-0.4, -0.1, -0.1]), np.array([0.4, 0.1, 0.1]))
+    large = (np.array([-3.0, -0.1, -0.1]), np.array([0.4, 0.1, 0.1]))
+    half_angle = np.radians(0.5 * viewer.FRAMED_FRACTION * viewer.CAMERA_FOV_DEG)
+    for planar in (True, False):
+        near = viewer.camera_position(paths, small, planar)
+        assert np.isclose(np.linalg.norm(near), 0.3 / np.sin(half_angle))  # the paths set the distance
+        far = viewer.camera_position(paths, large, planar)
+        reach = np.linalg.norm([3.0, 0.1, 0.1])
+        assert np.isclose(np.linalg.norm(far), viewer.SCENE_SHARE * reach / np.sin(half_angle))
+    assert viewer.camera_position(paths, small, True)[2] > 0.99 * np.linalg.norm(near)  # planar: from above

@@ -207,22 +207,26 @@ class _Scene:
         robots = [r.robot for r in results]
         geoms = [visual_model(robot) for robot in robots]
         # Side by side along world y, each robot's whole swept volume (meshes included) clear of the next;
-        # the scene centred on the world origin in x and y, where meshcat's camera looks.
+        # then the whole scene moved so that the centre of the desired paths is the world origin: meshcat's
+        # camera orbits (and looks at) the origin, so the paths are what it frames.
         boxes = [_swept_box(robot, geom, res) for robot, geom, res in zip(robots, geoms, results)]
         gap = 0.15 * max(float(np.max(hi - lo)) for lo, hi in boxes)
         shifts, y = [], 0.0
         for k, box in enumerate(boxes):
             if k:
                 y += boxes[k - 1][1][1] - box[0][1] + gap  # the previous robot's +y side to this one's -y side
-            shifts.append(y)
-        lo = np.min([b[0] + [0.0, s, 0.0] for b, s in zip(boxes, shifts)], axis=0)
-        hi = np.max([b[1] + [0.0, s, 0.0] for b, s in zip(boxes, shifts)], axis=0)
-        centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.0])
+            shifts.append(np.array([0.0, y, 0.0]))
+        paths = [_desired_path(robot, res) + shift for robot, res, shift in zip(robots, results, shifts)]
+        cloud = np.concatenate(paths)
+        centre = 0.5 * (cloud.min(axis=0) + cloud.max(axis=0))
+        lo = np.min([b[0] + s for b, s in zip(boxes, shifts)], axis=0)
+        hi = np.max([b[1] + s for b, s in zip(boxes, shifts)], axis=0)
         self.box = (lo - centre, hi - centre)  # the whole scene, as placed [m]
+        self.paths = [path - centre for path in paths]  # the desired paths, as placed [m]
         self.extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
-        for k, (res, node) in enumerate(zip(results, _node_names(labels))):
+        for k, node in enumerate(_node_names(labels)):
             robot, geom = robots[k], geoms[k]
-            offset = np.array([0.0, shifts[k], 0.0]) - centre
+            offset = shifts[k] - centre
             root = f"jdt/{node}"
             drawer = None
             if geom is not None:
@@ -237,31 +241,28 @@ class _Scene:
                         meshcat.geometry.MeshLambertMaterial(color=0xE07020 if j < robot.model.njoints else 0x30A030),
                     )
             vis[root].set_transform(_translation(offset))
-            path = np.asarray(res.x_des[:, :3] if res.x_des.shape[1] >= 3 else
-                              np.column_stack([res.x_des[:, :2], np.zeros(len(res.x_des))]), dtype=np.float64)
-            ee_z = float(robot.joint_points(res.q[:1])[0, -1, 2])
-            if res.x_des.shape[1] == 2:
-                path[:, 2] = ee_z
             line = meshcat.geometry.Line(
-                meshcat.geometry.PointsGeometry((path + offset).T.astype(np.float64)),
+                meshcat.geometry.PointsGeometry(self.paths[k].T.astype(np.float64)),
                 meshcat.geometry.LineBasicMaterial(color=PATH_COLOURS[k % len(PATH_COLOURS)], linewidth=3),
             )
             vis[f"jdt/path_{node}"].set_object(line)
             self.drawers.append((drawer, robot, root, offset))
+        for floor in ("/Grid", "/Axes"):  # the floor and world axes under the robots' bases, not at the paths
+            vis[floor].set_property("position", [float(-c) for c in centre])  # keeps the grid's own turn
         self._camera()
 
     def _camera(self):
-        """Planar tasks: look straight down on the (centred) scene; others: an oblique view of all of it.
+        """Frame the desired paths: looking straight down for planar tasks, obliquely otherwise.
 
-        The camera orbits the origin of ``/Cameras/default``, placed at the scene's centre (half its
-        height); meshcat's camera frame is y-up, positions are (x, z, -y) in world terms.
+        The camera orbits the world origin, which is the paths' centre (see
+        above), from the distance :func:`camera_position` gives. meshcat's
+        camera frame is y-up: positions are (x, z, -y) in world terms.
         """
         planar = all(r.meta.task is not None and r.meta.task.kind == "planar" for r in self.results)
-        lo, hi = self.box
-        size = float(np.linalg.norm(hi - lo))  # the scene's diagonal [m]
-        self.vis["/Cameras/default"].set_transform(_translation([0.0, 0.0, 0.5 * (lo[2] + hi[2])]))
-        position = [0.0, 1.2 * size + 0.3, -0.01] if planar else [0.75 * size, 0.45 * size, 0.75 * size]
-        self.vis["/Cameras/default/rotated/<object>"].set_property("position", position)
+        self.vis["/Cameras/default"].set_transform(np.eye(4))
+        self.camera_position = camera_position(np.concatenate(self.paths), self.box, planar)
+        x, y, z = self.camera_position
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [float(x), float(z), float(-y)])
 
     def legend(self) -> list[tuple[str, str]]:
         """(label, colour as #rrggbb) of each result's desired path, in the order the robots stand along +y."""
@@ -283,6 +284,49 @@ class _Scene:
                 drawer.viewer = viewer
             drawer.display(res.q[k])
             drawer.viewer = self.vis
+
+
+#: meshcat's perspective camera: vertical field of view [deg].
+CAMERA_FOV_DEG = 75.0
+#: Share of the vertical field of view the framed sphere fills.
+FRAMED_FRACTION = 0.8
+#: Share of the scene's reach (from the paths' centre to its farthest corner) that is framed at least, so
+#: that short paths do not crop the robots away.
+SCENE_SHARE = 0.6
+
+
+def camera_position(paths: np.ndarray, box: tuple[np.ndarray, np.ndarray], planar: bool) -> np.ndarray:
+    """World position [m] of a camera that looks at the origin and frames the points ``paths`` (N, 3) around it.
+
+    The framed sphere's radius is the paths' farthest point or
+    :data:`SCENE_SHARE` of the farthest corner of the scene's box ``box``
+    (lo, hi), whichever is larger; it fills :data:`FRAMED_FRACTION` of the
+    vertical field of view.
+
+    Planar tasks are seen from straight above (+z; world x to the right and
+    y up on the screen), others from the (+x, -y) side, 25 degrees above the
+    horizon, so that robots standing side by side along +y do not hide
+    each other.
+    """
+    reach = float(np.linalg.norm(np.maximum(np.abs(box[0]), np.abs(box[1]))))  # the farthest corner
+    radius = max(float(np.max(np.linalg.norm(paths, axis=1))), SCENE_SHARE * reach)
+    distance = radius / np.sin(np.radians(0.5 * FRAMED_FRACTION * CAMERA_FOV_DEG))
+    if planar:
+        direction = np.array([0.0, -0.01, 1.0])  # a hair south of the vertical: +y is up on the screen
+    else:
+        elevation, azimuth = np.radians(25.0), np.radians(-45.0)
+        direction = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                              np.sin(elevation)])
+    return distance * direction / np.linalg.norm(direction)
+
+
+def _desired_path(robot, result: Result) -> np.ndarray:
+    """The result's desired end-effector path in the robot's world frame [m], (N, 3); planar paths at the hand's z."""
+    x = np.asarray(result.x_des, dtype=np.float64)
+    if x.shape[1] >= 3:
+        return x[:, :3].copy()
+    ee_z = float(robot.joint_points(result.q[:1])[0, -1, 2])
+    return np.column_stack([x[:, :2], np.full(len(x), ee_z)])
 
 
 def _swept_box(robot, geom, result: Result, samples: int = 12) -> tuple[np.ndarray, np.ndarray]:
