@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 _EXPORTS = {
     "ArgumentError": ".errors",
     "CartesianPath": ".task.path",
+    "ClearanceSpec": ".model.clearance",
     "CriterionError": ".errors",
     "DisturbanceTerms": ".model.dynamics",
     "EndEffectorTask": ".task.end_effector",
@@ -34,6 +35,7 @@ _EXPORTS = {
     "InternalError": ".errors",
     "JdtPinError": ".errors",
     "JointNotFoundError": ".errors",
+    "Obstacle": ".model.clearance",
     "Problem": ".problem.problem",
     "ProblemError": ".errors",
     "RedundancyError": ".errors",
@@ -63,6 +65,7 @@ _EXPORTS = {
 __all__ = [
     "ArgumentError",
     "CartesianPath",
+    "ClearanceSpec",
     "CriterionError",
     "DisturbanceTerms",
     "EndEffectorTask",
@@ -72,6 +75,7 @@ __all__ = [
     "InternalError",
     "JdtPinError",
     "JointNotFoundError",
+    "Obstacle",
     "Problem",
     "ProblemError",
     "RedundancyError",
@@ -133,6 +137,7 @@ if TYPE_CHECKING:  # static analysers see the eager imports
         TaskError,
         UnsupportedJointError,
     )
+    from .model.clearance import ClearanceSpec, Obstacle
     from .model.dynamics import DisturbanceTerms, constant_inertia
     from .model.robot import Robot, load_robot, load_robot_from_urdf_string
     from .problem.file import load_problem

@@ -52,8 +52,8 @@ def feasible_map(problem: Problem, preset: str = "default", positions: int = 160
     """Where the independent joint may be (r = 1): the (t, q_ind) plane the DP searches, node by node.
 
     A point is feasible when the knot table solves it on the initial IK branch
-    and every joint is within its position limits (the DP's node rule, before
-    speeds and torques). Returns the times (times,) [s], the positions
+    and every joint is within its position limits and keeps the problem's
+    clearance (the DP's node rule, before speeds and torques). Returns the times (times,) [s], the positions
     (positions,) [rad or m] over the grid's range and the mask (times, positions).
     """
     from ..dp.table import DynamicsTable
@@ -66,12 +66,14 @@ def feasible_map(problem: Problem, preset: str = "default", positions: int = 160
     xs = np.linspace(g.lower, g.upper, positions)
     ts = np.linspace(0.0, task.duration, times)
     table = DynamicsTable(rmap, problem.q0, [[g.lower, g.upper]], task.duration, grid.knot_position_step,
-                          grid.knot_dt)
+                          grid.knot_dt, clearance=problem.clearance)
     lower, upper = problem.robot.position_limits()
     mask = np.zeros((times, positions), dtype=bool)
     for k, t in enumerate(ts):
         nodes = table.nodes(float(t), xs[:, None])
         mask[k] = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
+        if nodes.slack is not None:
+            mask[k] &= np.all(nodes.slack >= 0.0, axis=1)
     return ts, xs, mask
 
 

@@ -26,6 +26,7 @@ Pinocchio, for any result:
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from scipy.interpolate import BSpline
@@ -150,13 +151,41 @@ def torque_jumps(problem: Problem, result: Result) -> TorqueJumps:
     )
 
 
-def annotate(problem: Problem, result: Result) -> Result:
-    """A copy of ``result`` with :func:`continuous_integrals` and :func:`torque_jumps` in its metadata.
+#: :func:`clearance_between` samples the motion this many times more finely than the result.
+BETWEEN_FACTOR = 10
 
-    (``meta.continuous``, ``meta.torque_jumps``; shown by ``jdt compare``.)
+
+def clearance_between(problem: Problem, result: Result, factor: int = BETWEEN_FACTOR):
+    """The result's :class:`~jdt_pin.results.ClearanceReport` with the smallest slack [m] between samples.
+
+    The continuous motion is evaluated on a time grid ``factor`` times finer
+    than the samples (inverse kinematics at every point, distances with
+    coal). None when the problem has no clearance.
+    """
+    report = result.meta.clearance
+    if problem.clearance is None or report is None:
+        return None
+    fine = np.linspace(result.t[0], result.t[-1], factor * (len(result.t) - 1) + 1)
+    xs, _, _ = independent_motion(problem, result)(fine)
+    sols = problem.redundancy.trace(fine, xs, problem.q0, max_jump=0.5)
+    if not all(s.ok for s in sols):
+        raise ResultError("inverse kinematics failed between the samples")
+    slack = problem.clearance.slack(np.array([s.q for s in sols]))
+    k = int(np.argmin(np.min(slack, axis=1)))
+    return replace(report, between_min_slack=float(slack[k].min()), between_time=float(fine[k]),
+                   between_factor=int(factor))
+
+
+def annotate(problem: Problem, result: Result) -> Result:
+    """A copy of ``result`` with :func:`continuous_integrals`, :func:`torque_jumps` and :func:`clearance_between`.
+
+    (``meta.continuous``, ``meta.torque_jumps``, ``meta.clearance``; shown by ``jdt compare``.)
     A result without a motion (infeasible) is returned as it is.
     """
     if len(result.t) < 2:
         return result
+    extra = {}
+    if problem.clearance is not None and result.meta.clearance is not None:
+        extra["clearance"] = clearance_between(problem, result)
     return result.with_meta(continuous=continuous_integrals(problem, result),
-                            torque_jumps=torque_jumps(problem, result))
+                            torque_jumps=torque_jumps(problem, result), **extra)

@@ -116,7 +116,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         done[0] = n_done
 
     table = DynamicsTable(problem.redundancy, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes],
-                          problem.task.duration, grid.knot_position_step, grid.knot_dt, report)
+                          problem.task.duration, grid.knot_position_step, grid.knot_dt, report,
+                          clearance=problem.clearance)
     bar.close()
     timings["precompute"] = time.perf_counter() - start
 

@@ -39,10 +39,14 @@ class ExactNodes:
         q: Its configurations (n, nq): the warm starts (a point takes the first sample at or after its time).
         max_jump: A solution whose dependent joints moved further than this from
             the warm start is not feasible [rad or m] (another IK branch).
+        clearance: The problem's :class:`~jdt_pin.model.clearance.Clearance`, or None: the
+            slack of every point is measured with coal.
     """
 
-    def __init__(self, rmap: RedundancyMap, times: np.ndarray, q: np.ndarray, max_jump: float = 0.5):
+    def __init__(self, rmap: RedundancyMap, times: np.ndarray, q: np.ndarray, max_jump: float = 0.5,
+                 clearance=None):
         self.rmap = rmap
+        self.clearance = clearance
         self.r = rmap.r
         self.times = np.asarray(times, dtype=float)
         self.warm = np.array(q, dtype=float)
@@ -94,7 +98,8 @@ class ExactNodes:
         if len(todo):
             packed[todo] = rmap.dynamics_polynomials(qs[todo], unique[todo, 0]).pack()
         self._memo = {key: (qs[i], ok[i], packed[i]) for i, key in enumerate(keys)}
-        return NodeData(ok[inverse], coords[inverse], NodePolynomial.unpack(packed[inverse], nv, self.r))
+        slack = None if self.clearance is None else self.clearance.slack(qs)[inverse]
+        return NodeData(ok[inverse], coords[inverse], NodePolynomial.unpack(packed[inverse], nv, self.r), slack)
 
     @staticmethod
     def _tangent_groups(unique: np.ndarray) -> np.ndarray:

@@ -13,7 +13,8 @@ finishes the job locally, on *exactly* the problem the result reports:
   if the problem fixes one (within its tolerance), every joint's position
   limits and speed limits, the control bounds (the independent torque or
   acceleration, k < N), the effort limits when enforced (also the holding
-  torque at rest), and the independent coordinates within the grid's
+  torque at rest), the clearance of every pair the problem names (distance
+  minus margin >= 0), and the independent coordinates within the grid's
   position range (the extent of the knot table); each with a small margin
   inside the evaluator's tolerance.
 
@@ -80,6 +81,8 @@ NEAR = 0.5
 ROUND_ITERATIONS, MAX_ROUNDS = 40, 12
 #: Margin kept inside every bound, as a fraction of the row's scale (covers the knot table's interpolation error).
 MARGIN = 2e-5
+#: Scale [m] of a clearance row (distance minus margin of one pair).
+CLEARANCE_SCALE = 0.1
 #: Slack (scaled) below which a row counts as active in the KKT check.
 ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
@@ -165,6 +168,8 @@ class _Model:
         if self.effort is not None:
             parts.append(np.tile(self.effort, 2))
         parts.append(np.repeat(self.x_range[:, 1] - self.x_range[:, 0], 2))
+        if self.problem.clearance is not None:
+            parts.append(np.full(self.problem.clearance.count, CLEARANCE_SCALE))
         return np.concatenate(parts)
 
     def _values(self, nodes, x, w, a):
@@ -188,6 +193,8 @@ class _Model:
         corridor = self.corridor[self.point_sample]
         xl, xh = np.tile(corridor[..., 0], (reps, 1)), np.tile(corridor[..., 1], (reps, 1))
         rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
+        if nodes.slack is not None:
+            rows.append(nodes.slack)
         G = np.concatenate(rows, axis=1)
         return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale, Y
 
@@ -386,7 +393,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     control_range = np.array([[g.control.lower, g.control.upper] for g in joints])
     if table is None:
         table = DynamicsTable(rmap, problem.q0, x_range.tolist(), task.duration, grid.knot_position_step,
-                              grid.knot_dt)
+                              grid.knot_dt, clearance=problem.clearance)
     ind = np.asarray(rmap.independent_index)
     times = result.t
     model = _Model(problem, table, times, problem.robot.coordinates(result.q)[0, ind], x_range, control_range,
@@ -399,7 +406,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
 
     def exact_model(a, warm):  # the model on exact node data, warm-started from configurations ``warm``
         exact = copy.copy(model)
-        exact.table = ExactNodes(rmap, times, warm)
+        exact.table = ExactNodes(rmap, times, warm, clearance=problem.clearance)
         if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
             exact.corridor = _corridor(table, times, model.states(a)[0], x_range, step, True)
         return exact

@@ -24,7 +24,7 @@ class StageArrays(NamedTuple):
 
     Attributes:
         velocities: The velocity nodes (n_vel, r) [rad/s or m/s].
-        ok: (n_pos, n_vel) node feasible: IK, joint position limits, joint speed limits.
+        ok: (n_pos, n_vel) node feasible: IK, joint position limits, clearance, joint speed limits.
         p0, p1, p2: Stage cost P(a) = p0 + p1·a + aᵀ p2 a at each node, shapes
             (n_pos, n_vel), (n_pos, n_vel, r), (n_pos, n_vel, r, r).
         poly: The position nodes' :class:`~jdt_pin.redundancy.NodePolynomial` (leading axis n_pos).
@@ -47,6 +47,8 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     robot = problem.robot
     lower, upper = robot.position_limits()
     x_ok = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
+    if nodes.slack is not None:  # the clearance margins
+        x_ok &= np.all(nodes.slack >= 0.0, axis=1)
     W = np.ascontiguousarray(velocities, dtype=float)
     poly = nodes.poly
     ok = _speed_ok(W, x_ok, np.ascontiguousarray(poly.v0), np.ascontiguousarray(poly.v1), robot.velocity_limits())

@@ -48,11 +48,14 @@ class NodeData(NamedTuple):
         ok: (n,) node feasible (IK on the initial branch, regular Jacobian).
         coords: (n, nv) joint coordinates [rad or m].
         poly: The nodes' :class:`~jdt_pin.redundancy.NodePolynomial` (leading axis n).
+        slack: (n, pairs) clearance slack [m] (distance minus margin of every pair of the
+            problem's :class:`~jdt_pin.model.clearance.Clearance`), or None without one.
     """
 
     ok: np.ndarray
     coords: np.ndarray
     poly: NodePolynomial
+    slack: np.ndarray | None = None
 
 
 def _lagrange4(z: np.ndarray) -> np.ndarray:
@@ -147,18 +150,23 @@ class DynamicsTable:
         position_step: Knot spacing in each independent coordinate [rad or m].
         dt: Knot spacing in time [s] (adjusted to divide T).
         progress: Optional callable ``progress(n_done, n_total)``.
+        clearance: The problem's :class:`~jdt_pin.model.clearance.Clearance`, or None: its
+            slack at every knot is tabulated (and interpolated) with the rest.
     """
 
-    def __init__(self, rmap: RedundancyMap, q0, bounds, duration, position_step, dt, progress=None):
+    def __init__(self, rmap: RedundancyMap, q0, bounds, duration, position_step, dt, progress=None,
+                 clearance=None):
         self.rmap = rmap
         robot = rmap.robot
         self.nv, self.r = robot.nv, rmap.r
+        self.clearance = clearance
+        self.pairs = 0 if clearance is None else clearance.count
         bounds = np.asarray(bounds, dtype=float).reshape(self.r, 2)
         self.axes = [_Axis(lo, hi, position_step) for lo, hi in bounds]
         self.time_axis = _Axis(0.0, duration, dt, ghost=False)
         shape = (len(self.time_axis.knots), *(len(a.knots) for a in self.axes))
         # per knot: the joint coordinates (nv), then the packed NodePolynomial
-        self.data = np.zeros((*shape, self.nv + NodePolynomial.width(self.nv, self.r)))
+        self.data = np.zeros((*shape, self.nv + NodePolynomial.width(self.nv, self.r) + self.pairs))
         self.ok = np.zeros(shape, dtype=bool)
         self._space_offsets = np.array(list(np.ndindex(*([4] * self.r))))  # (4^r, r)
         # per axis 0: centred, 1: shifted left, 2: right; combinations with fewer shifts first
@@ -292,9 +300,12 @@ class DynamicsTable:
         return None
 
     def _features(self, qs: np.ndarray, t: float) -> np.ndarray:
-        """Flattened knot data (n, F) of configurations ``qs`` (n, nq) at time ``t``: coordinates, polynomial."""
+        """Flattened knot data (n, F) of configurations ``qs`` (n, nq) at time ``t``: coordinates, polynomial, slack."""
         poly = self.rmap.dynamics_polynomials(qs, t)
-        return np.concatenate([self.rmap.robot.coordinates(qs), poly.pack()], axis=1)
+        parts = [self.rmap.robot.coordinates(qs), poly.pack()]
+        if self.clearance is not None:
+            parts.append(self.clearance.slack(qs))
+        return np.concatenate(parts, axis=1)
 
     # ------------------------------------------------------- evaluation
     # Every value is a tensor cubic: in time at each spatial knot, then in space. A stencil is
@@ -410,7 +421,8 @@ class DynamicsTable:
             parts = [self.points(ts[i:i + POINTS_CHUNK], x[i:i + POINTS_CHUNK], shift)
                      for i in range(0, len(ts), POINTS_CHUNK)]
             return NodeData(np.concatenate([p.ok for p in parts]), np.concatenate([p.coords for p in parts]),
-                            NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))))
+                            NodePolynomial(*(np.concatenate(f) for f in zip(*(p.poly for p in parts)))),
+                            None if self.clearance is None else np.concatenate([p.slack for p in parts]))
         space, w, good = self._in_space(
             x, lambda index, rows: self._in_time(ts[rows], index, values=False, shift=shift)[0], shift)
         _, data = self._in_time(ts, space, shift=shift)
@@ -429,4 +441,6 @@ class DynamicsTable:
         return np.concatenate(parts or [np.zeros(0, dtype=bool)])
 
     def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeData:
-        return NodeData(ok, flat[:, : self.nv], NodePolynomial.unpack(flat[:, self.nv :], self.nv, self.r))
+        end = flat.shape[1] - self.pairs
+        slack = flat[:, end:] if self.clearance is not None else None
+        return NodeData(ok, flat[:, : self.nv], NodePolynomial.unpack(flat[:, self.nv : end], self.nv, self.r), slack)

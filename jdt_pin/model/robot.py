@@ -235,19 +235,30 @@ class Robot:
             RobotFileError: A mesh cannot be found or read; the message names
                 the folders that were searched.
         """
+        return self._geometry(pin.GeometryType.VISUAL)
+
+    def collision_geometry(self) -> pin.GeometryModel:
+        """The collision geometry (URDF ``<collision>``; ``<visual>`` where the URDF has none), locked joints removed.
+
+        Read like :meth:`visual_geometry`; used for clearance
+        (:mod:`jdt_pin.model.clearance`).
+        """
+        geom = self._geometry(pin.GeometryType.COLLISION)
+        return geom if geom.ngeoms else self._geometry(pin.GeometryType.VISUAL)
+
+    def _geometry(self, kind) -> pin.GeometryModel:
         path = self.urdf_path
         try:
             full = pin.buildModelFromXML(self.urdf_xml)
             if path is not None and path.is_file() and path.read_text() == self.urdf_xml:
-                geom = pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.VISUAL,
-                                             package_dirs=list(self.package_dirs))
+                geom = pin.buildGeomFromUrdf(full, str(path), kind, package_dirs=list(self.package_dirs))
             else:
-                geom = pin.buildGeomFromUrdfString(full, self.urdf_xml, pin.GeometryType.VISUAL,
-                                                   package_dirs=list(self.package_dirs))
+                geom = pin.buildGeomFromUrdfString(full, self.urdf_xml, kind, package_dirs=list(self.package_dirs))
         except (RuntimeError, ValueError, OSError) as exc:  # Pinocchio: a missing mesh, an unresolvable package://
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            what = "visual" if kind == pin.GeometryType.VISUAL else "collision"
             raise RobotFileError(
-                f"the visual meshes of {self.source} cannot be loaded ({first}); package:// URIs are looked up in "
+                f"the {what} meshes of {self.source} cannot be loaded ({first}); package:// URIs are looked up in "
                 f"the folders {list(self.package_dirs) or 'none'} — each must contain the package named in the "
                 "URI (package_dirs in the problem file, --package-dir on the command line)") from exc
         if self.locked_joints:

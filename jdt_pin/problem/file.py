@@ -45,6 +45,19 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
                                          # a number for a joint: that value)
     terminal_tolerance = 0.01            # optional [rad or m]
 
+    [[obstacles]]                        # optional, one table per static obstacle
+    shape = "cylinder"                   # "sphere", "box", "capsule", "cylinder" or "mesh"
+    position = [1.2, 0.3, 0.0]           # [m], world frame; rpy = [r, p, y] [rad] (axis: local z)
+    radius = 0.1                         # [m]; a box: size = [sx, sy, sz]; capsule/cylinder: length
+                                         # a mesh: mesh = "cell.stl" (relative to this file), scale
+    # margin = 0.05                      # [m], this obstacle's own margin
+
+    [clearance]                          # optional
+    margin = 0.02                        # [m], kept between every moving link and every obstacle
+    # links = ["link2", "link3"]         # only these links (default: every moving link with geometry)
+    # self_pairs = [["link1", "link3"]]  # link pairs kept self_margin [m] apart
+    # self_margin = 0.01
+
     [grid.default]                       # one table per preset
     dt = 0.0101                          # [s], adjusted to divide the duration
     joint3 = { position = [-1.5708, 1.5708, 0.01], velocity = [-3.1416, 3.1416, 0.05], control = [-10.0, 10.0, 0.2] }
@@ -66,6 +79,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import JdtPinError, ProblemError
+from ..model.clearance import ClearanceSpec, obstacles_from_tables
 from ..model.robot import load_robot
 from ..task.end_effector import EndEffectorTask
 from ..task.path import CartesianPath
@@ -155,6 +169,11 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
     except JdtPinError as exc:
         raise ProblemError(f"[task]: {exc}") from exc
 
+    # clearance
+    cs = spec["clearance"]
+    clearance = ClearanceSpec(obstacles_from_tables(spec["obstacles"], base_dir), cs["margin"], tuple(cs["links"]),
+                              tuple(tuple(p) for p in cs["self_pairs"]), cs["self_margin"])
+
     # optimisation
     opt = spec["optimisation"]
     return build_problem(
@@ -169,6 +188,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         effort_limits=opt["effort_limits"],
         name=spec["name"],
         source=source,
+        clearance=clearance,
     )
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import ProblemError, format_choices
+from ..model.clearance import Clearance, ClearanceSpec, build_clearance
 from ..redundancy.map import RedundancyMap
 from ..task.end_effector import EndEffectorTask
 from .auto import auto_grid
@@ -46,6 +47,8 @@ class Problem:
             range, NaN for a joint given one value; None when no range was given.
         effort_limits: Enforce the URDF effort limits on every joint torque.
         name: Problem name; source: the file it came from, if any.
+        clearance: Distances to keep from obstacles (and between link pairs), or None
+            (:mod:`jdt_pin.model.clearance`): a configuration closer than a pair's margin is infeasible.
     """
 
     redundancy: RedundancyMap
@@ -59,6 +62,7 @@ class Problem:
     name: str = "problem"
     source: str = ""
     terminal_halfwidth: np.ndarray | None = None
+    clearance: Clearance | None = None
 
     @property
     def task(self) -> EndEffectorTask:
@@ -147,8 +151,13 @@ def build_problem(
     name: str = "problem",
     source: str = "",
     start_tolerance: float = 1e-6,
+    clearance: ClearanceSpec | None = None,
 ) -> Problem:
     """Validate and assemble a :class:`Problem`.
+
+    ``clearance`` (obstacles, margins [m], self-collision pairs) makes every
+    configuration closer than a margin infeasible; the initial configuration
+    must keep it.
 
     Raises:
         ProblemError: Unknown control type, an initial configuration off the
@@ -205,8 +214,20 @@ def build_problem(
         if term is None:
             raise ProblemError("terminal_tolerance is given but terminal_position is 'free': give a terminal position")
     term = None if term is None else np.atleast_1d(np.asarray(term, dtype=float))
+    keep = None
+    if clearance is not None:
+        keep = build_clearance(robot, clearance)
+    if keep is not None:
+        slack = keep.slack(q0)
+        if np.any(slack < 0):
+            k = int(np.argmin(slack))
+            raise ProblemError(
+                f"the initial configuration does not keep its clearance: {keep.pairs[k]} is "
+                f"{slack[k] + keep.margins[k]:.4g} m apart, the margin is {keep.margins[k]:g} m; move the "
+                "obstacle or the initial configuration, or lower the margin")
     return Problem(
-        rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source, halfwidth
+        rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source, halfwidth,
+        keep,
     )
 
 

@@ -368,10 +368,26 @@ def optimisation_section(r: int) -> Table:
                   "terminal_position": None, "terminal_tolerance": None})
 
 
+#: ``[[obstacles]]``: static obstacles (:class:`~jdt_pin.model.clearance.Obstacle`).
+OBSTACLE = Table(
+    {"name": NAME, "shape": Choice(("sphere", "box", "capsule", "cylinder", "mesh")),
+     "position": Numbers((3,), "m"), "rpy": Numbers((3,), "rad"), "radius": Number(positive=True, unit="m"),
+     "size": Numbers((3,), "m"), "length": Number(positive=True, unit="m"), "mesh": Text(),
+     "scale": Numbers((3,)), "margin": Number(nonnegative=True, unit="m")},
+    required=("shape",), hint="shape = 'sphere', 'box', 'capsule', 'cylinder' or 'mesh', and its dimensions",
+    description="a table {shape = .., position = [x, y, z], ...}")
+OBSTACLES = ListOf(OBSTACLE, "a list of obstacle tables ([[obstacles]])")
+#: ``[clearance]``: margins [m], the links kept clear, self-collision pairs.
+CLEARANCE = Table(
+    {"margin": Number(nonnegative=True, unit="m"), "links": ListOf(Text(), "a list of link names"),
+     "self_pairs": ListOf(ListOf(Text(), "a pair of link names [a, b]", 2), "a list of link pairs [[a, b], ...]"),
+     "self_margin": Number(nonnegative=True, unit="m")},
+    defaults={"margin": 0.0, "links": [], "self_pairs": [], "self_margin": 0.0})
+
 #: ``[grid.NAME]`` tables; each is checked by :func:`grid_preset` when the problem is built, once the
 #: robot has said whether the independent joints exist (an unknown joint is the clearer error).
 GRIDS = NameTable(Deferred(), "a table of presets, e.g. [grid.default]")
-TOP_LEVEL = ("name", *SECTIONS, "optimisation", "grid")
+TOP_LEVEL = ("name", *SECTIONS, "optimisation", "grid", "obstacles", "clearance")
 
 
 def validate(spec: Mapping, default_name: str = "problem") -> dict:
@@ -379,7 +395,8 @@ def validate(spec: Mapping, default_name: str = "problem") -> dict:
 
     Returns:
         ``{"name": str, "robot": {...}, "initial": {...}, "task": {...}, "redundancy": {...},
-        "optimisation": {...}, "grid": {preset: {...}}}`` with every optional key present.
+        "optimisation": {...}, "grid": {preset: {...}}, "obstacles": [...], "clearance": {...}}`` with
+        every optional key present.
 
     Raises:
         ProblemError: The first key whose value has the wrong type or shape, an
@@ -402,6 +419,11 @@ def validate(spec: Mapping, default_name: str = "problem") -> dict:
     checked["optimisation"] = optimisation_section(len(independent)).check(spec.get("optimisation", {}),
                                                                            "[optimisation]")
     checked["grid"] = GRIDS.check(spec.get("grid", {}), "grid")
+    checked["obstacles"] = OBSTACLES.check(spec.get("obstacles", []), "[[obstacles]]")
+    checked["clearance"] = CLEARANCE.check(spec.get("clearance", {}), "[clearance]")
+    for k, pair in enumerate(checked["clearance"]["self_pairs"]):
+        if len(pair) != 2:
+            raise ProblemError(f"[clearance].self_pairs[{k}] must be a pair of link names [a, b], got {pair!r}")
     _check_task(checked["task"])
     return checked
 

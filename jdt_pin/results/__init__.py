@@ -2,6 +2,7 @@
 
 from .evaluate import empty_result, evaluate_motion, motion_result, problem_meta
 from .meta import (
+    ClearanceReport,
     ContinuousIntegrals,
     CriterionInfo,
     Discretisation,
@@ -17,6 +18,7 @@ from .meta import (
 from .result import Result, load_result
 
 __all__ = [
+    "ClearanceReport",
     "ContinuousIntegrals",
     "CriterionInfo",
     "Discretisation",

@@ -11,7 +11,11 @@ import numpy as np
 
 from ..problem.problem import Problem
 from ..version import __version__
-from .meta import CriterionInfo, ResultMeta, RobotInfo, Status, TaskInfo
+from .meta import ClearanceReport, CriterionInfo, ResultMeta, RobotInfo, Status, TaskInfo
+
+#: A motion closer than a pair's margin by more than this [m] breaks the clearance (the knot table's
+#: interpolation of distances, which the DP and the polish use, is this accurate on the shipped problems).
+CLEARANCE_TOLERANCE = 1e-4
 from .result import Result
 
 
@@ -40,6 +44,7 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
         terminal_position=None if problem.terminal_position is None else problem.terminal_position.tolist(),
         terminal_halfwidth=None if problem.terminal_halfwidth is None else [
             None if np.isnan(h) else float(h) for h in problem.terminal_halfwidth],
+        obstacles=None if problem.clearance is None else problem.clearance.spec.to_dict(),
         version=__version__,
         **fields,
     )
@@ -88,6 +93,10 @@ def motion_result(problem: Problem, times, Q, V, A, meta: ResultMeta,
     x = np.array([task.measure(q) for q in Q])
     task_error = max(float(np.linalg.norm(task.residual(q, t)[0])) for q, t in zip(Q, times))
     violations = limit_violations(problem, Q, V, terms.torque)
+    report = clearance_report(problem, times, Q)
+    if report is not None and report.min_slack < -CLEARANCE_TOLERANCE:
+        violations.append(f"clearance below the margin: {report.pair} at t = {report.time:.4g} s is "
+                          f"{report.min_distance:.4g} m apart ({-report.min_slack:.3g} m inside the margin)")
     name, reason = status or (Status.OK, "")
     if name == Status.OK and violations:
         name, reason = Status.CONSTRAINT_VIOLATION, "; ".join(violations)
@@ -100,9 +109,21 @@ def motion_result(problem: Problem, times, Q, V, A, meta: ResultMeta,
         max_task_error=task_error,
         gravity_share=None if robot.gravity_feedforward else float(
             np.sum(terms.gravity[:-1] ** 2) / max(np.sum(terms.disturbance[:-1] ** 2), 1e-300)),
+        clearance=report,
     )
     return Result(times, Q, V, A, terms.torque, terms.disturbance, P1, P2, x_des, x,
                   robot.joint_names, problem.redundancy.independent_joints, meta, tau_g=terms.gravity)
+
+
+def clearance_report(problem: Problem, times, Q) -> ClearanceReport | None:
+    """The smallest clearance slack over the configurations ``Q`` at ``times`` (None without clearance)."""
+    clearance = problem.clearance
+    if clearance is None or len(Q) == 0:
+        return None
+    slack = clearance.slack(Q)
+    k, p = np.unravel_index(int(np.argmin(slack)), slack.shape)
+    return ClearanceReport(float(slack[k, p]), float(slack[k, p] + clearance.margins[p]), clearance.pairs[p],
+                           float(times[k]))
 
 
 def limit_violations(problem: Problem, Q, V, tau) -> list[str]:

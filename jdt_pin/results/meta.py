@@ -41,6 +41,10 @@ key                  content (SI units)
 ``torque_jumps``     :class:`TorqueJumps` along the continuous motion
 ``refinement``       :class:`Refinement`: before/after figures of a refinement
 ``polish``           :class:`Polish`: the local polish of a DP solution
+``obstacles``        the problem's clearance as plain data: ``obstacles`` (shape,
+                     position [m], rpy [rad], dimensions [m]), ``margin`` [m], ``links``,
+                     ``self_pairs``, ``self_margin`` [m] (absent: no clearance)
+``clearance``        :class:`ClearanceReport`: the smallest clearance along the motion
 ==================== ================================================================
 
 The robot's URDF text is stored beside the JSON (the ``urdf_xml`` entry of
@@ -277,6 +281,27 @@ class Polish(_Section):
 
 
 @dataclass(frozen=True)
+class ClearanceReport(_Section):
+    """The smallest clearance along a motion (:mod:`jdt_pin.model.clearance`).
+
+    ``min_slack`` [m]: the smallest distance minus margin over the samples
+    and pairs (< 0: closer than the margin); ``min_distance`` [m]: that
+    pair's distance there; ``pair`` and ``time`` [s] say where.
+    ``between_min_slack`` and ``between_time``: the same on a time grid
+    :data:`between_factor` times finer along the continuous motion (set by
+    :func:`jdt_pin.analysis.annotate`).
+    """
+
+    min_slack: float
+    min_distance: float
+    pair: str
+    time: float
+    between_min_slack: float | None = None
+    between_time: float | None = None
+    between_factor: int | None = None
+
+
+@dataclass(frozen=True)
 class ResultMeta(_Section):
     """A result's metadata; see the module docstring for every field."""
 
@@ -314,13 +339,15 @@ class ResultMeta(_Section):
     torque_jumps: TorqueJumps | None = None
     refinement: Refinement | None = None
     polish: Polish | None = None
+    obstacles: dict | None = None
+    clearance: ClearanceReport | None = None
     extra: dict = field(default_factory=dict, metadata={"json": False})
 
     _nested: ClassVar[dict[str, type]] = {
         "robot": RobotInfo, "task": TaskInfo, "criterion": CriterionInfo, "discretisation": Discretisation,
         "motion": SplineMotion, "continuous": ContinuousIntegrals, "torque_jumps": TorqueJumps,
         "refinement": Refinement,
-        "polish": Polish,
+        "polish": Polish, "clearance": ClearanceReport,
     }
 
     def to_dict(self) -> dict:

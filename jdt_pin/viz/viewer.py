@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ..errors import InternalError, RobotFileError
+from ..errors import InternalError, ProblemError, RobotFileError
 from ..files import atomic_write
 from ..results.result import Result
 from . import server
@@ -246,6 +246,7 @@ class _Scene:
                 meshcat.geometry.LineBasicMaterial(color=PATH_COLOURS[k % len(PATH_COLOURS)], linewidth=3),
             )
             vis[f"jdt/path_{node}"].set_object(line)
+            _draw_obstacles(vis, f"jdt/obstacles_{node}", results[k].meta.obstacles, offset)
             self.drawers.append((drawer, robot, root, offset))
         for floor in ("/Grid", "/Axes"):  # the floor and world axes under the robots' bases, not at the paths
             vis[floor].set_property("position", [float(-c) for c in centre])  # keeps the grid's own turn
@@ -284,6 +285,48 @@ class _Scene:
                 drawer.viewer = viewer
             drawer.display(res.q[k])
             drawer.viewer = self.vis
+
+
+#: Colour and opacity of the obstacles drawn.
+OBSTACLE_COLOUR, OBSTACLE_OPACITY = 0x8C564B, 0.55
+
+
+def _draw_obstacles(vis, node: str, spec: dict | None, offset: np.ndarray) -> None:
+    """Draw the obstacles of a result's ``meta.obstacles`` under ``node``, moved by the robot's ``offset`` [m]."""
+    if not spec or not spec.get("obstacles"):
+        return
+    meshcat = _import_meshcat()
+    from ..model.clearance import Obstacle
+
+    material = meshcat.geometry.MeshLambertMaterial(color=OBSTACLE_COLOUR, opacity=OBSTACLE_OPACITY,
+                                                    transparent=True)
+    for data in spec["obstacles"]:
+        try:
+            obstacle = Obstacle.from_dict(data)
+        except ProblemError as exc:  # a mesh file not on this machine
+            warnings.warn(f"{exc}; the obstacle is not drawn", stacklevel=2)
+            continue
+        placement = np.eye(4)
+        placement[:3, :3] = pin.rpy.rpyToMatrix(*data.get("rpy", (0.0, 0.0, 0.0)))
+        placement[:3, 3] = np.asarray(data.get("position", (0.0, 0.0, 0.0)), dtype=float) + offset
+        turn = np.eye(4)  # meshcat's cylinders stand along their local y; the obstacle's axis is its z
+        shape = data["shape"]
+        if shape == "sphere":
+            geometry = meshcat.geometry.Sphere(obstacle.radius)
+        elif shape == "box":
+            geometry = meshcat.geometry.Box(list(obstacle.size))
+        elif shape in ("cylinder", "capsule"):  # a capsule drawn as the cylinder spanning its caps
+            height = obstacle.length + (2 * obstacle.radius if shape == "capsule" else 0.0)
+            geometry = meshcat.geometry.Cylinder(height, obstacle.radius)
+            turn[:3, :3] = pin.rpy.rpyToMatrix(np.pi / 2, 0.0, 0.0)
+        else:
+            mesh = obstacle.geometry()
+            geometry = meshcat.geometry.TriangularMeshGeometry(
+                np.asarray(mesh.vertices(), dtype=np.float64),
+                np.array([[t[0], t[1], t[2]] for t in (mesh.tri_indices(i) for i in range(mesh.num_tris))],
+                         dtype=np.uint32))
+        vis[f"{node}/{data['name']}"].set_object(geometry, material)
+        vis[f"{node}/{data['name']}"].set_transform(placement @ turn)
 
 
 #: meshcat's perspective camera: vertical field of view [deg].
