@@ -66,6 +66,17 @@ def comparison_table(results: Mapping[str, Result], simulations: Mapping[str, st
         rows.append((f"excursion {n} (max − min) [rad]", [f"{stats[k]['excursion'][i]:.4g}" for k in labels]))
     if any(np.isfinite(stats[k]["gravity_share"]) and stats[k]["gravity_share"] > 0 for k in labels):
         rows.append(("gravity share of τd: Σ‖g‖² / Σ‖τd‖²", [f"{stats[k]['gravity_share']:.3g}" for k in labels]))
+    if any(results[k].meta.clearance is not None for k in labels):
+        def clearance(r, between=False):
+            c = r.meta.clearance
+            value = None if c is None else (c.between_min_slack if between else c.min_slack)
+            return "" if value is None else f"{value * 1e3:.3g}"
+
+        rows.append(("smallest clearance − margin, samples [mm]", [clearance(results[k]) for k in labels]))
+        if any(r.meta.clearance is not None and r.meta.clearance.between_min_slack is not None
+               for r in results.values()):
+            rows.append(("smallest clearance − margin, 10× finer [mm]",
+                         [clearance(results[k], True) for k in labels]))
     rows.append(("solve time [s]", [f"{stats[k]['solve_time']:.3g}" for k in labels]))
     rows.append(("largest joint speed at T [rad/s]", [f"{stats[k]['final_speed']:.3g}" for k in labels]))
     rows.append(("status", [results[k].status for k in labels]))

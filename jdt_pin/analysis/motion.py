@@ -114,8 +114,9 @@ def continuous_integrals(problem: Problem, result: Result, order: int = 3) -> Co
     tq, wq = gauss_nodes(result.t, order)
     Q, V, A = _whole_arm(problem, tq, independent_motion(problem, result))
     terms = problem.robot.disturbance_terms(Q, V, A)
+    P = problem.criterion.evaluate(terms.torque, terms.disturbance)
     return ContinuousIntegrals(
-        objective=float(wq @ problem.criterion.evaluate(terms.torque, terms.disturbance)),
+        objective=float(np.max(P) if problem.criterion.peak else wq @ P),  # a peak criterion: its largest P there
         P1=float(wq @ np.sum(terms.disturbance**2, axis=1)),
         P2=float(wq @ np.sum(terms.torque**2, axis=1)),
         quadrature=f"Gauss-Legendre, {order} nodes per sample interval",

@@ -63,6 +63,8 @@ from ..errors import (
 
 #: Smallest integration step `jdt simulate` accepts [s] (a 1 s motion is then 1e5 steps).
 MIN_SIM_STEP = 1e-5
+#: ``jdt solve --criterion``: jdt_pin.problem.criteria.BUILTIN_CRITERIA (not imported here: a fast start).
+SOLVE_CRITERIA = ("disturbance", "torque", "peak_disturbance", "peak_torque")
 PRESET_HELP = "grid preset of the problem file, or auto (derived from the problem) [default: default]"
 
 
@@ -115,8 +117,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve = sub.add_parser("solve", help="solve a problem file with the global DP")
     solve.add_argument("problem",
                        help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
-    solve.add_argument("--criterion", choices=("disturbance", "torque"), default=None,
-                       help="override the file's criterion")
+    solve.add_argument("--criterion", choices=SOLVE_CRITERIA, default=None,
+                       help="override the file's criterion (peak_*: minimise the worst instant max_t P, not ∫P dt)")
     solve.add_argument("--preset", default="default", help=PRESET_HELP)
     solve.add_argument("--gravity-feedforward", action="store_true",
                        help="the servos feed g(q) forward: the disturbance torque (and P1) excludes gravity "

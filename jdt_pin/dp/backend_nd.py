@@ -1,4 +1,9 @@
-r"""The r >= 2 backend of the DP: multilinear interpolation, every control combination enumerated.
+r"""The enumerating DP backend (r >= 2; r = 1 for a peak criterion): multilinear interpolation, all controls.
+
+For a peak criterion (:data:`~jdt_pin.problem.criteria.PEAK_CRITERIA`) the
+recursion is max-plus, V_k(z) = min_u max(P(z, u), V_k+1(z')): the value is
+the smallest worst instant from z on (exact on the lattice where every
+landing is a node, as ``tests/test_peak.py`` checks by brute force).
 
 Same discretisation as :mod:`jdt_pin.dp.backend_r1` (constant acceleration per
 step, stage cost P dt, rest reached exactly on the last step), in 2r state
@@ -157,11 +162,13 @@ def _landing_corners(shift_steps, w_land, origins, steps, counts, strides, r, fr
 
 
 @njit(cache=True, parallel=True)
-def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last):
+def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last, peak):
     """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
 
     When ``last``, ``V_next`` holds the terminal values (0 where the arm may
-    rest at T, inf elsewhere). The parallel loop runs over the velocity
+    rest at T, inf elsewhere). With ``peak`` the recursion is max-plus: a
+    node's value is min over the controls of max(P, value at the landing
+    state), the smallest achievable worst P from there on (P >= 0). The parallel loop runs over the velocity
     nodes: for one velocity node and one control the landing cell's offset
     and weights are the same at every position node (the positions are grid
     points), so they are computed once and every position node reuses them.
@@ -253,7 +260,10 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                     cost += p1[node, d] * a[d]
                     for e in range(r):
                         cost += p2[node, d, e] * a[d] * a[e]
-                total += cost * dt
+                if peak:
+                    total = max(total, cost)
+                else:
+                    total += cost * dt
                 if total < best[p]:
                     best[p] = total
                     best_c[p] = c
@@ -283,6 +293,7 @@ class NDBackend:
         self.independent = problem.redundancy.independent_index
         self.rest = grid.rest
         self.w_bounds = (np.array([a[0] for a in grid.velocity_axes]), np.array([a[-1] for a in grid.velocity_axes]))
+        self.peak = bool(problem.criterion.peak)
 
     def prepare(self, stage: StageArrays) -> Nodes:
         """The kernel's :class:`Nodes` of a stage."""
@@ -303,7 +314,7 @@ class NDBackend:
             V_next = np.full(shape, np.inf)
             V_next[land, self.rest] = 0.0
         V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort,
-                                                 V_next.reshape(-1), last)
+                                                 V_next.reshape(-1), last, self.peak)
         return V.reshape(shape), policy.reshape(shape), evaluated
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:

@@ -23,17 +23,25 @@ from .lattice import MAX_CONTROLS, cell
 #: Torque control, r >= 2: the accelerations enumerated span +-ACCELERATION_SPAN w_max / T per joint (w_max: the
 #: grid's largest speed; a quintic move peaks at 3.1 w / T when its speed peaks at w).
 ACCELERATION_SPAN = 4.0
+#: Peak criterion, r = 1, torque control: accelerations enumerated (odd: zero is one).
+PEAK_ACCELERATIONS = 41
 
 
 def enumerated_counts(problem: Problem, grid: Grid) -> tuple[int, ...]:
-    """Accelerations the r >= 2 DP enumerates per independent joint; () for r = 1 (real-valued control).
+    """Accelerations the enumerating DP enumerates per independent joint; () for r = 1 (real-valued control).
 
     The control grid's point count; under torque control one more where that
-    count is even, so that zero acceleration is one (:func:`discretise`).
+    count is even, so that zero acceleration is one (:func:`discretise`). A
+    peak criterion enumerates for r = 1 too (the max-plus recursion of
+    :mod:`jdt_pin.dp.backend_nd`): the control grid's points under
+    acceleration control, :data:`PEAK_ACCELERATIONS` under torque control.
     """
     joints = [grid.joints[name] for name in problem.redundancy.independent_joints]
     if len(joints) == 1:
-        return ()
+        if not problem.criterion.peak:
+            return ()
+        if problem.control_type == "torque":  # the torque range is a bound: accelerations are enumerated
+            return (PEAK_ACCELERATIONS,)
     odd = 1 if problem.control_type == "torque" else 0
     return tuple(g.control.count() | odd for g in joints)
 
@@ -59,6 +67,8 @@ class StateGrid:
         n_steps: Number of stages N (T / dt rounded); dt: the step T / N [s].
         start: Flat index of the initial position node.
         rest: Flat index of the zero-velocity node.
+        enumerated: The DP enumerates ``acceleration_axes`` (r >= 2, or a peak
+            criterion); False: r = 1's real-valued control.
     """
 
     position_axes: tuple
@@ -69,6 +79,7 @@ class StateGrid:
     dt: float
     start: int
     rest: int
+    enumerated: bool = True
 
     @property
     def r(self) -> int:
@@ -102,8 +113,8 @@ class StateGrid:
 
     @property
     def continuous_control(self) -> bool:
-        """True for r = 1: the control is real-valued within its range (``control_axes`` holds the range's ends)."""
-        return self.r == 1
+        """True for r = 1 and an integral criterion: the control is real-valued (``control_axes``: its range's ends)."""
+        return not self.enumerated
 
     @property
     def n_controls(self) -> int:
@@ -146,7 +157,7 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
     if math.prod(counts) > MAX_CONTROLS:
         raise ProblemError(f"{math.prod(counts)} control combinations per node: at most {MAX_CONTROLS} are supported; "
                            "use a larger control step")
-    if len(joints) == 1:  # real-valued control: only the range's end points
+    if not counts:  # r = 1, real-valued control: only the range's end points
         control_axes = (np.array([joints[0].control.lower, joints[0].control.upper]),)
     else:
         control_axes = tuple(g.control.points() for g in joints)
@@ -164,4 +175,5 @@ def discretise(problem: Problem, grid: Grid) -> StateGrid:
                                  [len(a) for a in position_axes])
     rest = np.ravel_multi_index(tuple(int(np.argmin(np.abs(a))) for a in velocity_axes),
                                 [len(a) for a in velocity_axes])
-    return StateGrid(position_axes, velocity_axes, control_axes, acceleration_axes, n_steps, dt, int(start), int(rest))
+    return StateGrid(position_axes, velocity_axes, control_axes, acceleration_axes, n_steps, dt, int(start), int(rest),
+                     bool(counts))

@@ -101,7 +101,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     require_memory(estimate(problem, grid), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"
     lattice = discretise(problem, grid)
-    backend = (R1Backend if lattice.r == 1 else NDBackend)(problem, lattice)
+    backend = (R1Backend if lattice.continuous_control else NDBackend)(problem, lattice)
     timings: dict[str, float] = {}
     N, dt, times = lattice.n_steps, lattice.dt, lattice.times
 
@@ -173,7 +173,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     timings["evaluate"] = time.perf_counter() - start
 
     # 5. polish --------------------------------------------------------------
-    if polish and result.status in REPAIRABLE:
+    if polish and result.status in REPAIRABLE and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()
         result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish)
         timings["polish"] = time.perf_counter() - start

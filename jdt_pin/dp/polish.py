@@ -381,6 +381,9 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     """
     if objective not in OBJECTIVES:
         raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
+    if problem.criterion.peak:
+        raise ArgumentError(f"the {problem.criterion.name} criterion (max_k P) is not smooth: the polish, a smooth "
+                            "local optimiser, cannot take it; the DP minimises it directly")
     if result.status not in REPAIRABLE or len(result.t) == 0:
         raise ResultError(f"cannot polish a result with status {result.status}")
     if len(result.t) < 3:

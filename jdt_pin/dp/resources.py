@@ -94,18 +94,19 @@ def estimate(problem: Problem, grid: Grid) -> Needs:
     joints = [grid.joints[name] for name in rmap.independent_joints]
     positions = math.prod(g.position.count(anchor=float(x)) for g, x in zip(joints, x0))
     velocities = math.prod(g.velocity.count(anchor=0.0) for g in joints)
-    controls = math.prod(enumerated_counts(problem, grid)) if r > 1 else 0
+    counts = enumerated_counts(problem, grid)
+    controls = math.prod(counts) if counts else 0
     n_steps, _ = grid.stages(problem.task.duration)
     per_stage = positions * velocities
     bounds = [g.position.aligned_ends(anchor=float(x)) for g, x in zip(joints, x0)]  # what the solve tabulates
     knots = DynamicsTable.count_knots(bounds, problem.task.duration, grid.knot_position_step, grid.knot_dt)
     width = nv + NodePolynomial.width(nv, r)
-    if r == 1:  # StageArrays (ok, p0..p2) and the kernel's Nodes (bounds, cost copies, c_ind), values, codes
+    if not counts:  # StageArrays (ok, p0..p2) and the kernel's Nodes (bounds, cost copies, c_ind), values, codes
         node_bytes = 1 + 3 * 8 + 1 + 2 * 8 + 3 * 8 + 8 + 8 + 2
         backward = per_stage * (n_steps + 1) * SECONDS_PER_NODE_R1
     else:  # ... and the torques on the velocity grid, the controls' landing scratch
         node_bytes = 1 + 8 * (1 + r + r * r) + 8 * (r + 2 * nv) + 8 + 8 + 2
-        backward = per_stage * (n_steps + 1) * controls * SECONDS_PER_TRANSITION_R2 * 4 ** (r - 2)
+        backward = per_stage * (n_steps + 1) * controls * SECONDS_PER_TRANSITION_R2 * 4.0 ** (r - 2)
     memory = {
         "knot_table": knots * (8 * width + 1),
         "policy": 2 * n_steps * per_stage,

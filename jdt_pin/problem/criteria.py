@@ -1,7 +1,12 @@
-r"""Optimisation criteria P(t), integrated over the motion.
+r"""Optimisation criteria P(t), integrated over the motion — or, for the peak criteria, its worst instant.
 
 * ``"disturbance"``: :math:`P_1 = \sum_i w_i \tau_{d,i}^2` (the paper's P1 when w = 1);
 * ``"torque"``: :math:`P_2 = \sum_i w_i \tau_i^2` (the paper's P2 when w = 1);
+* ``"peak_disturbance"``, ``"peak_torque"``: the same P1 or P2, but the
+  objective is its largest value over the samples, max_k P(t_k) [N²·m²]
+  (k < N, the rows the integral sums), which the DP minimises by a max-plus
+  recursion (:mod:`jdt_pin.dp.backend_nd`); a smooth local optimiser cannot
+  take it directly, so these results are not polished;
 * a user callable ``f(tau, tau_d) -> P``, vectorised over leading axes of
   arrays shaped (..., nv), [N·m] in, [N^2·m^2] (or any unit) out.
 
@@ -25,7 +30,9 @@ from ..errors import CriterionError, format_choices
 from ..redundancy.polynomial import NodePolynomial
 
 #: Built-in criterion names and the torque they weigh.
-BUILTIN_CRITERIA = {"disturbance": "tau_d", "torque": "tau"}
+BUILTIN_CRITERIA = {"disturbance": "tau_d", "torque": "tau", "peak_disturbance": "tau_d", "peak_torque": "tau"}
+#: The built-in criteria whose objective is the worst instant max_k P(t_k), not the integral.
+PEAK_CRITERIA = ("peak_disturbance", "peak_torque")
 
 
 @dataclass(frozen=True)
@@ -46,6 +53,19 @@ class Criterion:
     def builtin(self) -> bool:
         """True for the exact quadratic built-ins."""
         return self.function is None
+
+    @property
+    def peak(self) -> bool:
+        """True when the objective is max_k P(t_k) (:data:`PEAK_CRITERIA`), not ∫P dt."""
+        return self.name in PEAK_CRITERIA and self.builtin
+
+    def objective(self, P: np.ndarray, dt: float) -> float:
+        """The objective of P at the samples (N + 1,): the left-rectangle ∫P dt, or max_k P for a peak criterion.
+
+        Both leave the last row (at rest at T) out.
+        """
+        P = np.asarray(P, dtype=float)[:-1]
+        return float(np.max(P)) if self.peak else float(np.sum(P) * dt)
 
     @property
     def target(self) -> str | None:

@@ -103,7 +103,7 @@ def motion_result(problem: Problem, times, Q, V, A, meta: ResultMeta,
     meta = meta.updated(
         status=name,
         reason=reason,
-        objective=float(np.sum(P[:-1]) * dt),
+        objective=problem.criterion.objective(P, dt),
         integral_P1=float(np.sum(P1[:-1]) * dt),
         integral_P2=float(np.sum(P2[:-1]) * dt),
         max_task_error=task_error,

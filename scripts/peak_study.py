@@ -1,0 +1,41 @@
+"""The peak criteria on a problem: the worst instant against the integral's optimum.
+
+    python scripts/peak_study.py [PROBLEM] [--preset default]
+
+For P1 (``disturbance`` / ``peak_disturbance``) and P2 (``torque`` /
+``peak_torque``) one Markdown row per criterion: the largest P at the samples
+[N²m²] (k < N), the integral [N²m²s], the DP's own prediction of its
+objective, and the wall time [s] of ``jdt_pin.solve`` (the integral criteria
+polished, the peak ones not: max P is not smooth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from jdt_pin import load_problem, solve
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("problem", nargs="?", default="planar3")
+    parser.add_argument("--preset", default="default")
+    args = parser.parse_args(argv)
+    problem = load_problem(args.problem)
+    print("| criterion | max P1 [N²m²] | ∫P1 [N²m²s] | max P2 [N²m²] | ∫P2 [N²m²s] | DP prediction | time [s] |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for criterion in ("disturbance", "peak_disturbance", "torque", "peak_torque"):
+        start = time.perf_counter()
+        r = solve(problem.with_criterion(criterion), args.preset)
+        seconds = time.perf_counter() - start
+        if not r.ok:
+            print(f"| {criterion} | {r.status}: {r.reason} | | | | | {seconds:.2f} |")
+            continue
+        print(f"| {criterion} | {r.P1[:-1].max():.6g} | {r.meta.integral_P1:.6g} | {r.P2[:-1].max():.6g} | "
+              f"{r.meta.integral_P2:.6g} | {r.meta.objective_dp:.6g} | {seconds:.2f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

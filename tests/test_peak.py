@@ -1,0 +1,95 @@
+"""The peak criteria: max-plus DP against brute force, a lower worst instant than the integral's optimum."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from conftest import ROBOTS, planar3_spec
+
+import jdt_pin
+from jdt_pin.dp.discretisation import discretise
+from jdt_pin.dp.stage import build_stage
+from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.errors import ArgumentError
+from jdt_pin.problem.file import problem_from_dict
+
+DT = 1.01 / 4  # four stages
+DW = 0.4  # velocity step [rad/s]; accelerations step DW / DT, positions DW DT / 2: every landing is a node
+
+
+def _tiny_problem(criterion):
+    spec = planar3_spec(dt=DT, knot_position_step=0.05, knot_dt=0.05, joint3={
+        "position": [-0.6, 1.6, DW * DT / 2], "velocity": [-3 * DW, 3 * DW, DW],
+        "control": [-3 * DW / DT, 3 * DW / DT, DW / DT]})
+    spec["optimisation"].update(criterion=criterion, control="acceleration")
+    return problem_from_dict(spec, base_dir=ROBOTS)
+
+
+def _brute_force(problem):
+    """The smallest over every control sequence of max_k P_k, with P from the same node data the DP uses."""
+    grid = problem.grid("test")
+    lattice = discretise(problem, grid)
+    (x_axis,), (w_axis,) = lattice.position_axes, lattice.velocity_axes
+    table = DynamicsTable(problem.redundancy, problem.q0, [[x_axis[0], x_axis[-1]]], problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    N, dt = lattice.n_steps, lattice.dt
+    stages = [build_stage(problem, table.nodes(t, lattice.positions), lattice.velocities) for t in lattice.times[:N]]
+    controls = lattice.acceleration_axes[0]
+    x0 = x_axis[lattice.start]
+    best = np.inf
+    for sequence in itertools.product(controls, repeat=N - 1):
+        x, w, worst = x0, 0.0, 0.0
+        for k in range(N):
+            a = sequence[k] if k < N - 1 else -w / dt  # the last step stops the arm
+            i = int(round((x - x_axis[0]) / (x_axis[1] - x_axis[0])))
+            j = int(round((w - w_axis[0]) / (w_axis[1] - w_axis[0])))
+            if not (0 <= i < len(x_axis) and 0 <= j < len(w_axis)) or not stages[k].ok[i, j]:
+                worst = np.inf
+                break
+            assert abs(a) <= controls[-1] + 1e-9
+            s = stages[k]
+            worst = max(worst, s.p0[i, j] + s.p1[i, j, 0] * a + s.p2[i, j, 0, 0] * a * a)
+            x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+        best = min(best, worst)
+    return best, len(controls) ** (N - 1)
+
+
+@pytest.mark.parametrize("criterion", ["peak_disturbance", "peak_torque"])
+def test_max_plus_recursion_equals_brute_force_on_a_tiny_grid(criterion):
+    problem = _tiny_problem(criterion)
+    result = jdt_pin.solve(problem, "test")
+    expected, sequences = _brute_force(problem)
+    assert sequences == 7 ** 3 and np.isfinite(expected)
+    assert result.meta.objective_dp == pytest.approx(expected, rel=1e-9)
+    # on this lattice the DP's motion is one of the enumerated ones: its re-evaluated peak is the prediction,
+    # up to the knot table's interpolation of the node data
+    P = result.P1 if criterion == "peak_disturbance" else result.P2
+    assert result.meta.objective == pytest.approx(P[:-1].max())
+    assert result.meta.objective == pytest.approx(expected, rel=2e-3)
+
+
+def test_the_peak_criterion_lowers_the_worst_instant():
+    """The paper's problem on a coarse grid: max P1 below the ∫P1-optimal motion's, at a higher ∫P1."""
+    spec = planar3_spec(dt=0.0202, joint3={"position": [-1.5707963, 1.5707963, 0.02],
+                                           "velocity": [-3.14159, 3.14159, 0.1], "control": [-10.0, 10.0, 0.5]})
+    problem = problem_from_dict(spec, base_dir=ROBOTS)
+    integral = jdt_pin.solve(problem, "test")
+    peak = jdt_pin.solve(problem.with_criterion("peak_disturbance"), "test")
+    assert integral.ok and peak.ok and peak.meta.polish is None  # a peak criterion is not polished
+    assert peak.meta.objective == pytest.approx(peak.P1[:-1].max())
+    assert peak.meta.objective < 0.85 * integral.P1[:-1].max()
+    assert peak.meta.integral_P1 > integral.meta.integral_P1
+
+
+def test_smooth_local_optimisers_refuse_a_peak_criterion():
+    from jdt_pin.analysis.local import local_optimum
+    from jdt_pin.dp.polish import polish
+
+    problem = _tiny_problem("peak_disturbance")
+    with pytest.raises(ArgumentError, match="not smooth"):
+        local_optimum(problem, "test")
+    result = jdt_pin.solve(problem, "test")
+    with pytest.raises(ArgumentError, match="not smooth"):
+        polish(problem, result, "test")
