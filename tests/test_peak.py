@@ -93,3 +93,22 @@ def test_smooth_local_optimisers_refuse_a_peak_criterion():
     result = jdt_pin.solve(problem, "test")
     with pytest.raises(ArgumentError, match="not smooth"):
         polish(problem, result, "test")
+
+
+def test_a_peak_bound_holds_at_every_sample_after_the_polish(tmp_path):
+    """∫P1 subject to max P1 <= 1300 on the paper's problem (coarse grid): the bound holds, ∫P1 rises a little."""
+    from conftest import base_toml, write_toml
+
+    free = jdt_pin.solve(jdt_pin.load_problem(write_toml(tmp_path, base_toml())), "tiny")
+    path = write_toml(tmp_path, base_toml(extra="[optimisation]\npeak_bound = 1300.0"), "b.toml")
+    problem = jdt_pin.load_problem(path)
+    assert problem.peak_bound == 1300.0
+    bounded = jdt_pin.solve(problem, "tiny")
+    assert free.ok and bounded.ok and bounded.meta.polish.accepted
+    assert free.P1[:-1].max() > 1350.0  # the bound is active
+    assert bounded.P1[:-1].max() <= 1300.0 * (1 + 1e-3)
+    assert free.meta.objective < bounded.meta.objective < 1.1 * free.meta.objective
+    assert bounded.meta.peak_bound == 1300.0
+    with pytest.raises(jdt_pin.ProblemError, match="minimises the peak itself"):
+        problem.with_criterion("peak_disturbance").with_peak_bound(1300.0)
+    assert problem.with_criterion("peak_disturbance").peak_bound is None

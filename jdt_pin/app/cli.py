@@ -120,6 +120,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--criterion", choices=SOLVE_CRITERIA, default=None,
                        help="override the file's criterion (peak_*: minimise the worst instant max_t P, not ∫P dt)")
     solve.add_argument("--preset", default="default", help=PRESET_HELP)
+    solve.add_argument("--peak-bound", type=float, default=None, metavar="P",
+                       help="minimise ∫P dt subject to P <= this at every sample [N²·m²] (the problem file's "
+                            "[optimisation].peak_bound)")
     solve.add_argument("--gravity-feedforward", action="store_true",
                        help="the servos feed g(q) forward: the disturbance torque (and P1) excludes gravity "
                             "(the problem file's [robot].gravity_feedforward)")
@@ -404,6 +407,8 @@ def _cmd_solve(args) -> int:
         problem = problem.with_criterion(args.criterion)
     if args.gravity_feedforward:
         problem = problem.with_gravity_feedforward(True)
+    if args.peak_bound is not None:
+        problem = problem.with_peak_bound(args.peak_bound)
     problem.grid(args.preset)  # unknown preset: clear error before any work
     max_memory = None
     if args.max_memory is not None:

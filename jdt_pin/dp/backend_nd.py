@@ -162,13 +162,14 @@ def _landing_corners(shift_steps, w_land, origins, steps, counts, strides, r, fr
 
 
 @njit(cache=True, parallel=True)
-def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last, peak):
+def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last, peak, bound):
     """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
 
     When ``last``, ``V_next`` holds the terminal values (0 where the arm may
     rest at T, inf elsewhere). With ``peak`` the recursion is max-plus: a
     node's value is min over the controls of max(P, value at the landing
-    state), the smallest achievable worst P from there on (P >= 0). The parallel loop runs over the velocity
+    state), the smallest achievable worst P from there on (P >= 0). A
+    control whose P exceeds ``bound`` (inf: none) is infeasible. The parallel loop runs over the velocity
     nodes: for one velocity node and one control the landing cell's offset
     and weights are the same at every position node (the positions are grid
     points), so they are computed once and every position node reuses them.
@@ -260,6 +261,8 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                     cost += p1[node, d] * a[d]
                     for e in range(r):
                         cost += p2[node, d, e] * a[d] * a[e]
+                if cost > bound:
+                    continue
                 if peak:
                     total = max(total, cost)
                 else:
@@ -294,6 +297,7 @@ class NDBackend:
         self.rest = grid.rest
         self.w_bounds = (np.array([a[0] for a in grid.velocity_axes]), np.array([a[-1] for a in grid.velocity_axes]))
         self.peak = bool(problem.criterion.peak)
+        self.bound = np.inf if problem.peak_bound is None else float(problem.peak_bound)
 
     def prepare(self, stage: StageArrays) -> Nodes:
         """The kernel's :class:`Nodes` of a stage."""
@@ -314,7 +318,7 @@ class NDBackend:
             V_next = np.full(shape, np.inf)
             V_next[land, self.rest] = 0.0
         V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort,
-                                                 V_next.reshape(-1), last, self.peak)
+                                                 V_next.reshape(-1), last, self.peak, self.bound)
         return V.reshape(shape), policy.reshape(shape), evaluated
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:

@@ -566,6 +566,29 @@ def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
     return V, policy
 
 
+def _below_bound(stage: StageArrays, ok, a_lo, a_hi, bound: float):
+    """Feasibility and acceleration bounds (n_x, n_w) with P(a) = p0 + p1 a + p2 a² <= ``bound`` added.
+
+    P is a convex quadratic in a (p2 >= 0): its sublevel set is an interval,
+    intersected with [a_lo, a_hi]; a node whose interval is empty is infeasible.
+    """
+    p0, p1, p2 = stage.p0, stage.p1[..., 0], stage.p2[..., 0, 0]
+    lo, hi = np.full(p0.shape, -np.inf), np.full(p0.shape, np.inf)
+    curved = p2 > 1e-300
+    disc = p1 * p1 - 4.0 * p2 * (p0 - bound)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(curved, (-p1 - root) / (2.0 * p2), lo)
+        hi = np.where(curved, (-p1 + root) / (2.0 * p2), hi)
+        slope = ~curved & (np.abs(p1) > 0.0)  # linear: a half-line
+        edge = (bound - p0) / np.where(slope, p1, 1.0)
+    lo = np.where(slope & (p1 < 0), edge, lo)
+    hi = np.where(slope & (p1 > 0), edge, hi)
+    empty = (curved & (disc < 0.0)) | (~curved & ~slope & (p0 > bound))
+    lo, hi = np.maximum(lo, a_lo), np.minimum(hi, a_hi)
+    return ok & ~empty & (lo <= hi), np.ascontiguousarray(lo), np.ascontiguousarray(hi)
+
+
 class R1Backend:
     """The DP backend for one independent joint (kernels above); see :mod:`jdt_pin.dp.driver`."""
 
@@ -579,6 +602,7 @@ class R1Backend:
         self.effort = problem.robot.effort_limits()
         self.use_effort = bool(problem.effort_limits)
         self.independent = int(problem.redundancy.independent_index[0])
+        self.peak_bound = problem.peak_bound
         self._unbounded_arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def _unbounded(self, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
@@ -600,6 +624,8 @@ class R1Backend:
                                                                                            tau_u)), self.effort, True)
         else:  # no effort limits: the acceleration is unbounded by them (one pair of arrays per shape)
             ok, (a_lo, a_hi) = stage.ok, self._unbounded(stage.ok.shape)
+        if self.peak_bound is not None:
+            ok, a_lo, a_hi = _below_bound(stage, ok, a_lo, a_hi, self.peak_bound)
         c_ind = node_polynomial(w, *(np.ascontiguousarray(c[:, ind]) for c in (poly.tau0, tau1, tau2)))
         return Nodes(ok, a_lo, a_hi, np.ascontiguousarray(stage.p0), np.ascontiguousarray(stage.p1[..., 0]),
                      np.ascontiguousarray(stage.p2[..., 0, 0]), c_ind, np.ascontiguousarray(tau_u[:, ind]))

@@ -14,7 +14,8 @@ finishes the job locally, on *exactly* the problem the result reports:
   limits and speed limits, the control bounds (the independent torque or
   acceleration, k < N), the effort limits when enforced (also the holding
   torque at rest), the clearance of every pair the problem names (distance
-  minus margin >= 0), and the independent coordinates within the grid's
+  minus margin >= 0), P <= the problem's ``peak_bound`` (k < N) when it has
+  one, and the independent coordinates within the grid's
   position range (the extent of the knot table); each with a small margin
   inside the evaluator's tolerance.
 
@@ -170,6 +171,8 @@ class _Model:
         parts.append(np.repeat(self.x_range[:, 1] - self.x_range[:, 0], 2))
         if self.problem.clearance is not None:
             parts.append(np.full(self.problem.clearance.count, CLEARANCE_SCALE))
+        if self.problem.peak_bound is not None:
+            parts.append(np.array([self.problem.peak_bound]))
         return np.concatenate(parts)
 
     def _values(self, nodes, x, w, a):
@@ -195,6 +198,8 @@ class _Model:
         rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
         if nodes.slack is not None:
             rows.append(nodes.slack)
+        if self.problem.peak_bound is not None:
+            rows.append((self.problem.peak_bound - P)[:, None])
         G = np.concatenate(rows, axis=1)
         return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale, Y
 
@@ -229,6 +234,8 @@ class _Model:
         P, G, Y = (z.reshape(len(blocks), n_points, *z.shape[1:]) for z in (P, G, Y))
         G = G[:, :N + 1]  # constraints at the samples
         G[:, N, control] = 1e6  # no control bound at rest (the row after the last step)
+        if self.problem.peak_bound is not None:
+            G[:, N, -1] = 1e6  # nor the bound on P: the rest row is not in the objective
         ok = nodes.ok[:N + 1]
         J = float(self.point_weight @ P[0])
         if not derivatives:

@@ -42,7 +42,8 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     """The :class:`StageArrays` at the position nodes of ``nodes`` and every velocity of ``velocities`` (n_vel, r).
 
     ``cost=False`` leaves the stage cost out (zero coefficients): for the
-    forward pass, which needs only feasibility and the control maps.
+    forward pass, which needs only feasibility and the control maps (unless the
+    problem bounds P, ``peak_bound``: the backends need P for that bound).
     """
     robot = problem.robot
     lower, upper = robot.position_limits()
@@ -52,7 +53,7 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     W = np.ascontiguousarray(velocities, dtype=float)
     poly = nodes.poly
     ok = _speed_ok(W, x_ok, np.ascontiguousarray(poly.v0), np.ascontiguousarray(poly.v1), robot.velocity_limits())
-    if cost:
+    if cost or problem.peak_bound is not None:  # a bound on P needs P
         p0, p1, p2 = problem.criterion.quadratic(poly, W)
     else:
         n_pos, (n_vel, r) = ok.shape[0], W.shape

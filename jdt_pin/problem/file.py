@@ -44,6 +44,8 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
                                          # { joint3 = [lower, upper] } (anywhere in the range;
                                          # a number for a joint: that value)
     terminal_tolerance = 0.01            # optional [rad or m]
+    # peak_bound = 1200.0                # optional: P <= this at every sample [N²·m²]
+    #                                    # (criterion "peak_disturbance"/"peak_torque" minimises max P)
 
     [[obstacles]]                        # optional, one table per static obstacle
     shape = "cylinder"                   # "sphere", "box", "capsule", "cylinder" or "mesh"
@@ -185,6 +187,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         grids=spec["grid"],
         terminal_position=opt["terminal_position"],
         terminal_tolerance=opt["terminal_tolerance"],
+        peak_bound=opt["peak_bound"],
         effort_limits=opt["effort_limits"],
         name=spec["name"],
         source=source,

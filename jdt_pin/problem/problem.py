@@ -49,6 +49,8 @@ class Problem:
         name: Problem name; source: the file it came from, if any.
         clearance: Distances to keep from obstacles (and between link pairs), or None
             (:mod:`jdt_pin.model.clearance`): a configuration closer than a pair's margin is infeasible.
+        peak_bound: Upper bound on the criterion's P at every sample (k < N) [its unit, N²·m² for
+            the built-ins], or None: minimise ∫P dt subject to max_k P(t_k) <= peak_bound.
     """
 
     redundancy: RedundancyMap
@@ -63,6 +65,7 @@ class Problem:
     source: str = ""
     terminal_halfwidth: np.ndarray | None = None
     clearance: Clearance | None = None
+    peak_bound: float | None = None
 
     @property
     def task(self) -> EndEffectorTask:
@@ -113,8 +116,22 @@ class Problem:
         return window
 
     def with_criterion(self, criterion) -> Problem:
-        """A copy of the problem with another criterion."""
-        return replace(self, criterion=get_criterion(criterion, self.robot.nv))
+        """A copy of the problem with another criterion (a peak criterion drops ``peak_bound``)."""
+        crit = get_criterion(criterion, self.robot.nv)
+        return replace(self, criterion=crit, peak_bound=None if crit.peak else self.peak_bound)
+
+    def with_peak_bound(self, bound: float | None) -> Problem:
+        """A copy that minimises ∫P dt subject to P <= ``bound`` at every sample (None: no bound).
+
+        Raises:
+            ProblemError: A bound that is not a positive number, or a peak criterion.
+        """
+        if bound is not None:
+            bound = Number(positive=True, unit="the criterion's unit, N²·m²").check(bound, "peak_bound")
+            if self.criterion.peak:
+                raise ProblemError(f"peak_bound bounds an integral criterion's P; the {self.criterion.name} "
+                                   "criterion minimises the peak itself: give one or the other")
+        return replace(self, peak_bound=bound)
 
     def with_gravity_feedforward(self, on: bool = True) -> Problem:
         """A copy whose servos feed gravity forward (``on``) or not: the disturbance torque excludes g(q).
@@ -152,12 +169,14 @@ def build_problem(
     source: str = "",
     start_tolerance: float = 1e-6,
     clearance: ClearanceSpec | None = None,
+    peak_bound: float | None = None,
 ) -> Problem:
     """Validate and assemble a :class:`Problem`.
 
     ``clearance`` (obstacles, margins [m], self-collision pairs) makes every
     configuration closer than a margin infeasible; the initial configuration
-    must keep it.
+    must keep it. ``peak_bound`` bounds the criterion's P at every sample
+    (the bounded form of the integral criteria; not with a peak criterion).
 
     Raises:
         ProblemError: Unknown control type, an initial configuration off the
@@ -228,7 +247,7 @@ def build_problem(
     return Problem(
         rmap, q0, crit, control_type, parsed, term, terminal_tolerance, bool(effort_limits), name, source, halfwidth,
         keep,
-    )
+    ).with_peak_bound(peak_bound)
 
 
 def _terminal_ranges(table: Mapping, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -363,9 +363,10 @@ def optimisation_section(r: int) -> Table:
         {"criterion": Choice(tuple(BUILTIN_CRITERIA)), "weights": ListOf(Number(nonnegative=True),
                                                                            "a list of non-negative numbers"),
          "control": Choice(CONTROL_TYPES), "effort_limits": Flag(), "terminal_position": terminal_position_field(r),
-         "terminal_tolerance": Number(positive=True, unit="rad or m")},
+         "terminal_tolerance": Number(positive=True, unit="rad or m"),
+         "peak_bound": Number(positive=True, unit="the criterion's unit, N²·m²")},
         defaults={"criterion": "disturbance", "weights": None, "control": "torque", "effort_limits": False,
-                  "terminal_position": None, "terminal_tolerance": None})
+                  "terminal_position": None, "terminal_tolerance": None, "peak_bound": None})
 
 
 #: ``[[obstacles]]``: static obstacles (:class:`~jdt_pin.model.clearance.Obstacle`).

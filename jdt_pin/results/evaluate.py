@@ -16,6 +16,9 @@ from .meta import ClearanceReport, CriterionInfo, ResultMeta, RobotInfo, Status,
 #: A motion closer than a pair's margin by more than this [m] breaks the clearance (the knot table's
 #: interpolation of distances, which the DP and the polish use, is this accurate on the shipped problems).
 CLEARANCE_TOLERANCE = 1e-4
+#: A sample's P above the problem's ``peak_bound`` by more than this share of it breaks the bound (the DP and the
+#: polish bound the knot table's interpolated P; Pinocchio's differs by its interpolation error).
+PEAK_TOLERANCE = 1e-3
 from .result import Result
 
 
@@ -45,6 +48,7 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
         terminal_halfwidth=None if problem.terminal_halfwidth is None else [
             None if np.isnan(h) else float(h) for h in problem.terminal_halfwidth],
         obstacles=None if problem.clearance is None else problem.clearance.spec.to_dict(),
+        peak_bound=problem.peak_bound,
         version=__version__,
         **fields,
     )
@@ -97,6 +101,9 @@ def motion_result(problem: Problem, times, Q, V, A, meta: ResultMeta,
     if report is not None and report.min_slack < -CLEARANCE_TOLERANCE:
         violations.append(f"clearance below the margin: {report.pair} at t = {report.time:.4g} s is "
                           f"{report.min_distance:.4g} m apart ({-report.min_slack:.3g} m inside the margin)")
+    if problem.peak_bound is not None and len(P) > 1 and P[:-1].max() > problem.peak_bound * (1 + PEAK_TOLERANCE):
+        k = int(np.argmax(P[:-1]))
+        violations.append(f"P = {P[k]:.6g} at t = {times[k]:.4g} s is above the peak bound {problem.peak_bound:g}")
     name, reason = status or (Status.OK, "")
     if name == Status.OK and violations:
         name, reason = Status.CONSTRAINT_VIOLATION, "; ".join(violations)

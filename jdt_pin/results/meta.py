@@ -45,6 +45,7 @@ key                  content (SI units)
                      position [m], rpy [rad], dimensions [m]), ``margin`` [m], ``links``,
                      ``self_pairs``, ``self_margin`` [m] (absent: no clearance)
 ``clearance``        :class:`ClearanceReport`: the smallest clearance along the motion
+``peak_bound``       the bound on P at every sample, when the problem has one [criterion units]
 ==================== ================================================================
 
 The robot's URDF text is stored beside the JSON (the ``urdf_xml`` entry of
@@ -341,6 +342,7 @@ class ResultMeta(_Section):
     polish: Polish | None = None
     obstacles: dict | None = None
     clearance: ClearanceReport | None = None
+    peak_bound: float | None = None
     extra: dict = field(default_factory=dict, metadata={"json": False})
 
     _nested: ClassVar[dict[str, type]] = {
