@@ -106,6 +106,10 @@ def test_problem_file_obstacles_reach_the_problem_and_the_result(tmp_path):
     back = jdt_pin.load_result(saved)
     assert back.meta.obstacles == problem.clearance.spec.to_dict()
     assert back.meta.clearance == result.meta.clearance
+    from jdt_pin.viz.plots import write_figures
+
+    written = write_figures([back], tmp_path / "figures")
+    assert tmp_path / "figures" / "clearance.png" in written and (tmp_path / "figures" / "clearance.png").stat().st_size
 
 
 def _pillar_problem(position, radius, margin=0.02):
@@ -191,3 +195,20 @@ def test_the_viewer_draws_each_obstacle_where_it_stands():
         assert np.allclose(T[:3, 3], np.array(obstacle.position) + offset)
     post = drawn["jdt/obstacles_a/post"]["transform"]
     assert np.allclose(post[:3, :3] @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])  # meshcat's cylinder axis (y) on world z
+
+
+def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into():
+    """robots/planar3_pillar.toml: the natural start collides; DP + polish keeps the margin without a start."""
+    from jdt_pin.analysis.motion import annotate
+
+    problem = jdt_pin.load_problem(ROBOTS / "planar3_pillar.toml")
+    times = np.linspace(0.0, problem.task.duration, 51)
+    x0 = problem.redundancy.independent_coordinates(problem.q0)
+    held = problem.redundancy.trace(times, np.tile(x0, (len(times), 1)), problem.q0, max_jump=0.5)
+    assert all(s.ok for s in held)
+    assert problem.clearance.slack(np.array([s.q for s in held])).min() < -0.05  # deep into the pillar
+    result = annotate(problem, jdt_pin.solve(problem, "auto", progress=False))
+    assert result.ok and result.meta.polish.accepted
+    report = result.meta.clearance
+    assert report.min_slack >= -1e-4 and report.between_min_slack >= -1e-4
+    assert report.min_slack < 1e-3  # it passes the pillar at the margin

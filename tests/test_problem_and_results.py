@@ -61,7 +61,8 @@ def test_initial_configuration_off_the_path(tmp_path):
 
 
 def test_unknown_choices_are_listed(tmp_path):
-    with pytest.raises(ProblemError, match=r"criterion must be one of 'disturbance', 'torque', got 'jerk'"):
+    with pytest.raises(ProblemError, match=r"criterion must be one of 'disturbance', 'torque', 'peak_disturbance', "
+                                          r"'peak_torque', got 'jerk'"):
         load_problem(write_toml(tmp_path, base_toml(extra='[optimisation]\ncriterion = "jerk"')))
     with pytest.raises(CriterionError, match="unknown criterion 'jerk'.*'disturbance', 'torque'"):
         load_problem(write_toml(tmp_path, base_toml())).with_criterion("jerk")

@@ -391,7 +391,7 @@ def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
                   np.zeros((n_pos, 3, r)))
     V_next = rng.random(n) * 10
     V_next[rng.random(n) < 0.25] = np.inf
-    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last)
+    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last, False, np.inf)
     expected = _nd_reference(lattice, controls, nodes, V_next, last)
     assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
     assert np.array_equal(np.isfinite(V), np.isfinite(expected))

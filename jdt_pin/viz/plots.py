@@ -9,7 +9,9 @@
 * ``joints.png`` — joint positions and velocities of every result (Fig. 7);
 * ``end_effector.png`` — end-effector distance along the path, speed and
   acceleration (Fig. 8);
-* ``P1_overlay.png`` — P1(t) of every result on a log scale.
+* ``P1_overlay.png`` — P1(t) of every result on a log scale;
+* ``clearance.png`` — each obstacle's distance to the robot over time, with
+  its margin (results of problems with obstacles only).
 
 :func:`tracking_figure` draws a simulation's tracking errors (``jdt simulate``);
 :func:`corridor_figure` the (t, q_ind) plane of a problem with its infeasible
@@ -164,6 +166,36 @@ def p1_overlay_figure(results: Mapping[str, Result], path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def clearance_figure(results: Mapping[str, Result], path: Path) -> Path:
+    """Distance [m] of each obstacle (and self pair group) to the robot along every result, with its margin.
+
+    Distances are measured again with coal from the results' configurations
+    and ``meta.obstacles`` (:mod:`jdt_pin.model.clearance`); per obstacle the
+    smallest over the robot's links.
+    """
+    from ..model.clearance import ClearanceSpec, build_clearance
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, res in results.items():
+        if not res.meta.obstacles:
+            continue
+        clearance = build_clearance(res.robot, ClearanceSpec.from_dict(res.meta.obstacles))
+        distances = clearance.distances(res.q)
+        groups: dict[str, list[int]] = {}
+        for k, pair in enumerate(clearance.pairs):
+            groups.setdefault(pair.split(" | ", 1)[1], []).append(k)
+        for name, columns in groups.items():
+            line, = ax.plot(res.t, distances[:, columns].min(axis=1), label=f"{label}: {name}")
+            ax.axhline(clearance.margins[columns].max(), color=line.get_color(), ls="--", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("smallest distance to the robot [m]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("clearance along each solution (dashed: the margin)")
+    return save_figure(fig, path)
+
+
 def write_figures(results: Mapping[str, Result] | list[Result], out_dir: str | Path) -> list[Path]:
     """All figures for labelled results into ``out_dir``; returns the files written."""
     if not isinstance(results, Mapping):
@@ -186,6 +218,8 @@ def write_figures(results: Mapping[str, Result] | list[Result], out_dir: str | P
         written.append(joints_figure(results, out / "joints.png"))
         written.append(end_effector_figure(next(iter(results.values())), out / "end_effector.png"))
         written.append(p1_overlay_figure(results, out / "P1_overlay.png"))
+        if any(res.meta.obstacles for res in results.values()):
+            written.append(clearance_figure(results, out / "clearance.png"))
     return written
 
 
