@@ -227,7 +227,9 @@ def corridor_figure(problem, results: Mapping[str, Result], path: str | Path, pr
     """The (t, q_ind) plane (r = 1) with its infeasible points shaded and each result's path over it.
 
     Infeasibility is :func:`~jdt_pin.analysis.check.feasible_map`'s; the paths
-    are the results' independent coordinates, labelled by ``results``' keys.
+    are the results' independent coordinates, labelled by ``results``' keys;
+    a dotted line marks the independent joint held at its start value (the
+    natural start of a local optimiser).
     """
     from ..analysis.check import feasible_map
 
@@ -241,9 +243,12 @@ def corridor_figure(problem, results: Mapping[str, Result], path: str | Path, pr
     for label, result in results.items():
         if result.ok:
             ax.plot(result.t, result.robot.coordinates(result.q)[:, index], lw=2, label=label)
+    start = problem.robot.coordinates(problem.q0)[index]
+    ax.axhline(start, color="0.35", ls=":", lw=1.2, label=f"{name} held at its start value")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{name} [{unit}]")
-    ax.set_title(f"{problem.name}: where {name} may be (grey: infeasible — IK or a joint limit)")
+    causes = "IK, a joint limit or the clearance" if problem.clearance is not None else "IK or a joint limit"
+    ax.set_title(f"{problem.name}: where {name} may be (grey: infeasible — {causes})", fontsize=10)
     ax.legend(loc="best", fontsize=8)
     return save_figure(fig, Path(path))
 
