@@ -212,3 +212,52 @@ def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into():
     report = result.meta.clearance
     assert report.min_slack >= -1e-4 and report.between_min_slack >= -1e-4
     assert report.min_slack < 1e-3  # it passes the pillar at the margin
+
+
+CELL_URDF = """<?xml version="1.0"?>
+<robot name="cell">
+  <link name="floor"/>
+  <link name="crate"><collision><origin xyz="0.5 -0.5 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+  </link>
+  <link name="shelf"><visual><geometry><box size="0.2 0.3 0.2"/></geometry></visual></link>
+  <joint name="crate_joint" type="fixed"><parent link="floor"/><child link="crate"/></joint>
+  <joint name="shelf_joint" type="fixed"><parent link="floor"/><child link="shelf"/>
+    <origin xyz="0.5 -0.35 0"/></joint>
+</robot>
+"""
+
+
+def test_a_whole_cell_from_a_urdf(arm, tmp_path):
+    """A cell URDF's shapes become obstacles where the URDF places them (moved by the obstacle's own placement)."""
+    from jdt_pin.viz import viewer
+
+    (tmp_path / "cell.urdf").write_text(CELL_URDF)
+    cell = Obstacle("cell", "urdf", position=(0.0, -0.1, 0.0), urdf=str(tmp_path / "cell.urdf"))
+    names = [name for name, _, _ in cell.parts()]
+    assert sorted(names) == ["cell/crate_0", "cell/shelf_0"]
+    c = build_clearance(arm, ClearanceSpec((cell,)))
+    d = dict(zip(c.pairs, c.distances(arm.configuration(np.zeros(3)))))
+    assert d["link1_0 | cell/crate_0"] == pytest.approx(0.6 - LINK_RADIUS - 0.05, abs=1e-6)  # sphere at y = -0.6
+    assert d["link1_0 | cell/shelf_0"] == pytest.approx(0.45 - 0.15 - LINK_RADIUS, abs=1e-6)  # box face at y = -0.3
+    drawn = []
+
+    class Node:
+        def __init__(self, path):
+            self.path = path
+
+        def set_object(self, geometry, material=None):
+            drawn.append(self.path)
+
+        def set_transform(self, matrix):
+            pass
+
+    class Recorder:
+        def __getitem__(self, path):
+            return Node(path)
+
+    viewer._draw_obstacles(Recorder(), "jdt/obstacles_a", ClearanceSpec((cell,)).to_dict(), np.zeros(3))
+    assert sorted(drawn) == ["jdt/obstacles_a/cell/crate_0", "jdt/obstacles_a/cell/shelf_0"]
+    path = write_toml(tmp_path, base_toml(extra='\n[[obstacles]]\nshape = "urdf"\nurdf = "cell.urdf"\n'
+                                                "position = [0.0, -0.1, 0.0]\n"))
+    problem = jdt_pin.load_problem(path)
+    assert problem.clearance.count == 2 * 6  # two shapes, six moving link geometries

@@ -1,8 +1,10 @@
 r"""Clearance: distances [m] between the robot's links and static obstacles (and chosen link pairs).
 
 An :class:`Obstacle` is a shape fixed in the world — a sphere, a box, a
-capsule or a cylinder (their axis along the obstacle's local z), or a
-triangle mesh read from a file — placed by a position [m] and roll-pitch-yaw
+capsule or a cylinder (their axis along the obstacle's local z), a triangle
+mesh read from a file, or a whole cell described by a URDF (every
+``<collision>`` element of its links, ``<visual>`` where it has none, at the
+URDF's zero configuration) — placed by a position [m] and roll-pitch-yaw
 angles [rad]. :class:`Clearance` puts the robot's collision geometry (the
 URDF's ``<collision>`` elements; its ``<visual>`` ones where it has none) and
 the obstacles into one Pinocchio ``GeometryModel`` and measures, with coal,
@@ -29,7 +31,7 @@ from ..errors import ProblemError, format_choices
 
 #: Obstacle shapes and the dimensions each needs [m].
 SHAPES = {"sphere": ("radius",), "box": ("size",), "capsule": ("radius", "length"),
-          "cylinder": ("radius", "length"), "mesh": ("mesh",)}
+          "cylinder": ("radius", "length"), "mesh": ("mesh",), "urdf": ("urdf",)}
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,8 @@ class Obstacle:
         length: Capsule or cylinder length along its axis [m] (a capsule's without its end caps).
         mesh: Mesh file (STL, OBJ, DAE, ...), absolute or relative to the problem file.
         scale: Mesh scale per axis.
+        urdf: A cell's URDF file (shape ``"urdf"``); its meshes resolve relative to it
+            (``package://`` URIs from its folder and the folder above).
         margin: Clearance margin [m] of this obstacle's pairs; None: the problem's.
     """
 
@@ -59,6 +63,7 @@ class Obstacle:
     mesh: str | None = None
     scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
     margin: float | None = None
+    urdf: str | None = None
 
     def __post_init__(self):
         if self.shape not in SHAPES:
@@ -76,13 +81,15 @@ class Obstacle:
             raise ProblemError(f"obstacle {self.name!r}: margin must be non-negative [m], got {self.margin!r}")
         if self.mesh is not None and self.shape == "mesh" and not Path(self.mesh).is_file():
             raise ProblemError(f"obstacle {self.name!r}: mesh file {self.mesh!r} does not exist")
+        if self.urdf is not None and self.shape == "urdf" and not Path(self.urdf).is_file():
+            raise ProblemError(f"obstacle {self.name!r}: URDF file {self.urdf!r} does not exist")
 
     def placement(self) -> pin.SE3:
         """World placement of the obstacle's frame."""
         return pin.SE3(pin.rpy.rpyToMatrix(*self.rpy), np.asarray(self.position, dtype=float))
 
     def geometry(self):
-        """The coal shape."""
+        """The coal shape (not for a ``"urdf"`` cell: see :meth:`parts`)."""
         import coal
 
         if self.shape == "sphere":
@@ -93,10 +100,36 @@ class Obstacle:
             return coal.Capsule(self.radius, self.length)
         if self.shape == "cylinder":
             return coal.Cylinder(self.radius, self.length)
+        if self.shape == "urdf":
+            raise ProblemError(f"obstacle {self.name!r} is a URDF cell of several shapes: use parts()")
         try:
             return coal.MeshLoader().load(str(self.mesh), np.asarray(self.scale, dtype=float))
         except Exception as exc:  # coal/assimp: an unreadable mesh
             raise ProblemError(f"obstacle {self.name!r}: cannot read mesh {self.mesh!r}: {exc}") from exc
+
+    def parts(self) -> list[tuple[str, pin.SE3, object]]:
+        """(name, world placement, coal shape) of each of the obstacle's shapes: one, or a URDF cell's every one."""
+        if self.shape != "urdf":
+            return [(self.name, self.placement(), self.geometry())]
+        path = Path(self.urdf)
+        dirs = [str(path.parent), str(path.parent.parent)]
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+            kinds = (pin.GeometryType.COLLISION, pin.GeometryType.VISUAL)
+            geoms = [pin.buildGeomFromUrdf(model, str(path), kind, package_dirs=dirs) for kind in kinds]
+        except (RuntimeError, ValueError, OSError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ProblemError(f"obstacle {self.name!r}: cannot read the cell URDF {self.urdf!r}: {first}") from exc
+        data, base, out = model.createData(), self.placement(), []
+        covered = {obj.parentFrame for obj in geoms[0].geometryObjects}  # links with collision geometry
+        for k, geom in enumerate(geoms):
+            gdata = geom.createData()
+            pin.updateGeometryPlacements(model, data, geom, gdata, pin.neutral(model))
+            out += [(f"{self.name}/{obj.name}", base * gdata.oMg[i], obj.geometry)
+                    for i, obj in enumerate(geom.geometryObjects) if k == 0 or obj.parentFrame not in covered]
+        if not out:
+            raise ProblemError(f"obstacle {self.name!r}: the cell URDF {self.urdf!r} has no geometry")
+        return out
 
     def to_dict(self) -> dict:
         """Plain data (for result files); :meth:`from_dict` reads it back."""
@@ -230,16 +263,14 @@ def build_clearance(robot, spec: ClearanceSpec) -> Clearance | None:
               and (not spec.links or link_of[k] in spec.links)]
     if spec.obstacles and not moving:
         raise ProblemError("clearance: no moving link of the robot has geometry to keep clear of the obstacles")
-    n_robot = len(geom.geometryObjects)
-    for obstacle in spec.obstacles:
-        if geom.existGeometryName(obstacle.name):
-            raise ProblemError(f"obstacle name {obstacle.name!r} is also a geometry of the robot: rename it")
-        geom.addGeometryObject(pin.GeometryObject(obstacle.name, 0, 0, obstacle.placement(), obstacle.geometry()))
     pairs: list[_Pair] = []
-    for j, obstacle in enumerate(spec.obstacles):
+    for obstacle in spec.obstacles:
         margin = spec.margin if obstacle.margin is None else obstacle.margin
-        for k in moving:
-            pairs.append(_Pair(k, n_robot + j, margin, f"{geom.geometryObjects[k].name} | {obstacle.name}"))
+        for name, placement, shape in obstacle.parts():
+            if geom.existGeometryName(name):
+                raise ProblemError(f"obstacle name {name!r} is also a geometry of the robot: rename it")
+            index = geom.addGeometryObject(pin.GeometryObject(name, 0, 0, placement, shape))
+            pairs += [_Pair(k, index, margin, f"{geom.geometryObjects[k].name} | {name}") for k in moving]
     for a, b in spec.self_pairs:
         for k in (i for i, link in enumerate(link_of) if link == a):
             for m in (i for i, link in enumerate(link_of) if link == b):
@@ -256,7 +287,8 @@ def obstacles_from_tables(tables: Sequence[Mapping], base_dir: Path) -> tuple[Ob
     for k, table in enumerate(tables):
         data = dict(table)
         data.setdefault("name", f"obstacle{k}")
-        if "mesh" in data:
-            data["mesh"] = str((base_dir / data["mesh"]).resolve())
+        for key in ("mesh", "urdf"):
+            if key in data:
+                data[key] = str((base_dir / data[key]).resolve())
         out.append(Obstacle.from_dict(data))
     return tuple(out)

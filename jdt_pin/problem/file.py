@@ -48,10 +48,11 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
     #                                    # (criterion "peak_disturbance"/"peak_torque" minimises max P)
 
     [[obstacles]]                        # optional, one table per static obstacle
-    shape = "cylinder"                   # "sphere", "box", "capsule", "cylinder" or "mesh"
+    shape = "cylinder"                   # "sphere", "box", "capsule", "cylinder", "mesh" or "urdf"
     position = [1.2, 0.3, 0.0]           # [m], world frame; rpy = [r, p, y] [rad] (axis: local z)
     radius = 0.1                         # [m]; a box: size = [sx, sy, sz]; capsule/cylinder: length
-                                         # a mesh: mesh = "cell.stl" (relative to this file), scale
+                                         # a mesh: mesh = "part.stl" (relative to this file), scale;
+                                         # a cell: urdf = "cell.urdf" (its links' shapes at zero)
     # margin = 0.05                      # [m], this obstacle's own margin
 
     [clearance]                          # optional

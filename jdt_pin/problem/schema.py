@@ -371,11 +371,11 @@ def optimisation_section(r: int) -> Table:
 
 #: ``[[obstacles]]``: static obstacles (:class:`~jdt_pin.model.clearance.Obstacle`).
 OBSTACLE = Table(
-    {"name": NAME, "shape": Choice(("sphere", "box", "capsule", "cylinder", "mesh")),
+    {"name": NAME, "shape": Choice(("sphere", "box", "capsule", "cylinder", "mesh", "urdf")), "urdf": Text(),
      "position": Numbers((3,), "m"), "rpy": Numbers((3,), "rad"), "radius": Number(positive=True, unit="m"),
      "size": Numbers((3,), "m"), "length": Number(positive=True, unit="m"), "mesh": Text(),
      "scale": Numbers((3,)), "margin": Number(nonnegative=True, unit="m")},
-    required=("shape",), hint="shape = 'sphere', 'box', 'capsule', 'cylinder' or 'mesh', and its dimensions",
+    required=("shape",), hint="shape = 'sphere', 'box', 'capsule', 'cylinder', 'mesh' or 'urdf', and its dimensions",
     description="a table {shape = .., position = [x, y, z], ...}")
 OBSTACLES = ListOf(OBSTACLE, "a list of obstacle tables ([[obstacles]])")
 #: ``[clearance]``: margins [m], the links kept clear, self-collision pairs.

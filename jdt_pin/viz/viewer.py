@@ -302,31 +302,43 @@ def _draw_obstacles(vis, node: str, spec: dict | None, offset: np.ndarray) -> No
                                                     transparent=True)
     for data in spec["obstacles"]:
         try:
-            obstacle = Obstacle.from_dict(data)
-        except ProblemError as exc:  # a mesh file not on this machine
+            parts = Obstacle.from_dict(data).parts()
+        except ProblemError as exc:  # a mesh or cell file not on this machine
             warnings.warn(f"{exc}; the obstacle is not drawn", stacklevel=2)
             continue
-        placement = np.eye(4)
-        placement[:3, :3] = pin.rpy.rpyToMatrix(*data.get("rpy", (0.0, 0.0, 0.0)))
-        placement[:3, 3] = np.asarray(data.get("position", (0.0, 0.0, 0.0)), dtype=float) + offset
-        turn = np.eye(4)  # meshcat's cylinders stand along their local y; the obstacle's axis is its z
-        shape = data["shape"]
-        if shape == "sphere":
-            geometry = meshcat.geometry.Sphere(obstacle.radius)
-        elif shape == "box":
-            geometry = meshcat.geometry.Box(list(obstacle.size))
-        elif shape in ("cylinder", "capsule"):  # a capsule drawn as the cylinder spanning its caps
-            height = obstacle.length + (2 * obstacle.radius if shape == "capsule" else 0.0)
-            geometry = meshcat.geometry.Cylinder(height, obstacle.radius)
-            turn[:3, :3] = pin.rpy.rpyToMatrix(np.pi / 2, 0.0, 0.0)
-        else:
-            mesh = obstacle.geometry()
-            geometry = meshcat.geometry.TriangularMeshGeometry(
-                np.asarray(mesh.vertices(), dtype=np.float64),
-                np.array([[t[0], t[1], t[2]] for t in (mesh.tri_indices(i) for i in range(mesh.num_tris))],
-                         dtype=np.uint32))
-        vis[f"{node}/{data['name']}"].set_object(geometry, material)
-        vis[f"{node}/{data['name']}"].set_transform(placement @ turn)
+        for name, placement, shape in parts:
+            geometry, turn = _meshcat_shape(meshcat, shape)
+            if geometry is None:
+                warnings.warn(f"obstacle part {name!r}: a {type(shape).__name__} is not drawn", stacklevel=2)
+                continue
+            world = np.eye(4)
+            world[:3, :3], world[:3, 3] = placement.rotation, placement.translation + offset
+            vis[f"{node}/{name}"].set_object(geometry, material)
+            vis[f"{node}/{name}"].set_transform(world @ turn)
+
+
+def _meshcat_shape(meshcat, shape):
+    """The meshcat geometry of a coal shape, and the turn (4, 4) from meshcat's frame to coal's (None if unknown).
+
+    meshcat's cylinders stand along their local y, coal's along z; a capsule is
+    drawn as the cylinder spanning its caps.
+    """
+    import coal
+
+    turn = np.eye(4)
+    if isinstance(shape, coal.Sphere):
+        return meshcat.geometry.Sphere(shape.radius), turn
+    if isinstance(shape, coal.Box):
+        return meshcat.geometry.Box(list(2.0 * np.asarray(shape.halfSide))), turn
+    if isinstance(shape, (coal.Cylinder, coal.Capsule)):
+        height = 2.0 * shape.halfLength + (2.0 * shape.radius if isinstance(shape, coal.Capsule) else 0.0)
+        turn[:3, :3] = pin.rpy.rpyToMatrix(np.pi / 2, 0.0, 0.0)
+        return meshcat.geometry.Cylinder(height, shape.radius), turn
+    if hasattr(shape, "num_tris"):  # a triangle mesh (BVH model)
+        faces = np.array([[t[0], t[1], t[2]] for t in (shape.tri_indices(i) for i in range(shape.num_tris))],
+                         dtype=np.uint32)
+        return meshcat.geometry.TriangularMeshGeometry(np.asarray(shape.vertices(), dtype=np.float64), faces), turn
+    return None, turn
 
 
 #: meshcat's perspective camera: vertical field of view [deg].
