@@ -24,6 +24,17 @@ from jdt_pin.viz import viewer
 
 pytestmark = pytest.mark.skipif(chromium() is None, reason="needs Debian's chromium (apt-get install chromium)")
 
+#: The end of a page script: its ``out`` object written into the page as JSON, for the test to read back.
+REPORT_TAIL = """    var pre = document.createElement("pre");
+    pre.id = "jdt-state";
+    pre.textContent = JSON.stringify(out);
+    document.body.appendChild(pre);
+  }
+  window.addEventListener("load", function () { setTimeout(dump, 100); });
+})();
+</script>
+"""
+
 STATE_SCRIPT = """
 <script>
 (function () {
@@ -52,24 +63,21 @@ STATE_SCRIPT = """
       }
       out[label + "/"] = Array.from(robots[label].object.matrixWorld.elements);
     }
-    var pre = document.createElement("pre");
-    pre.id = "jdt-state";
-    pre.textContent = JSON.stringify(out);
-    document.body.appendChild(pre);
-  }
-  window.addEventListener("load", function () { setTimeout(dump, 100); });
-})();
-</script>
-"""
+""" + REPORT_TAIL
 
 
-def _page_boxes(html, t, tmp_path) -> dict:
-    page = tmp_path / f"state_{t:g}.html"
-    page.write_text(html.read_text().replace("</body>", STATE_SCRIPT + "</body>", 1))
-    dom = dump_dom(f"file://{page}#t={t:g}", tmp_path / "chromium")
+def _page_state(html, script, name, tmp_path, fragment="") -> dict:
+    """What ``script`` reports from the page ``html`` loaded in headless Chromium (URL ``fragment`` appended)."""
+    page = tmp_path / f"{name}.html"
+    page.write_text(html.read_text().replace("</body>", script + "</body>", 1))
+    dom = dump_dom(f"file://{page}{fragment}", tmp_path / "chromium")
     match = re.search(r'<pre id="jdt-state">(.*?)</pre>', dom, re.S)
     assert match, "the page did not report its scene"
     return json.loads(match.group(1).replace("&quot;", '"'))
+
+
+def _page_boxes(html, t, tmp_path) -> dict:
+    return _page_state(html, STATE_SCRIPT, f"state_{t:g}", tmp_path, f"#t={t:g}")
 
 
 def _pinocchio_boxes(result, t) -> dict:
@@ -187,27 +195,14 @@ CAMERA_SCRIPT = """
       });
       out.paths[name] = ndc;
     }
-    var pre = document.createElement("pre");
-    pre.id = "jdt-state";
-    pre.textContent = JSON.stringify(out);
-    document.body.appendChild(pre);
-  }
-  window.addEventListener("load", function () { setTimeout(dump, 100); });
-})();
-</script>
-"""
+""" + REPORT_TAIL
 
 
 @pytest.mark.parametrize("count", [1, 2])
 def test_the_camera_frames_the_desired_paths(panda_result, count, tmp_path):
     """The page's camera looks at the paths' centre (the world origin) and every path point is well inside the view."""
     html = viewer.write_html([panda_result] * count, tmp_path / "camera.html", labels=["a", "b"][:count])
-    page = tmp_path / "camera_state.html"
-    page.write_text(html.read_text().replace("</body>", CAMERA_SCRIPT + "</body>", 1))
-    dom = dump_dom(f"file://{page}", tmp_path / "chromium")
-    match = re.search(r'<pre id="jdt-state">(.*?)</pre>', dom, re.S)
-    assert match, "the page did not report its camera"
-    state = json.loads(match.group(1).replace("&quot;", '"'))
+    state = _page_state(html, CAMERA_SCRIPT, "camera_state", tmp_path)
     assert np.allclose(state["origin"][:2], 0.0, atol=1e-6)  # the orbit centre is the centre of the screen
     assert len(state["paths"]) == count
     for ndc in state["paths"].values():
