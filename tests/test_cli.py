@@ -172,7 +172,7 @@ def test_shipped_problem_by_name(capsys):
     from jdt_pin.problem import shipped_problems
 
     assert set(shipped_problems()) == {"planar3", "planar3_pillar", "planar3_post", "planar3_stop", "planar4", "panda",
-                                       "xarm7"}
+                                       "panda_ball", "xarm7"}
     problem = load_problem("planar3")
     assert problem.name == "planar3" and problem.source.endswith("planar3.toml")
     assert main(["check", "nonesuch", "--preset", "default"]) == EXIT_BAD_INPUT

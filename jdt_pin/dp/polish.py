@@ -14,7 +14,7 @@ finishes the job locally, on *exactly* the problem the result reports:
   limits and speed limits, the control bounds (the independent torque or
   acceleration, k < N), the effort limits when enforced (also the holding
   torque at rest), the clearance of every pair the problem names (distance
-  minus margin >= 0), P <= the problem's ``peak_bound`` (k < N) when it has
+  minus margin >= 0, also at every interval's midpoint), P <= the problem's ``peak_bound`` (k < N) when it has
   one, and the independent coordinates within the grid's
   position range (the extent of the knot table); each with a small margin
   inside the evaluator's tolerance.
@@ -140,6 +140,24 @@ class _Model:
             weight = [np.zeros(N + 1), np.tile(dt * np.array([5.0, 8.0, 5.0]) / 18.0, N)]
         else:
             weight = [np.append(np.full(N, dt), 0.0)]
+        # with clearance, the interval midpoints too (weight 0): their slack is kept >= 0 as well, so that the
+        # motion keeps its margin between the samples (the extra columns of G, :meth:`evaluate`)
+        self.midpoints = None
+        if problem.clearance is not None:
+            interval = np.arange(N)
+            half = 0.5 * dt
+            gx = self.Lx[interval] + half * self.Lw[interval]
+            gx[interval, interval] += 0.5 * half**2
+            gw = self.Lw[interval].copy()
+            gw[interval, interval] += half
+            start = sum(len(t) for t in at)
+            self.midpoints = slice(start, start + N)
+            lx.append(gx)
+            lw.append(gw)
+            index.append(interval)
+            at.append(times[interval] + half)
+            sample.append(interval)
+            weight.append(np.zeros(N))
         self.point_Lx, self.point_Lw = np.vstack(lx), np.vstack(lw)
         self.point_index, self.point_weight = np.concatenate(index), np.concatenate(weight)
         self.point_times, self.point_sample = np.concatenate(at), np.concatenate(sample)
@@ -168,11 +186,16 @@ class _Model:
         parts.append(np.repeat(self.control_range[:, 1] - self.control_range[:, 0], 2))
         if self.effort is not None:
             parts.append(np.tile(self.effort, 2))
-        parts.append(np.repeat(self.x_range[:, 1] - self.x_range[:, 0], 2))
         if self.problem.clearance is not None:
+            start = sum(len(p) for p in parts)
+            self.slack_cols = slice(start, start + self.problem.clearance.count)
             parts.append(np.full(self.problem.clearance.count, CLEARANCE_SCALE))
         if self.problem.peak_bound is not None:
+            self.peak_col = sum(len(p) for p in parts)
             parts.append(np.array([self.problem.peak_bound]))
+        start = sum(len(p) for p in parts)
+        self.corridor_cols = slice(start, start + 2 * self.r)  # then, in G, the midpoints' slack columns
+        parts.append(np.repeat(self.x_range[:, 1] - self.x_range[:, 0], 2))
         return np.concatenate(parts)
 
     def _values(self, nodes, x, w, a):
@@ -192,21 +215,22 @@ class _Model:
         rows.append(np.stack([u - lo, hi - u], axis=-1).reshape(len(x), -1))
         if self.effort is not None:
             rows += [self.effort - tau, self.effort + tau]
-        reps = len(x) // len(self.point_sample)  # a batch of shifted copies of the points
-        corridor = self.corridor[self.point_sample]
-        xl, xh = np.tile(corridor[..., 0], (reps, 1)), np.tile(corridor[..., 1], (reps, 1))
-        rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
         if nodes.slack is not None:
             rows.append(nodes.slack)
         if self.problem.peak_bound is not None:
             rows.append((self.problem.peak_bound - P)[:, None])
+        reps = len(x) // len(self.point_sample)  # a batch of shifted copies of the points
+        corridor = self.corridor[self.point_sample]
+        xl, xh = np.tile(corridor[..., 0], (reps, 1)), np.tile(corridor[..., 1], (reps, 1))
+        rows.append(np.stack([x - xl, xh - x], axis=-1).reshape(len(x), -1))
         G = np.concatenate(rows, axis=1)
         return P, np.where(np.isfinite(G), G, 1e6) / self.row_scale, Y
 
     def evaluate(self, a: np.ndarray, derivatives: bool = True):
         """Objective, constraint rows (N + 1, m) and, with ``derivatives``, their derivatives in a.
 
-        Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (points, nv, N, r), ok):
+        With clearance, row k ends with the slack at the midpoint of [t_k, t_k+1)
+        (row N: none). Returns (J, G, dJ (N, r), dG (N + 1, m, N, r), dY (points, nv, N, r), ok):
         dY is the Jacobian of the Gauss-Newton residuals, weighted by the
         square root of each point's quadrature weight, and ``ok`` (N + 1,)
         the knot table's IK feasibility at the samples. A stop the ``jdt``
@@ -232,14 +256,31 @@ class _Model:
         nodes = self.table.points(np.tile(self.point_times, len(blocks)), X, shift=False)
         P, G, Y = self._values(nodes, X, W, A)
         P, G, Y = (z.reshape(len(blocks), n_points, *z.shape[1:]) for z in (P, G, Y))
+        mid = None if self.midpoints is None else G[:, self.midpoints, self.slack_cols]  # (blocks, N, pairs)
         G = G[:, :N + 1]  # constraints at the samples
         G[:, N, control] = 1e6  # no control bound at rest (the row after the last step)
         if self.problem.peak_bound is not None:
-            G[:, N, -1] = 1e6  # nor the bound on P: the rest row is not in the objective
+            G[:, N, self.peak_col] = 1e6  # nor the bound on P: the rest row is not in the objective
         ok = nodes.ok[:N + 1]
         J = float(self.point_weight @ P[0])
+
+        def with_midpoints(G0, dG0=None):  # row k also holds the slack at the midpoint of [t_k, t_k+1)
+            if mid is None:
+                return G0, dG0
+            rest = np.full((1, mid.shape[2]), 1e6)
+            G1 = np.concatenate([G0, np.concatenate([mid[0], rest])], axis=1)
+            if dG0 is None:
+                return G1, None
+            local = np.zeros((*mid.shape[1:], 3, r))
+            for b in range(0, len(steps), 2):
+                kind, d, h = steps[b]
+                local[..., kind, d] = (mid[1 + b] - mid[2 + b]) / (2 * h)
+            dmid = self._chain(local, np.arange(self.midpoints.start, self.midpoints.stop))
+            dmid = np.concatenate([dmid, np.zeros((1, *dmid.shape[1:]))])
+            return G1, np.concatenate([dG0, dmid], axis=1)
+
         if not derivatives:
-            return J, G[0], None, None, None, ok
+            return J, with_midpoints(G[0])[0], None, None, None, ok
         local = [np.zeros((len(z[0]), *z.shape[2:], 3, r)) for z in (P, G, Y)]  # d/dx, d/dw, d/da per point
         for b in range(0, len(steps), 2):
             kind, d, h = steps[b]
@@ -248,17 +289,23 @@ class _Model:
         dP, dG, dY = (self._chain(z) for z in local)
         dJ = np.tensordot(self.point_weight, dP, axes=1)
         dY *= np.sqrt(self.point_weight)[:, None, None, None]
-        return J, G[0], dJ, dG, dY, ok
+        G0, dG = with_midpoints(G[0], dG)
+        return J, G0, dJ, dG, dY, ok
 
-    def _chain(self, z: np.ndarray) -> np.ndarray:
-        """Derivatives z (n, ..., 3, r) in (x, w, a) at the first n points -> derivatives (n, ..., N, r) in a."""
+    def _chain(self, z: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
+        """Derivatives z (n, ..., 3, r) in (x, w, a) at points -> derivatives (n, ..., N, r) in a.
+
+        ``points``: the n points' indices (default: the first n).
+        """
         n = len(z)
+        points = np.arange(n) if points is None else np.asarray(points)
         extra = (None,) * (z.ndim - 3)
-        Lx = self.point_Lx[(slice(0, n), *extra, slice(None), None)]
-        Lw = self.point_Lw[(slice(0, n), *extra, slice(None), None)]
+        Lx = self.point_Lx[(points, *extra, slice(None), None)]
+        Lw = self.point_Lw[(points, *extra, slice(None), None)]
         out = z[..., 0, :][..., None, :] * Lx + z[..., 1, :][..., None, :] * Lw
-        rows = np.flatnonzero(self.point_index[:n] >= 0)
-        out[rows, ..., self.point_index[rows], :] += z[rows, ..., 2, :]
+        index = self.point_index[points]
+        rows = np.flatnonzero(index >= 0)
+        out[rows, ..., index[rows], :] += z[rows, ..., 2, :]
         return out
 
 
@@ -425,7 +472,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         run = _sqp(m, a, terminal, tol, maxiter)
         for _ in range(CORRIDOR_ROUNDS if partial else 0):
             G = m.evaluate(run.a, derivatives=False)[1]
-            if not run.ok.all() or not (G[:, -2 * r:] < ACTIVE).any():  # the corridor rows come last
+            if not run.ok.all() or not (G[:, m.corridor_cols] < ACTIVE).any():
                 break
             m.corridor = _corridor(table, times, m.states(run.a)[0], x_range, step, shift)
             again = _sqp(m, run.a, terminal, tol, maxiter)
