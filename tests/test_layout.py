@@ -26,6 +26,7 @@ LAYERS = [
     {"dp"},
     {"analysis"},
     {"viz"},
+    {"sweep"},
     {"app"},
 ]
 #: The package's entry points sit above every layer.

@@ -24,6 +24,9 @@ Subcommands:
 * ``jdt check PROBLEM [--preset P]``: look a problem over before solving it.
 * ``jdt simulate OUT.npz [--wn W] [--zeta Z]``: independent-joint-control simulation.
 * ``jdt compare A.npz B.npz ...``: one table of several results, and an overlay figure.
+* ``jdt sweep SWEEP.toml [-o DIR] [--scheduler ADDRESS] [--workers N] [--resume]``: solve a sweep's
+  jobs on Dask (:mod:`jdt_pin.sweep`), a table of one row per job; ``jdt sweep-report DIR``: its figures
+  and summary.
 
 ``main(argv=None)`` returns the exit status, so tests call it in-process:
 0 done; 1 the problem is infeasible (the reason is printed; a result file
@@ -216,6 +219,22 @@ def get_argument_parser() -> argparse.ArgumentParser:
     comp.add_argument("results", nargs="+", help="results files (.npz)")
     comp.add_argument("--figure", default=None, help="overlay figure path (default: compare_P1.png beside the first)")
     comp.set_defaults(handler=_cmd_compare)
+
+    sweep = sub.add_parser("sweep", help="solve a sweep file's jobs on Dask, one row of metrics each")
+    sweep.add_argument("sweep", help="sweep file (TOML), e.g. robots/planar3_workspace.toml")
+    sweep.add_argument("-o", "--output", default=None, help="output folder (default results/sweeps/<sweep name>)")
+    sweep.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="an existing Dask scheduler, tcp://HOST:PORT (default: a local cluster)")
+    sweep.add_argument("--workers", type=int, default=None,
+                       help="worker processes of the local cluster [default: one per core]")
+    sweep.add_argument("--resume", action="store_true", help="keep the rows in the output folder, run the rest")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(handler=_cmd_sweep)
+
+    sweep_report = sub.add_parser("sweep-report", help="figures and the summary table of a finished sweep")
+    sweep_report.add_argument("folder", help="a sweep's output folder")
+    sweep_report.add_argument("--out", default=None, help="folder of the figures and summary.md (default: FOLDER)")
+    sweep_report.set_defaults(handler=_cmd_sweep_report)
     return parser
 
 
@@ -657,6 +676,39 @@ def _cmd_study(args) -> int:
     if args.docs:
         written = write_docs(study, args.out or Path("results") / study.name, args.docs)
         print("copied into the docs: " + ", ".join(str(p) for p in written))
+    return EXIT_OK
+
+
+def _cmd_sweep(args) -> int:
+    from ..sweep import load_sweep, run_sweep
+
+    sweep = load_sweep(args.sweep)  # every check before any cluster starts
+    if args.workers is not None and args.workers < 1:
+        raise ArgumentError(f"--workers must be a positive number of worker processes, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise ArgumentError("--workers sizes the local cluster; the cluster at --scheduler has its own workers")
+    out = Path(args.output) if args.output else Path("results") / "sweeps" / sweep.name
+    if not args.quiet:
+        where = args.scheduler or f"a local cluster of {args.workers or os.cpu_count()} workers"
+        print(f"sweep {sweep.name}: {len(sweep.jobs)} jobs on {where} -> {out}", file=sys.stderr)
+    run = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
+                    quiet=args.quiet)
+    print(run.summary())
+    failed = sum(n for s, n in run.statuses.items() if s in ("error", "killed"))
+    if failed:
+        print(f"jdt sweep: {failed} jobs failed (status error or killed; their rows say why); --resume runs them "
+              "again", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    return EXIT_OK
+
+
+def _cmd_sweep_report(args) -> int:
+    from ..sweep.report import make_report
+
+    report = make_report(args.folder, args.out)
+    print(report.summary)
+    for path in report.figures:
+        print(f"wrote {path}")
     return EXIT_OK
 
 
