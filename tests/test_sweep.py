@@ -13,6 +13,7 @@ distributed = pytest.importorskip("distributed")
 pq = pytest.importorskip("pyarrow.parquet")
 
 from jdt_pin.app import cli  # noqa: E402
+from jdt_pin.errors import ProblemError  # noqa: E402
 from jdt_pin.sweep import load_sweep, read_rows, run_job, run_sweep  # noqa: E402
 from jdt_pin.sweep.engine import CSV, JOURNAL, PARQUET, local_cluster, write_table  # noqa: E402
 from jdt_pin.sweep.report import make_report  # noqa: E402
@@ -216,3 +217,15 @@ def test_the_shipped_sweeps_validate(name, n_jobs, tmp_path):
     text = (ROBOTS / "sweeps" / f"{name}.toml").read_text()
     copied = load_sweep(write_toml(tmp_path, text, "copy.toml"))
     assert [j["key"] for j in copied.jobs] == [j["key"] for j in sweep.jobs]
+
+
+def test_a_job_may_also_refine(tmp_path):
+    """[job] refine = true adds the smooth refinement's columns (run here in-process, without a cluster)."""
+    text = SWEEP.replace('end_point = { points = [[1.36, 1.32], [1.5, 1.2], [1.2, 1.1]] }',
+                         'end_point = { points = [[1.36, 1.32]] }').replace("simulate = true", "refine = true")
+    sweep = load_sweep(tiny_sweep_file(tmp_path, text))
+    row = run_job(sweep.jobs[0])
+    assert row["status"] == "ok" and row["refine_status"] == "ok", row.get("refine_reason")
+    assert row["refine_objective"] > 0 and row["refine_time"] > 0
+    with pytest.raises(ProblemError, match="refine must be true or false"):
+        load_sweep(tiny_sweep_file(tmp_path, text.replace("refine = true", "refine = 1")))

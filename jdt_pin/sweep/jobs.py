@@ -24,6 +24,7 @@ ee_rms, ee_max                 end effector off the desired path [m] (simulated 
 sim_error                      why a simulation failed (it diverged)
 local_status, local_objective  the local baseline (when asked): status, objective,
 local_integral_P1/P2, ...      its ∫P1, ∫P2, peak P1 and time [s]
+refine_status, refine_...      the smooth refinement (when asked): status, objective, ∫P1, ∫P2, time [s]
 solve_time, job_time           the solve's phases summed [s]; the whole job on the worker [s]
 peak_rss_bytes                 the worker process's peak resident memory so far [bytes]
 worker                         host:pid of the process that ran it
@@ -115,6 +116,8 @@ def _solve_job(job: dict) -> dict:
                 row[f"track_max_{name}"] = float(mx)
             row["track_rms"] = float(sum(v * v for v in s["rms_error"]) / len(names)) ** 0.5
             row["ee_rms"], row["ee_max"] = float(s["ee_rms"]), float(s["ee_max"])
+    if options.get("refine") and result.ok:
+        row.update(_refined(problem, result, job["preset"]))
     local = options.get("local")
     if local:
         t0 = time.perf_counter()
@@ -130,6 +133,23 @@ def _solve_job(job: dict) -> dict:
                        local_peak_P1=_float(lm["peak_P1"]))
         row["local_time"] = time.perf_counter() - t0
     return row
+
+
+def _refined(problem, result, preset) -> dict:
+    """The refinement's columns (:func:`jdt_pin.analysis.refine.refine`, from the annotated result)."""
+    from ..analysis.motion import annotate
+    from ..analysis.refine import refine
+    from ..errors import JdtPinError
+
+    t0 = time.perf_counter()
+    try:
+        refined = refine(problem, annotate(problem, result), preset)
+    except JdtPinError as exc:
+        return {"refine_status": ERROR, "refine_reason": str(exc), "refine_time": time.perf_counter() - t0}
+    return {"refine_status": str(refined.status), "refine_reason": refined.reason or "",
+            "refine_objective": _float(refined.meta.objective) if refined.ok else float("nan"),
+            "refine_integral_P1": _float(refined.meta.integral_P1),
+            "refine_integral_P2": _float(refined.meta.integral_P2), "refine_time": time.perf_counter() - t0}
 
 
 def _float(value) -> float:

@@ -28,6 +28,7 @@ cluster starts. Layout (``robots/planar3_workspace.toml`` is a shipped one)::
     simulate = true                     # independent joint control simulation (tracking error)
     servo = { wn = 20.0, zeta = 1.0, ki = 0.0, dt = 0.001 }   # its gains [rad/s], [-], [1/s^3] and step [s]
     local = { starts = 2, seed = 0 }    # also the local baseline (`jdt local`); false or absent: not run
+    refine = false                      # also the smooth refinement (`jdt solve --refine`; r = 1)
     save_results = false                # also write each job's result file (results/KEY.npz in the output)
 
 Each job's key is the SHA-256 of its full problem description (the base
@@ -62,7 +63,7 @@ else:  # pragma: no cover
 
 TOP_KEYS = ("name", "problem", "preset", "combine", "vary", "job")
 VARY_KEYS = ("criterion", "duration", "independent_joints", "start", "end_point")
-JOB_KEYS = ("polish", "simulate", "servo", "local", "save_results")
+JOB_KEYS = ("polish", "simulate", "servo", "local", "save_results", "refine")
 SERVO_KEYS = ("wn", "zeta", "ki", "dt")
 LOCAL_KEYS = ("starts", "seed")
 END_POINT_KEYS = ("lower", "upper", "grid", "random", "seed", "points", "relative")
@@ -76,6 +77,7 @@ DEFAULT_OPTIONS = {
     "servo": {"wn": 20.0, "zeta": 1.0, "ki": 0.0, "dt": 1e-3},
     "local": None,
     "save_results": False,
+    "refine": False,
 }
 
 
@@ -261,7 +263,7 @@ def _number(value, where: str, positive: bool = False, whole: bool = False) -> f
 def _job_options(table, where: str) -> dict:
     _check_keys(table, JOB_KEYS, f"{where}: [job]")
     options = copy.deepcopy(DEFAULT_OPTIONS)
-    for flag in ("polish", "simulate", "save_results"):
+    for flag in ("polish", "simulate", "save_results", "refine"):
         if flag in table:
             if not isinstance(table[flag], bool):
                 raise ProblemError(f"{where}: [job].{flag} must be true or false, got {table[flag]!r}")
