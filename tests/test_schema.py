@@ -43,7 +43,8 @@ def test_defaults_are_filled_in():
     checked = schema.validate(spec, default_name="from_file")
     assert checked["optimisation"] == {"criterion": "disturbance", "weights": None, "control": "torque",
                                        "effort_limits": False, "terminal_position": None,
-                                       "terminal_tolerance": None}
+                                       "terminal_tolerance": None, "peak_bound": None}
+    assert checked["obstacles"] == [] and checked["clearance"]["margin"] == 0.0
     assert checked["robot"]["gravity"] is True and checked["robot"]["package_dirs"] == []
     assert checked["name"] == planar3_spec()["name"]
     del spec["name"]
