@@ -144,6 +144,8 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
     """A :class:`distributed.Client` and the cluster it started (None when connected to ``scheduler``)."""
     import distributed
 
+    for name in ("distributed", "bokeh", "tornado"):  # the cluster's start-up chatter: warnings and errors only
+        logging.getLogger(name).setLevel(logging.WARNING)
     if scheduler is not None:
         return distributed.Client(scheduler, timeout="30s"), None
     n = workers or os.cpu_count() or 1
