@@ -204,3 +204,30 @@ def test_joint_limits_replace_the_urdfs_and_are_checked(tmp_path):
         jdt_pin.load_robot(urdf, "tip", joint_limits={"j1": {"velocity": 0.0}})
     with pytest.raises(jdt_pin.RobotOptionError, match=r"j1 must be a table with some of 'position', 'velocity'"):
         jdt_pin.load_robot(urdf, "tip", joint_limits={"j1": {"speed": 1.0}})
+
+
+def test_a_payload_adds_its_mass_at_the_end_effector(tmp_path):
+    """2 kg at the tool, 0.1 m along its x: total mass +2 kg, holding torques +2 g times the lever arm, reloaded."""
+    from conftest import base_toml, write_toml
+
+    g = [0.0, -9.81, 0.0]  # in the arm's plane
+    bare = jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=g)
+    loaded = jdt_pin.load_robot(PLANAR3_URDF, "tool", gravity=g, payload={"mass": 2.0, "com": [0.1, 0.0, 0.0]})
+    assert loaded.payload == {"mass": 2.0, "com": [0.1, 0.0, 0.0]}
+    assert sum(i.mass for i in loaded.model.inertias) == pytest.approx(sum(i.mass for i in bare.model.inertias) + 2)
+    q = loaded.configuration(np.array([0.3, 0.5, -0.4]))
+    zero = np.zeros(3)
+    extra = loaded.inverse_dynamics(q, zero, zero) - bare.inverse_dynamics(q, zero, zero)
+    tool = loaded.frame_placement(q)
+    point = tool.translation + tool.rotation @ np.array([0.1, 0.0, 0.0])  # where the payload sits
+    joints = loaded.joint_points(q)[0, 1:4, :2]  # the three joint axes' positions in the plane
+    expected = [2.0 * 9.81 * (point[0] - joint[0]) for joint in joints]  # τ_i = m g · (x_payload − x_joint)
+    assert extra == pytest.approx(expected, abs=1e-9)
+    with pytest.raises(jdt_pin.RobotOptionError, match="payload mass must be a non-negative"):
+        jdt_pin.load_robot(PLANAR3_URDF, "tool", payload={"mass": -1.0})
+    problem = jdt_pin.load_problem(write_toml(tmp_path, base_toml().replace(
+        "gravity = false", "gravity = false\npayload = { mass = 1.5 }")))
+    assert problem.robot.payload == {"mass": 1.5, "com": [0.0, 0.0, 0.0]}
+    result = jdt_pin.solve(problem, "tiny", polish=False)
+    back = jdt_pin.load_result(result.save(tmp_path / "r.npz"))
+    assert back.meta.robot.payload == problem.robot.payload and back.robot.payload == problem.robot.payload

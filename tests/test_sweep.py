@@ -12,6 +12,7 @@ from conftest import ROBOTS, base_toml, write_toml
 distributed = pytest.importorskip("distributed")
 pq = pytest.importorskip("pyarrow.parquet")
 
+import jdt_pin  # noqa: E402
 from jdt_pin.app import cli  # noqa: E402
 from jdt_pin.errors import ProblemError  # noqa: E402
 from jdt_pin.sweep import load_sweep, read_rows, run_job, run_sweep  # noqa: E402
@@ -229,3 +230,24 @@ def test_a_job_may_also_refine(tmp_path):
     assert row["refine_objective"] > 0 and row["refine_time"] > 0
     with pytest.raises(ProblemError, match="refine must be true or false"):
         load_sweep(tiny_sweep_file(tmp_path, text.replace("refine = true", "refine = 1")))
+
+
+def test_a_sweep_may_vary_the_payload(tmp_path):
+    """[vary] payload: each job's robot carries that mass at the end effector; a row equals solving that problem."""
+    from conftest import base_toml, write_toml
+
+    text = SWEEP.replace('end_point = { points = [[1.36, 1.32], [1.5, 1.2], [1.2, 1.1]] }', "payload = [0.0, 3.0]")
+    text = text.replace('criterion = ["disturbance", "torque"]', 'criterion = ["torque"]').replace(
+        "simulate = true", "simulate = false")
+    sweep = load_sweep(tiny_sweep_file(tmp_path, text))
+    assert [job["params"]["payload"] for job in sweep.jobs] == [0.0, 3.0]
+    rows = [run_job(job) for job in sweep.jobs]
+    assert all(r["status"] == "ok" for r in rows)
+    assert rows[1]["integral_P2"] > rows[0]["integral_P2"]  # 3 kg more to move
+    base = tmp_path / "with.toml"
+    carried = base_toml(grid_line=GRID).replace("gravity = false", "gravity = false\npayload = { mass = 3.0 }")
+    write_toml(tmp_path, carried, base.name)
+    alone = jdt_pin.solve(jdt_pin.load_problem(base).with_criterion("torque"), "tiny")
+    assert rows[1]["integral_P2"] == pytest.approx(alone.meta.integral_P2, rel=1e-7)
+    with pytest.raises(ProblemError, match="masses must be non-negative"):
+        load_sweep(tiny_sweep_file(tmp_path, text.replace("[0.0, 3.0]", "[-1.0]")))

@@ -80,6 +80,8 @@ class Robot:
             limit arrays already hold them.
         gravity_feedforward: The joint servos feed g(q) forward: the disturbance
             torque then excludes gravity (:class:`~jdt_pin.model.dynamics.DisturbanceModel`).
+        payload: The payload added to the end-effector frame's body, as given to
+            :func:`load_robot` (``{"mass": m, "com": [x, y, z]}``; empty: none).
     """
 
     def __init__(
@@ -102,6 +104,7 @@ class Robot:
         self.mimic_joints: dict[str, tuple[str, float, float]] = {}
         self.joint_limits: dict[str, dict] = {}
         self.gravity_feedforward = False
+        self.payload: dict = {}
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.joint_kinds: tuple[str, ...] = tuple(joint_kind(model, j) for j in range(1, model.njoints))
         self.ee_frame = ee_frame
@@ -341,6 +344,7 @@ def load_robot(
     refuse_mimic: bool = True,
     joint_limits: Mapping[str, Mapping] | None = None,
     gravity_feedforward: bool = False,
+    payload: Mapping | None = None,
 ) -> Robot:
     r"""Load a fixed-base arm from a URDF file or an example-robot-data name.
 
@@ -367,6 +371,9 @@ def load_robot(
         gravity_feedforward: The joint servos feed the gravity torque g(q)
             forward (as real drives do): the disturbance torque excludes it.
             Default False, the paper's definition (gravity is a disturbance).
+        payload: A point mass carried at the end effector: ``{"mass": m [kg],
+            "com": [x, y, z] [m]}`` (its centre in the end-effector frame,
+            default the frame's origin), added to the body the frame is on.
 
     Returns:
         The validated :class:`Robot`.
@@ -387,7 +394,7 @@ def load_robot(
         raise RobotFileError(f"cannot read robot file {str(urdf_path)!r}: {exc}") from exc
     return _build(xml, str(urdf_path), ee_frame, locked_joints, gravity,
                   _package_dirs(package_dirs, default_dirs), urdf_path, str(source), refuse_mimic, joint_limits,
-                  gravity_feedforward)
+                  gravity_feedforward, payload)
 
 
 def load_robot_from_urdf_string(
@@ -400,6 +407,7 @@ def load_robot_from_urdf_string(
     source: str = "",
     joint_limits: Mapping[str, Mapping] | None = None,
     gravity_feedforward: bool = False,
+    payload: Mapping | None = None,
 ) -> Robot:
     """:func:`load_robot` from the URDF's text; the same validation and the same errors.
 
@@ -408,11 +416,12 @@ def load_robot_from_urdf_string(
     """
     return _build(urdf_xml, "the URDF text" if urdf_path is None else str(urdf_path), ee_frame, locked_joints,
                   gravity, _package_dirs(package_dirs, ()), None if urdf_path is None else Path(urdf_path), source,
-                  joint_limits=joint_limits, gravity_feedforward=gravity_feedforward)
+                  joint_limits=joint_limits, gravity_feedforward=gravity_feedforward, payload=payload)
 
 
 def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_path, source,
-           refuse_mimic: bool = True, joint_limits=None, gravity_feedforward: bool = False) -> Robot:
+           refuse_mimic: bool = True, joint_limits=None, gravity_feedforward: bool = False,
+           payload=None) -> Robot:
     links_without_inertial, mimics = _check_urdf_text(xml, where)
     try:
         full = pin.buildModelFromXML(xml)
@@ -428,7 +437,9 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
     _check_inertias(model, links_without_inertial)
     overrides = _override_limits(model, joint_limits or {}, locks)
     frame_id(model, ee_frame)  # clear error before anything else uses it
+    carried = _add_payload(model, ee_frame, payload)
     robot = Robot(model, ee_frame, urdf_path, xml, dirs, locks, source=source or where)
+    robot.payload = carried
     robot.mimic_joints = {k: v for k, v in mimics.items() if k not in locks}
     robot.joint_limits = overrides
     if not isinstance(gravity_feedforward, (bool, np.bool_)):
@@ -439,6 +450,27 @@ def _build(xml: str, where: str, ee_frame, locked_joints, gravity, dirs, urdf_pa
 
 
 # ---------------------------------------------------------------- internals
+def _add_payload(model: pin.Model, ee_frame: str, payload: Mapping | None) -> dict:
+    """Add ``payload`` (see :func:`load_robot`) to the body of ``ee_frame``; returns it normalised ({} for none)."""
+    if not payload:
+        return {}
+    if not isinstance(payload, Mapping) or set(payload) - {"mass", "com"} or "mass" not in payload:
+        raise RobotOptionError(f"payload must be a table {{mass = kg, com = [x, y, z] m}}, got {payload!r}")
+    mass = payload["mass"]
+    com = payload.get("com", [0.0, 0.0, 0.0])
+    if not _finite_number(mass) or mass < 0:
+        raise RobotOptionError(f"payload mass must be a non-negative number [kg], got {mass!r}")
+    if not (isinstance(com, (list, tuple, np.ndarray)) and len(com) == 3 and all(_finite_number(c) for c in com)):
+        raise RobotOptionError(f"payload com must be 3 numbers [m] in the {ee_frame!r} frame, got {com!r}")
+    frame = model.frames[frame_id(model, ee_frame)]
+    if frame.parentJoint == 0:
+        raise RobotOptionError(f"the frame {ee_frame!r} is fixed to the world: a payload there moves nothing")
+    inertia = pin.Inertia(float(mass), np.asarray(com, dtype=float), np.zeros((3, 3)))
+    model.appendBodyToJoint(frame.parentJoint, inertia, frame.placement)
+    return {"mass": float(mass), "com": [float(c) for c in com]}
+
+
+
 def _resolve_source(source: str | Path) -> tuple[Path, tuple[str, ...]]:
     """URDF path and default package dirs for a path or an example-robot-data name.
 

@@ -16,6 +16,8 @@ Layout (``robots/planar3.toml`` is the paper's problem)::
                                          #   velocity = v, effort = e}} (each optional; SI units)
     gravity_feedforward = false          # true: the servos feed g(q) forward, so the
                                          #   disturbance torque (and P1) excludes gravity
+    # payload = { mass = 1.0, com = [0.0, 0.0, 0.05] }   # [kg], [m] in the ee_frame: carried
+                                         #   at the end effector, added to its body
 
     [initial]
     unit = "deg"                         # "rad" (default) or "deg" (revolute joints)
@@ -144,6 +146,7 @@ def problem_from_dict(spec: Mapping, base_dir: Path = Path("."), source: str = "
         package_dirs=[str((base_dir / d).resolve()) for d in rs["package_dirs"]] or None,
         joint_limits=rs["joint_limits"],
         gravity_feedforward=rs["gravity_feedforward"],
+        payload=rs["payload"],
     )
 
     # initial configuration

@@ -147,7 +147,7 @@ class Problem:
         rebuilt = load_robot_from_urdf_string(
             robot.urdf_xml, robot.ee_frame, locked_joints=robot.locked_joints, gravity=robot.gravity.tolist(),
             package_dirs=robot.package_dirs, urdf_path=robot.urdf_path, source=robot.source,
-            joint_limits=robot.joint_limits, gravity_feedforward=bool(on))
+            joint_limits=robot.joint_limits, gravity_feedforward=bool(on), payload=robot.payload)
         task = EndEffectorTask(rebuilt, task.path, kind=task.kind, frame=task.frame)
         mapped = RedundancyMap(task, rmap.independent_joints, tolerance=rmap.tolerance,
                                max_iterations=rmap.max_iterations, singular_threshold=rmap.singular_threshold,

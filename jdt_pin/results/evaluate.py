@@ -34,7 +34,7 @@ def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
             source=robot.source, urdf=None if robot.urdf_path is None else str(robot.urdf_path),
             ee_frame=task.frame, locked_joints=dict(robot.locked_joints), gravity=robot.gravity.tolist(),
             package_dirs=list(robot.package_dirs), urdf_xml=robot.urdf_xml, joint_limits=dict(robot.joint_limits),
-            gravity_feedforward=robot.gravity_feedforward,
+            gravity_feedforward=robot.gravity_feedforward, payload=dict(robot.payload),
         ),
         task=TaskInfo(task.kind, task.frame, task.duration, task.path.positions.tolist(), task.path.scaling.name,
                       task.path.segment_durations.tolist(), task.path.passing),

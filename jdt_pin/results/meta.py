@@ -152,6 +152,7 @@ class RobotInfo(_Section):
             applied again when the robot is rebuilt.
         gravity_feedforward: The servos fed g(q) forward: the result's τd, P1
             and ``tau_d`` exclude gravity (``tau_g`` still holds it).
+        payload: The payload at the end effector (``load_robot``'s ``payload``), or empty.
         urdf_xml: The URDF's text (stored in the results file beside the JSON).
             When present it wins: the robot is rebuilt from it, wherever the
             file was copied; meshes are then looked for in ``package_dirs``,
@@ -167,6 +168,7 @@ class RobotInfo(_Section):
     gravity: list = field(default_factory=lambda: [0.0, 0.0, -9.81])
     joint_limits: dict = field(default_factory=dict)
     gravity_feedforward: bool = False
+    payload: dict = field(default_factory=dict)
     package_dirs: list = field(default_factory=list)
     urdf_xml: str | None = field(default=None, metadata={"json": False}, repr=False, compare=False)
 

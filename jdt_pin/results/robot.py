@@ -29,7 +29,8 @@ def robot_of(meta: ResultMeta) -> Robot:
     if info is None:
         raise ResultError("the result's metadata describes no robot")
     options = {"locked_joints": dict(info.locked_joints), "gravity": list(info.gravity),
-               "joint_limits": dict(info.joint_limits), "gravity_feedforward": bool(info.gravity_feedforward)}
+               "joint_limits": dict(info.joint_limits), "gravity_feedforward": bool(info.gravity_feedforward),
+               "payload": dict(info.payload)}
     if not info.urdf_xml:
         return load_robot(info.source or info.urdf, info.ee_frame, package_dirs=info.package_dirs or None, **options)
     dirs = [d for d in info.package_dirs if Path(d).is_dir()]

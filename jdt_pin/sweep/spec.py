@@ -14,6 +14,7 @@ cluster starts. Layout (``robots/planar3_workspace.toml`` is a shipped one)::
     [vary]                              # each key optional; absent: the base problem's value
     criterion = ["disturbance", "torque"]
     duration = [1.01, 1.5]              # [s], the whole path (segment durations are scaled with it)
+    payload = [0.0, 1.0, 2.0]           # [kg] carried at the end effector ([robot].payload's mass; its com kept)
     independent_joints = [["joint3"], ["joint2"]]
     start = { joint3 = [0.0, 30.0] }    # start joint values, in the base file's [initial].unit
     end_point = { lower = [0.2, -0.6], upper = [2.2, 2.0], grid = [9, 9] }   # a regular grid over a box [m]
@@ -62,7 +63,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 TOP_KEYS = ("name", "problem", "preset", "combine", "vary", "job")
-VARY_KEYS = ("criterion", "duration", "independent_joints", "start", "end_point")
+VARY_KEYS = ("criterion", "duration", "payload", "independent_joints", "start", "end_point")
 JOB_KEYS = ("polish", "simulate", "servo", "local", "save_results", "refine")
 SERVO_KEYS = ("wn", "zeta", "ki", "dt")
 LOCAL_KEYS = ("starts", "seed")
@@ -310,6 +311,12 @@ def _axes(vary, base_spec: dict, checked: dict, joint_names: list[str], kind: st
         values = [_number(v, f"{where}: [vary].duration[{k}]", positive=True)
                   for k, v in enumerate(_list(vary["duration"], f"{where}: [vary].duration"))]
         axes.append(Axis("duration", tuple(values), tuple({"duration": v} for v in values)))
+    if "payload" in vary:
+        values = [_number(v, f"{where}: [vary].payload[{k}]") for k, v in
+                  enumerate(_list(vary["payload"], f"{where}: [vary].payload"))]
+        if any(v < 0 for v in values):
+            raise ProblemError(f"{where}: [vary].payload: masses must be non-negative [kg], got {values!r}")
+        axes.append(Axis("payload", tuple(values), tuple({"payload": v} for v in values)))
     if "independent_joints" in vary:
         values = _list(vary["independent_joints"], f"{where}: [vary].independent_joints")
         r = len(checked["redundancy"]["independent_joints"])
@@ -426,6 +433,9 @@ def _apply(problem: dict, name: str, value) -> None:
         task["duration"] = value
         if task.get("segment_durations"):
             task["segment_durations"] = [float(d) * value / old for d in task["segment_durations"]]
+    elif name == "payload":
+        robot = problem["robot"]
+        robot["payload"] = {**robot.get("payload", {}), "mass": value}
     elif name == "independent_joints":
         problem["redundancy"]["independent_joints"] = list(value)
     elif name.startswith("start."):
