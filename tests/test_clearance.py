@@ -261,3 +261,14 @@ def test_a_whole_cell_from_a_urdf(arm, tmp_path):
                                                 "position = [0.0, -0.1, 0.0]\n"))
     problem = jdt_pin.load_problem(path)
     assert problem.clearance.count == 2 * 6  # two shapes, six moving link geometries
+
+
+def test_check_warns_where_the_pillars_boundary_outruns_the_grid():
+    """planar3_pillar: the band the pillar blocks moves faster than a position step per time step near t = 0.8 s."""
+    from jdt_pin.analysis.check import boundary_speed
+
+    problem = jdt_pin.load_problem(ROBOTS / "planar3_pillar.toml")
+    speed, when, resolved = boundary_speed(problem, "default")
+    assert speed > resolved and 0.6 <= when <= 0.95
+    free = dataclass_replace(problem, clearance=None)
+    assert boundary_speed(free, "default")[0] < speed  # without the pillar nothing moves that fast

@@ -78,12 +78,13 @@ def feasible_map(problem: Problem, preset: str = "default", positions: int = 160
 
 
 def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
-    """How fast the joint-position-limit boundary moves in (q_ind, t), against what the grid resolves (r = 1).
+    """How fast the joint-limit (and clearance) boundary moves in (q_ind, t), against what the grid resolves (r = 1).
 
     The margin of the nearest joint to its position limit (from the knot
     table's interpolated coordinates, where inverse kinematics succeeds on
-    the initial branch) is evaluated at every position node and stage time;
-    its zero crossings are the boundary. Between two stages with the same
+    the initial branch) — or, where it is smaller, the smallest clearance
+    slack [m] — is evaluated at every position node and stage time; its zero
+    crossings are the boundary. Between two stages with the same
     number of crossings (no region appearing or vanishing, where the speed is
     unbounded) each crossing's movement gives a speed; the 90th percentile
     of these is returned. Boundaries of the inverse kinematics itself are not
@@ -96,12 +97,14 @@ def boundary_speed(problem: Problem, preset: str) -> tuple[float, float, float]:
     lattice = discretise(problem, grid)
     (x,) = lattice.position_axes
     table = DynamicsTable(problem.redundancy, problem.q0, [[x[0], x[-1]]], problem.task.duration,
-                          grid.knot_position_step, grid.knot_dt)
+                          grid.knot_position_step, grid.knot_dt, clearance=problem.clearance)
     lower, upper = problem.robot.position_limits()
     previous, speeds, times = None, [], []
     for t in lattice.times:
         nodes = table.nodes(t, x[:, None])
         margin = np.min(np.minimum(nodes.coords - lower, upper - nodes.coords), axis=1)
+        if nodes.slack is not None:  # the clearance's boundaries too (its sign is what counts)
+            margin = np.minimum(margin, np.min(nodes.slack, axis=1))
         margin = np.where(nodes.ok, margin, np.nan)
         cross = np.flatnonzero((np.sign(margin[:-1]) != np.sign(margin[1:])) & np.isfinite(margin[:-1])
                                & np.isfinite(margin[1:]))
@@ -441,7 +444,9 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         if rmap.r == 1:
             speed, when, resolved = boundary_speed(problem, preset_name)
             if speed > resolved:
-                lines.append(f"  WARNING: a joint position limit's boundary in (q_ind, t) "
+                what = "a joint position limit's or the clearance's" if problem.clearance is not None else (
+                    "a joint position limit's")
+                lines.append(f"  WARNING: {what} boundary in (q_ind, t) "
                              f"moves at up to {speed:.3g} rad/s (t = {when:.3g} s), faster than the grid's position "
                              f"step per time step ({resolved:.3g} rad/s): a corridor along it may be found only "
                              "coarsely or lost; use a smaller time step or a larger position step")
