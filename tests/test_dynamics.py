@@ -130,3 +130,17 @@ def test_constant_inertia_with_prismatic_and_continuous_joints(tmp_path):
             q = robot.configuration(np.array([0.3, d, th]))
             mean += w / len(angles) * np.diag(pin.crba(model, data, q))
     np.testing.assert_allclose(robot.constant_inertia(), mean, rtol=1e-12, atol=1e-12)
+
+
+def test_batched_calls_follow_the_thread_limit_of_the_process(monkeypatch):
+    from jdt_pin.model.dynamics import default_threads
+
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    free = default_threads()
+    assert 1 <= free <= 8
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")
+    assert default_threads() == 1
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "nonsense")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert default_threads() == 1

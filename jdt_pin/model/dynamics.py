@@ -134,6 +134,19 @@ def _sample_nodes(model: pin.Model, joint_id: int) -> np.ndarray:
     return 0.5 * (lo + hi) + 0.5 * (hi - lo) * _PRISMATIC_NODES
 
 
+def default_threads() -> int:
+    """Threads a batched call uses by default: the cores this process may run on, within the thread limits set."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cores = os.cpu_count() or 1
+    for name in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS"):
+        value = os.environ.get(name, "")
+        if value.isdigit() and int(value) > 0:
+            cores = min(cores, int(value))
+    return max(1, min(cores, 8))
+
+
 class DisturbanceModel:
     """Evaluates :class:`DisturbanceTerms` for single states and batches.
 
@@ -142,7 +155,8 @@ class DisturbanceModel:
 
     Args:
         model: Pinocchio model with the gravity to use.
-        num_threads: Threads for batched calls (default: all cores, at most 8).
+        num_threads: Threads for batched calls (default: the cores this process may use — its CPU
+            affinity, and at most ``NUMBA_NUM_THREADS`` or ``OMP_NUM_THREADS`` when set — at most 8).
         gravity_fed_forward: The servos feed the gravity torque g(q) forward, so
             it is no disturbance: ``disturbance`` then excludes it (the
             ``gravity`` field still holds g(q)). Default False: the paper's
@@ -156,7 +170,7 @@ class DisturbanceModel:
         self.has_gravity = bool(np.any(model.gravity.linear != 0.0))
         self.model_no_gravity = pin.Model(model)
         self.model_no_gravity.gravity = pin.Motion.Zero()
-        self.num_threads = num_threads or max(1, min(os.cpu_count() or 1, 8))
+        self.num_threads = num_threads or default_threads()
         self._data = model.createData()
         self._data_no_gravity = self.model_no_gravity.createData()
         self._pools: tuple[pin.ModelPool, pin.ModelPool] | None = None
