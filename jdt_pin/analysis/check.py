@@ -56,6 +56,7 @@ def feasible_map(problem: Problem, preset: str = "default", positions: int = 160
     clearance (the DP's node rule, before speeds and torques). Returns the times (times,) [s], the positions
     (positions,) [rad or m] over the grid's range and the mask (times, positions).
     """
+    from ..dp.stage import position_ok
     from ..dp.table import DynamicsTable
 
     rmap, task = problem.redundancy, problem.task
@@ -67,13 +68,9 @@ def feasible_map(problem: Problem, preset: str = "default", positions: int = 160
     ts = np.linspace(0.0, task.duration, times)
     table = DynamicsTable(rmap, problem.q0, [[g.lower, g.upper]], task.duration, grid.knot_position_step,
                           grid.knot_dt, clearance=problem.clearance)
-    lower, upper = problem.robot.position_limits()
     mask = np.zeros((times, positions), dtype=bool)
     for k, t in enumerate(ts):
-        nodes = table.nodes(float(t), xs[:, None])
-        mask[k] = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
-        if nodes.slack is not None:
-            mask[k] &= np.all(nodes.slack >= 0.0, axis=1)
+        mask[k] = position_ok(problem, table.nodes(float(t), xs[:, None]))
     return ts, xs, mask
 
 

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from ..dp.polish import polish
+from ..dp.polish import polish, require_smooth
 from ..dp.table import DynamicsTable
 from ..errors import ArgumentError, JdtPinError
 from ..problem.grid import Grid
@@ -97,9 +97,7 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
     """
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 0:
         raise ArgumentError(f"starts must be a non-negative whole number of random starts, got {starts!r}")
-    if problem.criterion.peak:
-        raise ArgumentError(f"the {problem.criterion.name} criterion (max_k P) is not smooth: a smooth local "
-                            "optimiser cannot take it; `jdt solve` minimises it with the DP")
+    require_smooth(problem)  # before any table is built
     begin = time.perf_counter()
     grid = problem.grid(preset)
     rmap, task = problem.redundancy, problem.task

@@ -33,6 +33,7 @@ from scipy.interpolate import BSpline
 
 from ..errors import ResultError
 from ..problem.problem import Problem
+from ..results.evaluate import clearance_report
 from ..results.meta import ContinuousIntegrals, SplineMotion, TorqueJumps
 from ..results.result import Result
 
@@ -171,10 +172,8 @@ def clearance_between(problem: Problem, result: Result, factor: int = BETWEEN_FA
     sols = problem.redundancy.trace(fine, xs, problem.q0, max_jump=0.5)
     if not all(s.ok for s in sols):
         raise ResultError("inverse kinematics failed between the samples")
-    slack = problem.clearance.slack(np.array([s.q for s in sols]))
-    k = int(np.argmin(np.min(slack, axis=1)))
-    return replace(report, between_min_slack=float(slack[k].min()), between_time=float(fine[k]),
-                   between_factor=int(factor))
+    finest = clearance_report(problem, fine, np.array([s.q for s in sols]))
+    return replace(report, between_min_slack=finest.min_slack, between_time=finest.time, between_factor=int(factor))
 
 
 def annotate(problem: Problem, result: Result) -> Result:

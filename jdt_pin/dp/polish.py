@@ -100,6 +100,13 @@ BACKTRACK_STEPS, RESTORE_ROUNDS = 10, 3
 EXACT_MODEL_ERROR = 1e-3
 
 
+def require_smooth(problem: Problem) -> None:
+    """Refuse a peak criterion (max_k P is not smooth: this local optimiser cannot take it; the DP does)."""
+    if problem.criterion.peak:
+        raise ArgumentError(f"the {problem.criterion.name} criterion (max_k P) is not smooth: a smooth local "
+                            "optimiser cannot take it; `jdt solve` minimises it with the DP")
+
+
 class _Model:
     """The discretised problem of :mod:`jdt_pin.dp.polish`: objective, constraints and their derivatives."""
 
@@ -123,11 +130,8 @@ class _Model:
         # acceleration a_k; per point its maps from a, its acceleration's index (-1: at rest), its weight
         lx, lw, index, weight, at = [self.Lx], [self.Lw], [np.append(np.arange(N), -1)], [], [times]
         sample = [np.arange(N + 1)]
-        if objective == "continuous":
-            c = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
-            interval = np.repeat(np.arange(N), 3)
-            offset = np.tile(c, N) * dt
-            rows = np.arange(3 * N)
+        def inside(interval, offset):  # points ``offset`` [s] into intervals ``interval``: a_k acts from t_k
+            rows = np.arange(len(interval))
             gx = self.Lx[interval] + offset[:, None] * self.Lw[interval]
             gx[rows, interval] += 0.5 * offset**2
             gw = self.Lw[interval].copy()
@@ -137,6 +141,10 @@ class _Model:
             index.append(interval)
             at.append(times[interval] + offset)
             sample.append(interval)
+
+        if objective == "continuous":
+            c = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+            inside(np.repeat(np.arange(N), 3), np.tile(c, N) * dt)
             weight = [np.zeros(N + 1), np.tile(dt * np.array([5.0, 8.0, 5.0]) / 18.0, N)]
         else:
             weight = [np.append(np.full(N, dt), 0.0)]
@@ -144,19 +152,9 @@ class _Model:
         # motion keeps its margin between the samples (the extra columns of G, :meth:`evaluate`)
         self.midpoints = None
         if problem.clearance is not None:
-            interval = np.arange(N)
-            half = 0.5 * dt
-            gx = self.Lx[interval] + half * self.Lw[interval]
-            gx[interval, interval] += 0.5 * half**2
-            gw = self.Lw[interval].copy()
-            gw[interval, interval] += half
             start = sum(len(t) for t in at)
             self.midpoints = slice(start, start + N)
-            lx.append(gx)
-            lw.append(gw)
-            index.append(interval)
-            at.append(times[interval] + half)
-            sample.append(interval)
+            inside(np.arange(N), np.full(N, 0.5 * dt))
             weight.append(np.zeros(N))
         self.point_Lx, self.point_Lw = np.vstack(lx), np.vstack(lw)
         self.point_index, self.point_weight = np.concatenate(index), np.concatenate(weight)
@@ -435,9 +433,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     """
     if objective not in OBJECTIVES:
         raise ArgumentError(f"unknown polish objective {objective!r}; valid choices: {format_choices(OBJECTIVES)}")
-    if problem.criterion.peak:
-        raise ArgumentError(f"the {problem.criterion.name} criterion (max_k P) is not smooth: the polish, a smooth "
-                            "local optimiser, cannot take it; the DP minimises it directly")
+    require_smooth(problem)
     if result.status not in REPAIRABLE or len(result.t) == 0:
         raise ResultError(f"cannot polish a result with status {result.status}")
     if len(result.t) < 3:

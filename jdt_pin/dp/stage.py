@@ -46,10 +46,7 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     problem bounds P, ``peak_bound``: the backends need P for that bound).
     """
     robot = problem.robot
-    lower, upper = robot.position_limits()
-    x_ok = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
-    if nodes.slack is not None:  # the clearance margins
-        x_ok &= np.all(nodes.slack >= 0.0, axis=1)
+    x_ok = position_ok(problem, nodes)
     W = np.ascontiguousarray(velocities, dtype=float)
     poly = nodes.poly
     ok = _speed_ok(W, x_ok, np.ascontiguousarray(poly.v0), np.ascontiguousarray(poly.v1), robot.velocity_limits())
@@ -59,6 +56,15 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
         n_pos, (n_vel, r) = ok.shape[0], W.shape
         p0, p1, p2 = np.zeros((n_pos, n_vel)), np.zeros((n_pos, n_vel, r)), np.zeros((n_pos, n_vel, r, r))
     return StageArrays(W, ok, p0, p1, p2, poly)
+
+
+def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
+    """Position nodes (n,) the DP may use: IK solved, every joint within its position limits, the clearance kept."""
+    lower, upper = problem.robot.position_limits()
+    ok = nodes.ok & np.all((nodes.coords >= lower - 1e-12) & (nodes.coords <= upper + 1e-12), axis=1)
+    if nodes.slack is not None:  # the clearance margins
+        ok &= np.all(nodes.slack >= 0.0, axis=1)
+    return ok
 
 
 def _speed_ok(W, x_ok, v0, v1, v_limit):

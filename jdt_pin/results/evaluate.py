@@ -12,6 +12,7 @@ import numpy as np
 from ..problem.problem import Problem
 from ..version import __version__
 from .meta import ClearanceReport, CriterionInfo, ResultMeta, RobotInfo, Status, TaskInfo
+from .result import Result
 
 #: A motion closer than a pair's margin by more than this [m] breaks the clearance (the knot table's
 #: interpolation of distances, which the DP and the polish use, is this accurate on the shipped problems).
@@ -19,7 +20,6 @@ CLEARANCE_TOLERANCE = 1e-4
 #: A sample's P above the problem's ``peak_bound`` by more than this share of it breaks the bound (the DP and the
 #: polish bound the knot table's interpolated P; Pinocchio's differs by its interpolation error).
 PEAK_TOLERANCE = 1e-3
-from .result import Result
 
 
 def problem_meta(problem: Problem, preset: str, **fields) -> ResultMeta:
