@@ -20,24 +20,9 @@ its infeasible region — the obstacle's included — shaded
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import time
 
-from jdt_pin import load_problem, solve
-from jdt_pin.analysis.local import local_optimum
-from jdt_pin.analysis.motion import annotate
-from jdt_pin.viz.plots import corridor_figure
-
-
-def row(name, problem, result, seconds, extra="") -> str:
-    if not result.ok:
-        return f"| {name} | {result.status} | | | {seconds:.2f} | {extra} |"
-    peak = (result.P1 if problem.criterion.target == "tau_d" else result.P2)[:-1].max()
-    if problem.clearance is None:
-        return f"| {name} | {result.objective:.6g} | {peak:.4g} | — | {seconds:.2f} | {extra} |"
-    c = annotate(problem, result).meta.clearance
-    return (f"| {name} | {result.objective:.6g} | {peak:.4g} | {c.min_slack * 1e3:+.3g} / "
-            f"{c.between_min_slack * 1e3:+.3g} | {seconds:.2f} | {extra} |")
+from jdt_pin import load_problem
+from jdt_pin.app.study import against_local
 
 
 def main(argv=None) -> int:
@@ -47,33 +32,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--figure", default=None, help="write the (t, q_ind) figure here (PNG; r = 1)")
     args = parser.parse_args(argv)
-    problem = load_problem(args.problem)
-    print("| method | objective | peak P | smallest clearance − margin: samples / 10× finer [mm] | time [s] | |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    drawn = {}
-    free = dataclasses.replace(problem, clearance=None)
-    for name, target, options in (("DP, without the obstacles", free, {}), ("DP", problem, {"polish": False}),
-                                  ("DP + polish", problem, {})):
-        start = time.perf_counter()
-        result = solve(target, "default", progress=False, **options)
-        print(row(name, target, result, time.perf_counter() - start), flush=True)
-        if target is problem and result.ok:
-            drawn[name] = result
-    for name, starts in (("local, from the held start", 0),
-                         (f"local, best of the held and {args.starts} seeded random starts", args.starts)):
-        start = time.perf_counter()
-        result = local_optimum(problem, "default", starts=starts, seed=args.seed)
-        seconds = time.perf_counter() - start
-        extra = ""
-        if starts and result.ok:
-            reached = sum(1 for s in result.meta.local["starts"] if s["objective"] is not None
-                          and s["objective"] <= result.objective * 1.001)
-            extra = f"{reached} of {starts + 1} starts"
-        print(row(name, problem, result, seconds, extra), flush=True)
-        if result.ok:
-            drawn[name] = result
-    if args.figure:
-        print(f"\nwrote {corridor_figure(problem, drawn, args.figure)}")
+    against_local(load_problem(args.problem), "default", args.starts, args.seed, args.figure,
+                  out=lambda line: print(line, flush=True))
     return 0
 
 

@@ -272,3 +272,21 @@ def test_check_warns_where_the_pillars_boundary_outruns_the_grid():
     assert speed > resolved and 0.6 <= when <= 0.95
     free = dataclass_replace(problem, clearance=None)
     assert boundary_speed(free, "default")[0] < speed  # without the pillar nothing moves that fast
+
+
+def test_jdt_study_against_local_prints_every_method_and_draws_the_plane(tmp_path, capsys):
+    """`jdt study PROBLEM --against-local 1 --figure F` on a small problem with an obstacle."""
+    from jdt_pin.app.cli import main
+
+    extra = '\n[[obstacles]]\nname = "ball"\nshape = "sphere"\nposition = [0.5, -0.5, 0.0]\nradius = 0.05\n'
+    path = write_toml(tmp_path, base_toml(extra=extra))
+    figure = tmp_path / "plane.png"
+    assert main(["study", str(path), "--preset", "tiny", "--against-local", "1", "--figure", str(figure)]) == 0
+    out = capsys.readouterr().out
+    for name in ("DP, without the obstacles", "| DP |", "DP + polish", "local, from the held start",
+                 "local, best of the held and 1 seeded random starts"):
+        assert name in out, name
+    rows = [line for line in out.splitlines() if line.startswith("| DP + polish |")]
+    assert len(rows) == 1 and " / " in rows[0]  # the clearance at the samples / 10x finer
+    assert figure.stat().st_size > 0
+    assert main(["study", str(path), "--against-local", "-1"]) == 2

@@ -24,6 +24,8 @@ Subcommands:
 * ``jdt check PROBLEM [--preset P]``: look a problem over before solving it.
 * ``jdt simulate OUT.npz [--wn W] [--zeta Z]``: independent-joint-control simulation.
 * ``jdt compare A.npz B.npz ...``: one table of several results, and an overlay figure.
+* ``jdt study PROBLEM --against-local K [--figure F]``: DP, DP + polish and local optimisation (held start,
+  best of K) on one table.
 * ``jdt sweep SWEEP.toml [-o DIR] [--scheduler ADDRESS] [--workers N] [--resume]``: solve a sweep's
   jobs on Dask (:mod:`jdt_pin.sweep`), a table of one row per job; ``jdt sweep-report DIR``: its figures
   and summary.
@@ -191,6 +193,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
     study = sub.add_parser("study", help="a robot's study: both criteria, table, figures, animation")
     study.add_argument("problem", help="problem file (TOML) or a shipped problem's name")
     _study_options(study, out_help="output folder (default: results/<problem name>)")
+    study.add_argument("--against-local", type=int, default=None, metavar="K",
+                       help="instead: the file's criterion by DP, DP + polish, the local optimiser from the held "
+                            "start and the best of K seeded random starts, one table (and --figure)")
+    study.add_argument("--seed", type=int, default=0, help="seed of --against-local's random starts")
+    study.add_argument("--figure", default=None, help="with --against-local: the (t, q_ind) figure (PNG; r = 1)")
     study.set_defaults(handler=_cmd_study, paper=False)
 
     paper = sub.add_parser("paper", help="the paper's study: both criteria, table, claims, figures, animation")
@@ -666,8 +673,19 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from .study import run_study, write_docs
+    from .study import against_local, run_study, write_docs
 
+    if getattr(args, "against_local", None) is not None:
+        if args.against_local < 0:
+            raise ArgumentError(f"--against-local must be a non-negative number of random starts, got "
+                                f"{args.against_local}")
+        from ..problem.file import load_problem
+
+        problem = load_problem(args.problem)
+        problem.grid(args.preset)  # an unknown preset is refused before any work
+        results = against_local(problem, args.preset, args.against_local, args.seed, args.figure,
+                                out=lambda line: print(line, flush=True))
+        return EXIT_OK if results["DP + polish"].ok else EXIT_INFEASIBLE
     study = run_study(args.problem, args.preset, args.out, args.quiet, html=not args.no_html, verdict=args.paper)
     for line in study.failures:
         print(f"jdt {args.command}: {line}", file=sys.stderr)

@@ -8,7 +8,9 @@ shipped problem); ``jdt paper`` is the study of the paper's problem
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -104,3 +106,65 @@ def write_docs(study: Study, out_dir: str | Path, docs: str | Path) -> list[Path
     table = docs / f"{study.name}_table.md"
     table.write_text(study.table + "\n\n" + "".join(f"* {v}\n" for v in study.verdict))
     return [*written, table]
+
+
+#: Columns of :func:`against_local`'s table.
+AGAINST_LOCAL_HEADER = ("| method | objective | peak P | smallest clearance − margin: samples / 10× finer [mm] "
+                        "| time [s] | |\n| --- | --- | --- | --- | --- | --- |")
+
+
+def against_local(problem, preset: str = "default", starts: int = 6, seed: int = 0, figure: str | Path | None = None,
+                  out=print) -> dict[str, Result]:
+    """The global method against local optimisation on one discretised problem: a Markdown table, one row each.
+
+    Rows: the DP without the problem's obstacles (when it has some), the DP,
+    DP + polish, the local optimiser from the held start and the best of the
+    held and ``starts`` seeded random starts
+    (:func:`~jdt_pin.analysis.local.local_optimum`; with how many starts
+    reach its objective within 0.1 %). Columns: objective, peak P (P1 or P2),
+    the smallest clearance minus margin at the samples and on a 10× finer
+    time grid [mm], wall time [s]. Each row goes to ``out`` as it is done.
+    With ``figure`` (r = 1), the results over the (t, q_ind) plane
+    (:func:`jdt_pin.viz.plots.corridor_figure`). Returns the results by row name.
+    """
+    from ..analysis.local import local_optimum
+    from ..analysis.motion import annotate
+
+    def row(name, target, result, seconds, extra=""):
+        if not result.ok:
+            return f"| {name} | {result.status} | | | {seconds:.2f} | {extra} |"
+        peak = (result.P1 if target.criterion.target == "tau_d" else result.P2)[:-1].max()
+        if target.clearance is None:
+            return f"| {name} | {result.objective:.6g} | {peak:.4g} | — | {seconds:.2f} | {extra} |"
+        c = annotate(target, result).meta.clearance
+        return (f"| {name} | {result.objective:.6g} | {peak:.4g} | {c.min_slack * 1e3:+.3g} / "
+                f"{c.between_min_slack * 1e3:+.3g} | {seconds:.2f} | {extra} |")
+
+    out(AGAINST_LOCAL_HEADER)
+    results: dict[str, Result] = {}
+    runs = [("DP", problem, {"polish": False}), ("DP + polish", problem, {})]
+    if problem.clearance is not None:
+        runs.insert(0, ("DP, without the obstacles", dataclasses.replace(problem, clearance=None), {}))
+    for name, target, options in runs:
+        start = time.perf_counter()
+        result = solve(target, preset, progress=False, **options)
+        out(row(name, target, result, time.perf_counter() - start))
+        if target is problem:
+            results[name] = result
+    for name, k in (("local, from the held start", 0),
+                    (f"local, best of the held and {starts} seeded random starts", starts)):
+        start = time.perf_counter()
+        result = local_optimum(problem, preset, starts=k, seed=seed)
+        seconds = time.perf_counter() - start
+        extra = ""
+        if k and result.ok:
+            reached = sum(1 for o in result.meta.local["starts"] if o["objective"] is not None
+                          and o["objective"] <= result.objective * 1.001)
+            extra = f"{reached} of {k + 1} starts"
+        out(row(name, problem, result, seconds, extra))
+        results[name] = result
+    if figure is not None:
+        from ..viz.plots import corridor_figure
+
+        out(f"\nwrote {corridor_figure(problem, {k: r for k, r in results.items() if r.ok}, figure, preset)}")
+    return results
