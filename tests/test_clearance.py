@@ -212,6 +212,12 @@ def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into():
     report = result.meta.clearance
     assert report.min_slack >= -1e-4 and report.between_min_slack >= -1e-4
     assert report.min_slack < 1e-3  # it passes the pillar at the margin
+    # the DP's own motion keeps the margin too, at the samples and on a 10x finer time grid: where the
+    # pillar's boundary outruns the interpolated policy, the forward pass takes the DP's own minimiser
+    # (interpolating the policy alone ran 30 mm into the margin at t = 0.79 s)
+    dp = annotate(problem, jdt_pin.solve(problem, "auto", progress=False, polish=False))
+    assert dp.ok, dp.meta.reason
+    assert dp.meta.clearance.min_slack >= -1e-4 and dp.meta.clearance.between_min_slack >= -1e-4
 
 
 CELL_URDF = """<?xml version="1.0"?>

@@ -589,6 +589,13 @@ def _below_bound(stage: StageArrays, ok, a_lo, a_hi, bound: float):
     return ok & ~empty & (lo <= hi), np.ascontiguousarray(lo), np.ascontiguousarray(hi)
 
 
+def _steps(axes: Axes) -> tuple[float, float, float, float]:
+    """dx, dw, x_min, w_min of the state grid (as :func:`_lattice_constants`)."""
+    dx = axes.x[1] - axes.x[0] if len(axes.x) > 1 else 1.0
+    dw = axes.w[1] - axes.w[0] if len(axes.w) > 1 else 1.0
+    return float(dx), float(dw), float(axes.x[0]), float(axes.w[0])
+
+
 class R1Backend:
     """The DP backend for one independent joint (kernels above); see :mod:`jdt_pin.dp.driver`."""
 
@@ -633,6 +640,39 @@ class R1Backend:
     def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
         """Values (n_x, n_w), policy codes (n_x, n_w) and transitions covered of one stage."""
         return backward_stage(self.axes, self.controls, nodes, V_next, last, land)
+
+    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray):
+        """The DP's own minimiser at local node (0, 0) of ``nodes``, the actual state (x, w): its acceleration (1,).
+
+        The same exact minimisation as the backward pass (:func:`best_control`:
+        stage cost plus the interpolated cost-to-go ``V_next`` of the next
+        stage, with its landing rule), at a state off the grid; None where no
+        control is feasible there.
+        """
+        axes, u = self.axes, self.controls
+        b = nodes.b_ind[0]
+        if u.torque:
+            if abs(b) < 1e-12:
+                return None
+            alpha, beta = -nodes.c_ind[0, 0] / b, 1.0 / b
+        else:
+            alpha, beta = 0.0, 1.0
+        n_x, n_w, dx, dw, x_min, w_min, _, u_hi = _lattice_constants(axes, u)
+        value, best, _ = best_control(float(x[0]), float(w[0]), axes.dt, nodes.a_lo[0, 0], nodes.a_hi[0, 0], alpha,
+                                      beta, u.lower, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                                      nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0])
+        if not value < np.inf:
+            return None
+        return np.array([alpha + beta * best])
+
+    def lands_feasibly(self, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, a: np.ndarray) -> bool:
+        """Whether acceleration ``a`` from the state (x, w) lands where ``V_next`` is finite by the DP's rule."""
+        axes = self.axes
+        n_x, n_w, dx, dw, x_min, w_min = len(axes.x), len(axes.w), *_steps(axes)
+        dt = axes.dt
+        i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a[0] * dt * dt), x_min, dx, n_x)
+        j, fw = cell(float(w[0] + a[0] * dt), w_min, dw, n_w)
+        return i >= 0 and j >= 0 and _landing_value(V_next, i, fx, j, fw) < np.inf
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
         """The acceleration (1,) of control ``code`` at local node (i, j) of ``nodes``."""

@@ -15,8 +15,13 @@ number r of independent joints:
 3. **forward** — from the initial state, at each stage the acceleration is
    the multilinear interpolation of the optimal accelerations of the
    surrounding nodes (an acceleration carries over between neighbouring
-   states; a torque does not), moved into the bounds at the actual state;
-   the last step brings the independent velocity exactly to zero;
+   states; a torque does not), moved into the bounds at the actual state.
+   Where that acceleration would land outside the DP's feasible set (the
+   interpolated corners lag behind a fast-moving constraint boundary, e.g.
+   an obstacle's), the step takes the DP's own minimiser at the actual
+   state instead (r = 1, from the stage values, kept when they fit:
+   :class:`Values`). The last step brings the independent velocity exactly
+   to zero;
 4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
    (IK, RNEA, :func:`~jdt_pin.results.evaluate_motion`): τ, τd, P1, P2 and the
    objective Σ P dt are *not* read off the grid. The DP's own prediction is
@@ -63,7 +68,7 @@ from .discretisation import StateGrid, discretise
 from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
-from .resources import estimate, require_memory
+from .resources import VALUES_AT_MOST, estimate, require_memory
 from .stage import build_stage
 from .table import DynamicsTable
 
@@ -126,6 +131,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     positions, velocities = lattice.positions, lattice.velocities
     land = _landing_positions(problem, grid, lattice, backend, table)
     policy = Policy(N, lattice.shape)
+    values = Values(N, lattice.shape) if hasattr(backend, "best_acceleration") else None
     V_next = np.zeros(lattice.shape)
     bar = progress_bar(progress, N, "backward pass")
     infeasible_stage = None
@@ -136,6 +142,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         del nodes  # this stage's node arrays are not kept
         policy.store(k, codes)
         del codes
+        if values is not None:
+            values.store(k, V_next)
         transitions += int(covered)
         if infeasible_stage is None and not np.isfinite(V_next).any():
             infeasible_stage = k
@@ -163,8 +171,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     # 3. forward -------------------------------------------------------------
     start = time.perf_counter()
-    xs, ws, accels = _forward(problem, table, lattice, policy, backend)
-    del policy
+    xs, ws, accels = _forward(problem, table, lattice, policy, backend, values)
+    del policy, values
     timings["forward"] = time.perf_counter() - start
 
     # 4. evaluate ------------------------------------------------------------
@@ -237,8 +245,38 @@ class Policy:
         return sum(len(c) if isinstance(c, bytes) else c.nbytes for c in self._stages if c is not None)
 
 
-def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend):
-    """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy."""
+class Values:
+    """The cost-to-go of every stage (float32 per node), kept when it fits in :data:`VALUES_AT_MOST` bytes.
+
+    With them the forward pass minimises, at each actual (off-grid) state, the
+    same stage cost plus interpolated cost-to-go as the backward pass
+    (``backend.best_acceleration``), so the motion keeps to the DP's landing
+    rule; without them (:attr:`kept` false) it interpolates the policy.
+    """
+
+    def __init__(self, n_stages: int, shape: tuple[int, int]):
+        self.kept = n_stages * math.prod(shape) * 4 <= VALUES_AT_MOST
+        self._stages: list = [None] * n_stages
+
+    def store(self, k: int, V: np.ndarray) -> None:
+        """Keep stage ``k``'s values (n_pos, n_vel) (nothing when they are not kept)."""
+        if self.kept:
+            self._stages[k] = V.astype(np.float32)
+
+    def stage(self, k: int) -> np.ndarray | None:
+        """Stage ``k``'s values (float64), or None when they are not kept."""
+        V = self._stages[k] if self.kept else None
+        return None if V is None else V.astype(float)
+
+
+def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend,
+             values: Values | None = None):
+    """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy.
+
+    Where the stage values are kept (``values``), each step's acceleration is the DP's own minimiser at the
+    actual state; otherwise (and where that finds no feasible control) the policy's codes at the cell's
+    corners are interpolated.
+    """
     N, dt, r = lattice.n_steps, lattice.dt, lattice.r
     times = lattice.times
     xs = np.empty((N + 1, r))
@@ -266,7 +304,9 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             ends = [[a[i], a[min(i + 1, len(a) - 1)]] for a, i in zip(lattice.axes, index)]
             local_x = np.array([x, *itertools.product(*ends[:r])])
             local_w = np.array([w, *itertools.product(*ends[r:])])
-            nodes = backend.prepare(build_stage(problem, table.nodes(times[k], local_x), local_w, cost=False))
+            V_next = None if values is None else values.stage(k + 1)
+            nodes = backend.prepare(build_stage(problem, table.nodes(times[k], local_x), local_w,
+                                                cost=V_next is not None))
             total, weight = np.zeros(r), 0.0
             for bits, (i, j) in corners:
                 wt = math.prod(f if b else 1.0 - f for (_, f), b in zip(located, bits))
@@ -285,6 +325,11 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                     raise InternalError(f"no feasible node at stage {k} in the forward pass")
                 total, weight = backend.acceleration(nodes, code, 0, 0), 1.0
             a = backend.clip(nodes, total / weight, w)
+            if V_next is not None and not backend.lands_feasibly(V_next, x, w, a):
+                # the corners' acceleration leaves the DP's feasible set (next to a fast-moving constraint
+                # boundary): the DP's own minimiser at the actual state instead
+                best = backend.best_acceleration(nodes, V_next, x, w)
+                a = a if best is None else best
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
     xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)

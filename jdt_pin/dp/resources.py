@@ -26,6 +26,10 @@ from ..redundancy.polynomial import NodePolynomial
 from .discretisation import enumerated_counts
 from .table import DynamicsTable
 
+#: The stage values (r = 1) are kept for the forward pass when they take at most this [bytes]
+#: (:class:`~jdt_pin.dp.driver.Values`); above it the forward pass interpolates the policy alone.
+VALUES_AT_MOST = 256 * 2**20
+
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
 SECONDS_PER_NODE_R1 = 3e-7
 #: Backward-pass seconds per (node, control) pair for r = 2 (planar4 default: 0.92 s for 6.7e7 pairs on
@@ -46,7 +50,7 @@ class Needs(NamedTuple):
         positions, velocities: Nodes per stage along position and velocity (products over the r axes).
         controls: Control combinations per node (0: real-valued, r = 1).
         knots: Knots of the dynamics table.
-        memory: Bytes per part: ``knot_table``, ``policy``, ``stage_arrays``.
+        memory: Bytes per part: ``knot_table``, ``policy``, ``stage_arrays`` and, where they are kept, ``values``.
         seconds: Estimated seconds per part: ``precompute``, ``backward``.
     """
 
@@ -112,6 +116,8 @@ def estimate(problem: Problem, grid: Grid) -> Needs:
         "policy": 2 * n_steps * per_stage,
         "stage_arrays": STAGES_ALIVE * per_stage * node_bytes + positions * 8 * width * 4,
     }
+    if not counts and 4 * n_steps * per_stage <= VALUES_AT_MOST:  # r = 1 keeps the stage values for the forward pass
+        memory["values"] = 4 * n_steps * per_stage
     return Needs(n_steps + 1, positions, velocities, controls, knots, memory,
                  {"precompute": knots * SECONDS_PER_KNOT, "backward": backward})
 
@@ -145,6 +151,7 @@ def require_memory(needs: Needs, max_memory: float | None = None) -> None:
     advice = {
         "policy": "use fewer stages (a larger dt) or fewer position or velocity nodes (larger steps, narrower ranges)",
         "stage_arrays": "use fewer position or velocity nodes (larger steps, narrower ranges)",
+        "values": "use fewer stages (a larger dt) or fewer position or velocity nodes (larger steps, narrower ranges)",
         "knot_table": "use a larger knot_position_step or knot_dt, or a narrower position range",
     }[biggest]
     raise ResourceError(
