@@ -52,6 +52,52 @@ def test_sphere_and_box_distances_match_closed_forms(arm):
     assert _link1(c, turned) == pytest.approx(gap, abs=1e-6)
 
 
+def test_nearest_points_are_the_closest_pair_in_closed_form(arm):
+    # all joints at 0: link 1's cylinder axis is the x axis; a sphere at (0.5, -0.5, 0) of radius 0.05
+    q = arm.configuration(np.zeros(3))
+    c = build_clearance(arm, ClearanceSpec((Obstacle("o", "sphere", (0.5, -0.5, 0.0), radius=0.05),)))
+    link, other = c.nearest_points(q, c.pairs.index("link1_0 | o"))
+    assert np.allclose(link, [0.5, -LINK_RADIUS, 0.0], atol=1e-6)  # the cylinder's side, facing the sphere
+    assert np.allclose(other, [0.5, -0.45, 0.0], atol=1e-6)  # the sphere's surface, facing the link
+    assert np.linalg.norm(other - link) == pytest.approx(_link1(c, q), abs=1e-9)
+
+
+def test_the_viewer_marks_the_closest_approach():
+    """The mark's two points are the report's (moved with the robot), and the legend says distance, pair and time."""
+    from jdt_pin.results.meta import ClearanceReport
+    from jdt_pin.viz import viewer
+
+    drawn = {}
+
+    class Node:
+        def __init__(self, path):
+            self.path = path
+
+        def set_object(self, geometry, material=None):
+            drawn.setdefault(self.path, {})["geometry"] = geometry
+
+        def set_transform(self, matrix):
+            drawn.setdefault(self.path, {})["transform"] = np.asarray(matrix)
+
+    class Recorder:
+        def __getitem__(self, path):
+            return Node(path)
+
+    offset = np.array([0.0, 2.0, -0.5])
+    report = ClearanceReport(0.004, 0.024, "link3_1 | pillar", 0.8, points=[[1.0, 0.5, 0.0], [1.0, 0.524, 0.0]])
+    note = viewer._draw_closest(Recorder(), "jdt/closest_a", report, offset, 2.0)
+    assert np.allclose(drawn["jdt/closest_a/link"]["transform"][:3, 3], [1.0, 2.5, -0.5])
+    assert np.allclose(drawn["jdt/closest_a/other"]["transform"][:3, 3], [1.0, 2.524, -0.5])
+    assert "24.0 mm" in note and "4.0 mm outside the margin" in note and "link3_1 | pillar" in note and "0.8 s" in note
+    # a closer approach between the samples is the one marked
+    finer = dataclass_replace(report, between_min_slack=-0.001, between_time=0.805, between_pair="link3_1 | pillar",
+                              between_min_distance=0.019, between_points=[[1.0, 0.6, 0.0], [1.0, 0.619, 0.0]])
+    note = viewer._draw_closest(Recorder(), "jdt/closest_b", finer, offset, 2.0)
+    assert np.allclose(drawn["jdt/closest_b/link"]["transform"][:3, 3], [1.0, 2.6, -0.5])
+    assert "19.0 mm" in note and "1.0 mm inside the margin" in note and "0.805 s" in note
+    assert viewer._draw_closest(Recorder(), "jdt/closest_c", None, offset, 2.0) is None
+
+
 def test_distances_are_signed_inside_an_obstacle(arm):
     q = arm.configuration(np.zeros(3))
     c = build_clearance(arm, ClearanceSpec((Obstacle("o", "sphere", (0.5, 0.05, 0.0), radius=0.1),)))
@@ -197,7 +243,7 @@ def test_the_viewer_draws_each_obstacle_where_it_stands():
     assert np.allclose(post[:3, :3] @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])  # meshcat's cylinder axis (y) on world z
 
 
-def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into():
+def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into(tmp_path):
     """robots/planar3_pillar.toml: the natural start collides; DP + polish keeps the margin without a start."""
     from jdt_pin.analysis.motion import annotate
 
@@ -218,6 +264,13 @@ def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into():
     dp = annotate(problem, jdt_pin.solve(problem, "auto", progress=False, polish=False))
     assert dp.ok, dp.meta.reason
     assert dp.meta.clearance.min_slack >= -1e-4 and dp.meta.clearance.between_min_slack >= -1e-4
+    # the viewer's page marks the closest approach and names it in the legend
+    from jdt_pin.viz import viewer
+
+    page = viewer.write_html([result], tmp_path / "pillar.html").read_text()
+    legend = page[page.index('id="jdt-legend"'):]
+    _, distance, when, pair, _ = result.meta.clearance.closest()
+    assert f"closest approach {distance * 1e3:.1f} mm" in legend and f"{pair}, at t = {when:.3g} s" in legend
 
 
 CELL_URDF = """<?xml version="1.0"?>

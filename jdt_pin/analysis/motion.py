@@ -173,7 +173,8 @@ def clearance_between(problem: Problem, result: Result, factor: int = BETWEEN_FA
     if not all(s.ok for s in sols):
         raise ResultError("inverse kinematics failed between the samples")
     finest = clearance_report(problem, fine, np.array([s.q for s in sols]))
-    return replace(report, between_min_slack=finest.min_slack, between_time=finest.time, between_factor=int(factor))
+    return replace(report, between_min_slack=finest.min_slack, between_time=finest.time, between_factor=int(factor),
+                   between_points=finest.points, between_pair=finest.pair, between_min_distance=finest.min_distance)
 
 
 def annotate(problem: Problem, result: Result) -> Result:

@@ -590,10 +590,12 @@ def _cmd_animate(args) -> int:
         print(f"wrote {viewer.write_html(results, html, labels=labels)}")
         return 0
 
-    def ready(url, pid, legend):
+    def ready(url, pid, legend, notes=()):
         print(f"MeshCat viewer: {url}  (meshcat server pid {pid}; Ctrl-C to stop)", flush=True)
         order = "robots side by side along +y: " if len(legend) > 1 else "robot: "
         print(order + "; ".join(f"{label} (path {colour})" for label, colour in legend), flush=True)
+        for text, colour in notes:
+            print(f"marked ({colour}): {text}", flush=True)
 
     import signal
 

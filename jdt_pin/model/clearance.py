@@ -238,6 +238,16 @@ class Clearance:
                 out[k, p] = results[p].min_distance
         return out[0] if single else out
 
+    def nearest_points(self, q: np.ndarray, pair: int) -> np.ndarray:
+        """The closest points (2, 3) [m, world frame] of pair ``pair`` at ``q``: the first's, then the other's.
+
+        Where the two overlap (negative distance) they are the witnesses of the
+        penetration depth coal computes.
+        """
+        pin.computeDistances(self.robot_model, self._data, self.geometry, self._gdata, np.asarray(q, dtype=float))
+        result = self._gdata.distanceResults[pair]
+        return np.array([result.getNearestPoint1(), result.getNearestPoint2()], dtype=float)
+
     def slack(self, qs: np.ndarray) -> np.ndarray:
         """Distances minus margins [m], same shapes as :meth:`distances`: >= 0 where the clearance is kept."""
         return self.distances(qs) - self.margins

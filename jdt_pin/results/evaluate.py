@@ -130,7 +130,7 @@ def clearance_report(problem: Problem, times, Q) -> ClearanceReport | None:
     slack = clearance.slack(Q)
     k, p = np.unravel_index(int(np.argmin(slack)), slack.shape)
     return ClearanceReport(float(slack[k, p]), float(slack[k, p] + clearance.margins[p]), clearance.pairs[p],
-                           float(times[k]))
+                           float(times[k]), points=clearance.nearest_points(Q[k], int(p)).tolist())
 
 
 def limit_violations(problem: Problem, Q, V, tau) -> list[str]:

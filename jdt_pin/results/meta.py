@@ -289,8 +289,11 @@ class ClearanceReport(_Section):
 
     ``min_slack`` [m]: the smallest distance minus margin over the samples
     and pairs (< 0: closer than the margin); ``min_distance`` [m]: that
-    pair's distance there; ``pair`` and ``time`` [s] say where.
-    ``between_min_slack`` and ``between_time``: the same on a time grid
+    pair's distance there; ``pair`` and ``time`` [s] say where, and
+    ``points`` ([[x, y, z], [x, y, z]], m, world frame) are the pair's two
+    closest points then (the link's first). ``between_min_slack``,
+    ``between_min_distance``, ``between_pair``, ``between_time`` and
+    ``between_points``: the same on a time grid
     :data:`between_factor` times finer along the continuous motion (set by
     :func:`jdt_pin.analysis.annotate`).
     """
@@ -302,6 +305,20 @@ class ClearanceReport(_Section):
     between_min_slack: float | None = None
     between_time: float | None = None
     between_factor: int | None = None
+    points: list | None = None
+    between_points: list | None = None
+    between_pair: str | None = None
+    between_min_distance: float | None = None
+
+    def closest(self) -> tuple[float, float, float, str, list | None]:
+        """The closest approach known: (slack [m], distance [m], time [s], pair, points), finer grid's if smaller."""
+        if self.between_min_slack is not None and self.between_min_slack < self.min_slack:
+            distance = self.between_min_distance
+            if distance is None:  # written before the field existed: the samples' pair's margin
+                distance = self.between_min_slack + self.min_distance - self.min_slack
+            return (self.between_min_slack, distance, float(self.between_time), self.between_pair or self.pair,
+                    self.between_points)
+        return self.min_slack, self.min_distance, self.time, self.pair, self.points
 
 
 @dataclass(frozen=True)

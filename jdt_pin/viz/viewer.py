@@ -100,11 +100,14 @@ _COMMAND = re.compile(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9
 _ANIMATION_TAG = b"\xadset_animation"
 
 
-def _legend_html(entries: list[tuple[str, str]]) -> str:
-    """A fixed legend naming each robot by its result and the colour of its desired path."""
+def _legend_html(entries: list[tuple[str, str]], notes: Sequence[tuple[str, str]] = ()) -> str:
+    """A fixed legend naming each robot by its result and the colour of its desired path, then ``notes``.
+
+    ``notes``: (text, colour) lines for what else is drawn (the closest approaches).
+    """
     items = "".join(f'<div><span style="display:inline-block;width:18px;height:4px;background:{colour};'
                     f'vertical-align:middle;margin-right:6px"></span>{html_escape(label)}</div>'
-                    for label, colour in entries)
+                    for label, colour in (*entries, *notes))
     where = "robots side by side along +y, in this order" if len(entries) > 1 else "the desired path"
     return ('<div id="jdt-legend" style="position:fixed;left:12px;bottom:12px;font:14px sans-serif;color:#fff;'
             'background:rgba(0,0,0,0.55);padding:6px 10px;border-radius:4px;z-index:10">'
@@ -204,6 +207,7 @@ class _Scene:
         self.results = list(results)
         self.labels = list(labels)
         self.drawers = []
+        self.notes: list[tuple[str, str]] = []  # (text, colour) legend lines below the robots'
         robots = [r.robot for r in results]
         geoms = [visual_model(robot) for robot in robots]
         # Side by side along world y, each robot's whole swept volume (meshes included) clear of the next;
@@ -247,6 +251,9 @@ class _Scene:
             )
             vis[f"jdt/path_{node}"].set_object(line)
             _draw_obstacles(vis, f"jdt/obstacles_{node}", results[k].meta.obstacles, offset)
+            note = _draw_closest(vis, f"jdt/closest_{node}", results[k].meta.clearance, offset, self.extent)
+            if note is not None:
+                self.notes.append((f"{labels[k]}: {note}", f"#{CLOSEST_COLOUR:06x}"))
             self.drawers.append((drawer, robot, root, offset))
         for floor in ("/Grid", "/Axes"):  # the floor and world axes under the robots' bases, not at the paths
             vis[floor].set_property("position", [float(-c) for c in centre])  # keeps the grid's own turn
@@ -315,6 +322,39 @@ def _draw_obstacles(vis, node: str, spec: dict | None, offset: np.ndarray) -> No
             world[:3, :3], world[:3, 3] = placement.rotation, placement.translation + offset
             vis[f"{node}/{name}"].set_object(geometry, material)
             vis[f"{node}/{name}"].set_transform(world @ turn)
+
+
+#: Colour of the closest approach's mark; its points' radius as a share of the scene's extent.
+CLOSEST_COLOUR, CLOSEST_POINT_SHARE = 0xFF00FF, 0.01
+
+
+def _draw_closest(vis, node: str, report, offset: np.ndarray, extent: float) -> str | None:
+    """Mark a result's closest approach (``meta.clearance``) under ``node``: its two points and the segment between.
+
+    The points are where the pair named is closest, at the time named (the
+    finer time grid's where :func:`~jdt_pin.analysis.annotate` computed it),
+    moved by the robot's ``offset`` [m]. Returns the legend's text, or None
+    when the result has no clearance report (or one without points).
+    """
+    if report is None:
+        return None
+    slack, distance, time, pair, points = report.closest()
+    if points is None:
+        return None
+    meshcat = _import_meshcat()
+    ends = np.asarray(points, dtype=float) + offset
+    # drawn through whatever stands in front (the link's own surface holds one of the points)
+    material = meshcat.geometry.MeshBasicMaterial(color=CLOSEST_COLOUR, depthTest=False)
+    radius = max(CLOSEST_POINT_SHARE * extent, 1e-3)
+    for name, point in zip(("link", "other"), ends):
+        vis[f"{node}/{name}"].set_object(meshcat.geometry.Sphere(radius), material)
+        vis[f"{node}/{name}"].set_transform(_translation(point))
+    vis[f"{node}/segment"].set_object(meshcat.geometry.Line(
+        meshcat.geometry.PointsGeometry(ends.T.copy()),
+        meshcat.geometry.LineBasicMaterial(color=CLOSEST_COLOUR, linewidth=3, depthTest=False)))
+    within = "inside" if slack < 0 else "outside"
+    return (f"closest approach {distance * 1e3:.1f} mm ({abs(slack) * 1e3:.1f} mm {within} the margin), "
+            f"{pair}, at t = {time:.3g} s")
 
 
 def _meshcat_shape(meshcat, shape):
@@ -468,7 +508,7 @@ def write_html(results: Sequence[Result], path: str | Path, labels: Sequence[str
                 scene.show(frame_index / fps, viewer=frame)
         vis.set_animation(anim, play=True, repetitions=1000)
         html = vis.static_html()
-        legend = _legend_html(scene.legend())
+        legend = _legend_html(scene.legend(), scene.notes)
     html = ordered_commands(html).replace("</body>", legend + _SEEK_SCRIPT + "</body>", 1)
     with atomic_write(path, "w", encoding="utf-8") as fh:
         fh.write(html)
@@ -479,8 +519,9 @@ def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: 
          speed: float = 1.0, on_ready=None, host: str = "127.0.0.1") -> None:
     """Play ``results`` live in the browser, looping (``loops`` times, or until Ctrl-C).
 
-    ``on_ready(url, server_pid, legend)`` is called once the scene is drawn
-    (``legend``: :meth:`_Scene.legend`, (label, path colour) per robot). The
+    ``on_ready(url, server_pid, legend, notes)`` is called once the scene is
+    drawn (``legend``: :meth:`_Scene.legend`, (label, path colour) per robot;
+    ``notes``: (text, colour) of what else is marked, the closest approaches). The
     server listens on ``host`` only (the loopback interface by default; e.g.
     ``"0.0.0.0"`` to show the viewer to other machines).
     """
@@ -488,7 +529,7 @@ def play(results: Sequence[Result], labels: Sequence[str] | None = None, loops: 
         scene = _Scene(vis, results, _labels(results, labels))
         scene.show(0.0)
         if on_ready is not None:
-            on_ready(vis.url(), None if proc is None else proc.pid, scene.legend())
+            on_ready(vis.url(), None if proc is None else proc.pid, scene.legend(), scene.notes)
         duration = scene.duration()
         frame_dt = 1.0 / 30.0
         count = 0
