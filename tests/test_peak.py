@@ -112,3 +112,24 @@ def test_a_peak_bound_holds_at_every_sample_after_the_polish(tmp_path):
     with pytest.raises(jdt_pin.ProblemError, match="minimises the peak itself"):
         problem.with_criterion("peak_disturbance").with_peak_bound(1300.0)
     assert problem.with_criterion("peak_disturbance").peak_bound is None
+
+
+def test_jdt_study_sets_a_peak_criterion_against_the_integrals_optimum(tmp_path, capsys):
+    """`jdt study P --criterion peak_disturbance --against-local K`: the DP's max P1 against the ∫P1 optimum's."""
+    from conftest import base_toml, write_toml
+
+    from jdt_pin.app.cli import main
+
+    path = write_toml(tmp_path, base_toml())
+    assert main(["study", str(path), "--preset", "tiny", "--criterion", "peak_disturbance",
+                 "--against-local", "2"]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in out.splitlines()
+            if line.startswith("| DP")}
+    peak, integral = rows["DP, max_k P1 (max-plus)"], rows["DP + polish minimising ∫P1 (the integral's optimum)"]
+    for row in (peak, integral):  # objective = the worst instant, beside each motion's own integral
+        assert float(row[1]) == pytest.approx(float(row[2]), rel=1e-3) and row[5].startswith("∫P1 = ")
+    assert "refused" in out and "not smooth" in out  # no local optimiser takes max_k P
+    # the options belong to --against-local
+    assert main(["study", str(path), "--peak-bound", "100"]) == 2
+    assert "--peak-bound needs --against-local" in capsys.readouterr().err

@@ -24,8 +24,9 @@ Subcommands:
 * ``jdt check PROBLEM [--preset P]``: look a problem over before solving it.
 * ``jdt simulate OUT.npz [--wn W] [--zeta Z]``: independent-joint-control simulation.
 * ``jdt compare A.npz B.npz ...``: one table of several results, and an overlay figure.
-* ``jdt study PROBLEM --against-local K [--figure F]``: DP, DP + polish and local optimisation (held start,
-  best of K) on one table.
+* ``jdt study PROBLEM --against-local K [--criterion C] [--peak-bound B] [--figure F]``: DP, DP + polish and
+  local optimisation (held start, best of K) on one table; for a peak criterion, the DP against the integral's
+  optimum.
 * ``jdt sweep SWEEP.toml [-o DIR] [--scheduler ADDRESS] [--workers N] [--resume]``: solve a sweep's
   jobs on Dask (:mod:`jdt_pin.sweep`), a table of one row per job; ``jdt sweep-report DIR``: its figures
   and summary.
@@ -197,6 +198,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="instead: the file's criterion by DP, DP + polish, the local optimiser from the held "
                             "start and the best of K seeded random starts, one table (and --figure)")
     study.add_argument("--seed", type=int, default=0, help="seed of --against-local's random starts")
+    study.add_argument("--criterion", choices=SOLVE_CRITERIA, default=None,
+                       help="with --against-local: override the file's criterion (a peak_* criterion is set "
+                            "against the integral's optimum: no local optimiser takes max_t P)")
+    study.add_argument("--peak-bound", type=float, default=None, metavar="B",
+                       help="with --against-local: every method keeps P <= B at every sample (as jdt solve)")
     study.add_argument("--figure", default=None, help="with --against-local: the (t, q_ind) figure (PNG; r = 1)")
     study.set_defaults(handler=_cmd_study, paper=False)
 
@@ -684,10 +690,19 @@ def _cmd_study(args) -> int:
         from ..problem.file import load_problem
 
         problem = load_problem(args.problem)
+        if args.criterion is not None:
+            problem = problem.with_criterion(args.criterion)
+        if args.peak_bound is not None:
+            problem = problem.with_peak_bound(args.peak_bound)
         problem.grid(args.preset)  # an unknown preset is refused before any work
         results = against_local(problem, args.preset, args.against_local, args.seed, args.figure,
                                 out=lambda line: print(line, flush=True))
-        return EXIT_OK if results["DP + polish"].ok else EXIT_INFEASIBLE
+        main = results.get("DP + polish") or next(iter(results.values()))  # a peak criterion's: its DP
+        return EXIT_OK if main.ok else EXIT_INFEASIBLE
+    for option in ("criterion", "peak_bound", "figure"):
+        if getattr(args, option, None) is not None:
+            raise ArgumentError(f"--{option.replace('_', '-')} needs --against-local K (a study otherwise solves "
+                                "both integral criteria)")
     study = run_study(args.problem, args.preset, args.out, args.quiet, html=not args.no_html, verdict=args.paper)
     for line in study.failures:
         print(f"jdt {args.command}: {line}", file=sys.stderr)

@@ -126,9 +126,17 @@ def against_local(problem, preset: str = "default", starts: int = 6, seed: int =
     time grid [mm], wall time [s]. Each row goes to ``out`` as it is done.
     With ``figure`` (r = 1), the results over the (t, q_ind) plane
     (:func:`jdt_pin.viz.plots.corridor_figure`). Returns the results by row name.
+
+    A peak criterion (max_k P) has no polish and no local baseline (a smooth
+    local optimiser cannot take a max; their rows say so): its table sets the
+    DP's motion against the integral's optimum (DP + polish minimising ∫P),
+    both measured by max_k P, the ∫P of each in the last column.
     """
     from ..analysis.local import local_optimum
     from ..analysis.motion import annotate
+
+    if problem.criterion.peak:
+        return _peak_against_integral(problem, preset, figure, out)
 
     def row(name, target, result, seconds, extra=""):
         if not result.ok:
@@ -163,6 +171,50 @@ def against_local(problem, preset: str = "default", starts: int = 6, seed: int =
             extra = f"{reached} of {k + 1} starts"
         out(row(name, problem, result, seconds, extra))
         results[name] = result
+    if figure is not None:
+        from ..viz.plots import corridor_figure
+
+        out(f"\nwrote {corridor_figure(problem, {k: r for k, r in results.items() if r.ok}, figure, preset)}")
+    return results
+
+
+#: The integral criterion whose peak each peak criterion minimises.
+INTEGRAL_OF_PEAK = {"peak_disturbance": "disturbance", "peak_torque": "torque"}
+
+
+def _peak_against_integral(problem, preset: str, figure, out) -> dict[str, Result]:
+    """:func:`against_local`'s table for a peak criterion: the DP's max_k P against the integral's optimum's."""
+    from ..dp.polish import require_smooth
+    from ..errors import ArgumentError
+
+    integral = problem.with_criterion(INTEGRAL_OF_PEAK[problem.criterion.name])
+    P = "P1" if problem.criterion.target == "tau_d" else "P2"
+
+    def row(name, result, seconds):
+        if not result.ok:
+            return f"| {name} | {result.status} | | | {seconds:.2f} | {result.reason} |"
+        values = getattr(result, P)[:-1]
+        clearance = "—"
+        if problem.clearance is not None:
+            from ..analysis.motion import annotate
+
+            c = annotate(problem, result).meta.clearance
+            clearance = f"{c.min_slack * 1e3:+.3g} / {c.between_min_slack * 1e3:+.3g}"
+        return (f"| {name} | {values.max():.6g} | {values.max():.4g} | {clearance} | {seconds:.2f} | "
+                f"∫{P} = {values.sum() * (result.t[1] - result.t[0]):.6g} |")
+
+    out(AGAINST_LOCAL_HEADER)
+    results: dict[str, Result] = {}
+    for name, target, options in ((f"DP, max_k {P} (max-plus)", problem, {}),
+                                  (f"DP + polish minimising ∫{P} (the integral's optimum)", integral, {})):
+        start = time.perf_counter()
+        result = solve(target, preset, progress=False, **options)
+        out(row(name, result, time.perf_counter() - start))
+        results[name] = result
+    try:
+        require_smooth(problem)
+    except ArgumentError as exc:
+        out(f"| DP + polish, local from the held start, best of K local starts | refused | | | | {exc} |")
     if figure is not None:
         from ..viz.plots import corridor_figure
 
