@@ -140,7 +140,8 @@ def against_local(problem, preset: str = "default", starts: int = 6, seed: int =
 
     def row(name, target, result, seconds, extra=""):
         if not result.ok:
-            return f"| {name} | {result.status} | | | {seconds:.2f} | {extra} |"
+            notes = "; ".join(filter(None, (extra, result.reason)))
+            return f"| {name} | {result.status} | | | {seconds:.2f} | {notes} |"
         peak = (result.P1 if target.criterion.target == "tau_d" else result.P2)[:-1].max()
         if target.clearance is None:
             return f"| {name} | {result.objective:.6g} | {peak:.4g} | — | {seconds:.2f} | {extra} |"
