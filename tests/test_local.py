@@ -82,6 +82,20 @@ def test_on_the_corridor_problem_the_dp_finds_the_corridor_the_held_start_misses
     assert dp.robot.coordinates(dp.q)[:, 1].max() <= 1.75 + 1e-9
 
 
+def test_the_dps_own_torque_optimal_motion_keeps_the_elbow_stop():
+    """planar3_stop, P2, no polish: the forward pass keeps the elbow (a dependent joint) at or below its stop.
+
+    The DP's rule admits a landing up to half a cell past a limit; the forward
+    pass's guard (:func:`jdt_pin.dp.driver._guarded`) checks every landing
+    against the node rules exactly. Without it this motion broke the stop.
+    """
+    from jdt_pin import load_problem, solve
+
+    dp = solve(load_problem("planar3_stop").with_criterion("torque"), "default", polish=False)
+    assert dp.ok, dp.reason
+    assert dp.robot.coordinates(dp.q)[:, 1].max() <= 1.75 + 1e-9
+
+
 def test_the_corridor_map_shades_the_elbow_stop_and_draws_the_paths(tmp_path):
     """feasible_map: the elbow stop is an island of infeasible (t, q_ind) points; the figure is written."""
     from jdt_pin import load_problem, solve

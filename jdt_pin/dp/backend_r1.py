@@ -665,14 +665,64 @@ class R1Backend:
             return None
         return np.array([alpha + beta * best])
 
-    def lands_feasibly(self, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, a: np.ndarray) -> bool:
-        """Whether acceleration ``a`` from the state (x, w) lands where ``V_next`` is finite by the DP's rule."""
+    def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
+                    accelerations: np.ndarray) -> np.ndarray:
+        """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) from the actual state (x, w).
+
+        The state is local node (0, 0) of ``nodes`` (built with the stage
+        cost); inf where the landing is off the grid or infeasible by the DP's
+        rule (:func:`_landing_value`).
+        """
         axes = self.axes
         n_x, n_w, dx, dw, x_min, w_min = len(axes.x), len(axes.w), *_steps(axes)
         dt = axes.dt
-        i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a[0] * dt * dt), x_min, dx, n_x)
-        j, fw = cell(float(w[0] + a[0] * dt), w_min, dw, n_w)
-        return i >= 0 and j >= 0 and _landing_value(V_next, i, fx, j, fw) < np.inf
+        out = np.full(len(accelerations), np.inf)
+        p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
+        for m, a in enumerate(np.asarray(accelerations, dtype=float)):
+            i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
+            j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
+            if i >= 0 and j >= 0:
+                out[m] = _landing_value(V_next, i, fx, j, fw) + (p0 + p1 * a + p2 * a * a) * dt
+        return out
+
+    def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:
+        """``count`` accelerations (count,) spread over the interval the bounds allow at local node (0, 0)."""
+        lo, hi = self._bounds(nodes, w)
+        return np.linspace(lo, hi, count) if lo <= hi else np.zeros(0)
+
+    def admits(self, nodes: Nodes, w: np.ndarray, last: bool) -> np.ndarray:
+        """Which states (M,) — position node m with velocity ``w[m]`` of ``nodes`` — a solve may stand at.
+
+        ``nodes`` is built on M positions and the M velocities ``w`` (M, 1);
+        its diagonal is each state: feasible (every node rule, exactly at
+        that state) and, when ``last``, able to take the stopping step
+        a = -w / dt within the bounds there.
+        """
+        m = np.arange(len(w))
+        ok = np.asarray(nodes.ok)[m, m].copy()
+        if last:
+            for k in np.flatnonzero(ok):
+                lo, hi = self._bounds(nodes, w[k], (k, k))
+                a = -float(w[k, 0]) / self.axes.dt
+                ok[k] = lo - 1e-9 <= a <= hi + 1e-9
+        return ok
+
+    def _bounds(self, nodes: Nodes, w, at=(0, 0)) -> tuple[float, float]:
+        """The acceleration interval at local node ``at`` (velocity ``w``): effort, control and grid bounds."""
+        axes, u = self.axes, self.controls
+        i, j = at
+        u_hi = u.lower + (u.count - 1) * u.step
+        lo = max(nodes.a_lo[i, j], (axes.w[0] - w[0]) / axes.dt)
+        hi = min(nodes.a_hi[i, j], (axes.w[-1] - w[0]) / axes.dt)
+        if u.torque:
+            b, c = nodes.b_ind[i], nodes.c_ind[i, j]
+            if abs(b) < 1e-12:
+                return 1.0, -1.0
+            bound = sorted(((u.lower - c) / b, (u_hi - c) / b))
+            lo, hi = max(lo, bound[0]), min(hi, bound[1])
+        else:
+            lo, hi = max(lo, u.lower), min(hi, u_hi)
+        return float(lo), float(hi)
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
         """The acceleration (1,) of control ``code`` at local node (i, j) of ``nodes``."""
@@ -681,16 +731,7 @@ class R1Backend:
 
     def clip(self, nodes: Nodes, a: np.ndarray, w: np.ndarray) -> np.ndarray:
         """``a`` clipped to the bounds at local node (0, 0) (the actual state, velocity ``w``)."""
-        axes, u = self.axes, self.controls
-        u_hi = u.lower + (u.count - 1) * u.step
-        lo = max(nodes.a_lo[0, 0], (axes.w[0] - w[0]) / axes.dt)
-        hi = min(nodes.a_hi[0, 0], (axes.w[-1] - w[0]) / axes.dt)
-        if u.torque:
-            b, c = nodes.b_ind[0], nodes.c_ind[0, 0]
-            bound = sorted(((u.lower - c) / b, (u_hi - c) / b))
-            lo, hi = max(lo, bound[0]), min(hi, bound[1])
-        else:
-            lo, hi = max(lo, u.lower), min(hi, u_hi)
+        lo, hi = self._bounds(nodes, w)
         if lo <= hi:
             return np.array([min(max(a[0], lo), hi)])
         return a

@@ -16,12 +16,14 @@ number r of independent joints:
    the multilinear interpolation of the optimal accelerations of the
    surrounding nodes (an acceleration carries over between neighbouring
    states; a torque does not), moved into the bounds at the actual state.
-   Where that acceleration would land outside the DP's feasible set (the
-   interpolated corners lag behind a fast-moving constraint boundary, e.g.
-   an obstacle's), the step takes the DP's own minimiser at the actual
-   state instead (r = 1, from the stage values, kept when they fit:
-   :class:`Values`). The last step brings the independent velocity exactly
-   to zero;
+   Where that acceleration would land where no solve may stand — outside the
+   DP's feasible set, or past a node rule checked exactly at the landing
+   state (the interpolated corners lag behind a fast-moving constraint
+   boundary, e.g. an obstacle's, and the DP's rule admits half a cell past
+   one) — the step takes the best admissible acceleration by the DP's own
+   stage cost plus cost-to-go (r = 1, from the stage values, kept when they
+   fit: :class:`Values`; :func:`_guarded`). The last step brings the
+   independent velocity exactly to zero;
 4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
    (IK, RNEA, :func:`~jdt_pin.results.evaluate_motion`): τ, τd, P1, P2 and the
    objective Σ P dt are *not* read off the grid. The DP's own prediction is
@@ -248,10 +250,11 @@ class Policy:
 class Values:
     """The cost-to-go of every stage (float32 per node), kept when it fits in :data:`VALUES_AT_MOST` bytes.
 
-    With them the forward pass minimises, at each actual (off-grid) state, the
-    same stage cost plus interpolated cost-to-go as the backward pass
-    (``backend.best_acceleration``), so the motion keeps to the DP's landing
-    rule; without them (:attr:`kept` false) it interpolates the policy.
+    With them the forward pass can weigh, at an actual (off-grid) state, the
+    same stage cost plus interpolated cost-to-go as the backward pass, where
+    the interpolated policy would land where no solve may stand
+    (:func:`_guarded`); without them (:attr:`kept` false) it interpolates the
+    policy alone.
     """
 
     def __init__(self, n_stages: int, shape: tuple[int, int]):
@@ -273,9 +276,8 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
              values: Values | None = None):
     """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy.
 
-    Where the stage values are kept (``values``), each step's acceleration is the DP's own minimiser at the
-    actual state; otherwise (and where that finds no feasible control) the policy's codes at the cell's
-    corners are interpolated.
+    Each step interpolates the policy's accelerations at the cell's corners; where the stage values are
+    kept (``values``), :func:`_guarded` replaces one that would land where no solve may stand.
     """
     N, dt, r = lattice.n_steps, lattice.dt, lattice.r
     times = lattice.times
@@ -325,15 +327,52 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                     raise InternalError(f"no feasible node at stage {k} in the forward pass")
                 total, weight = backend.acceleration(nodes, code, 0, 0), 1.0
             a = backend.clip(nodes, total / weight, w)
-            if V_next is not None and not backend.lands_feasibly(V_next, x, w, a):
-                # the corners' acceleration leaves the DP's feasible set (next to a fast-moving constraint
-                # boundary): the DP's own minimiser at the actual state instead
-                best = backend.best_acceleration(nodes, V_next, x, w)
-                a = a if best is None else best
+            if V_next is not None:
+                a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], x, w, a, k + 1 == N - 1)
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
     xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)
     return xs, ws, accels
+
+
+#: Accelerations the forward pass's guard tries where the interpolated one lands where it may not.
+GUARD_CANDIDATES = 65
+
+
+def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, x, w, a,
+             last: bool) -> np.ndarray:
+    """The forward step's acceleration ``a``, or a better one where ``a`` lands where no solve may stand.
+
+    ``a`` is kept when its landing (x', w') at ``t_next`` is feasible by the
+    DP's rule on ``V_next`` *and* meets every node rule exactly at that state
+    (IK, joint position and speed limits, clearance, effort, the stopping
+    step's bounds when the next step is the ``last``): the interpolated
+    corners lag behind a constraint boundary that moves fast through the
+    (t, q_ind) plane, and the DP's rule admits a landing up to half a cell
+    past a boundary. Otherwise the step takes, of the DP's own minimiser at
+    the actual state and :data:`GUARD_CANDIDATES` accelerations spread over
+    the bounds there, the one of least stage cost plus interpolated
+    cost-to-go among those that land admissibly (the DP's minimiser when
+    none does).
+    """
+    dt = backend.axes.dt
+
+    def admitted(accelerations):
+        A = np.asarray(accelerations, dtype=float).reshape(-1, 1)
+        X, W = x + w * dt + 0.5 * A * dt * dt, w + A * dt
+        landing = backend.prepare(build_stage(problem, table.nodes(t_next, X), W, cost=False))
+        return backend.admits(landing, W, last)
+
+    if np.isfinite(backend.step_values(nodes, V_next, x, w, a)[0]) and admitted(a)[0]:
+        return a
+    best = backend.best_acceleration(nodes, V_next, x, w)
+    candidates = np.concatenate([a, backend.accelerations(nodes, w, GUARD_CANDIDATES)]
+                                + ([] if best is None else [best]))
+    values = backend.step_values(nodes, V_next, x, w, candidates)
+    good = np.isfinite(values) & admitted(candidates)
+    if not good.any():
+        return a if best is None else best
+    return candidates[good][[int(np.argmin(values[good]))]]
 
 
 def _nearest_code(lattice: StateGrid, codes: np.ndarray, located) -> int | None:
