@@ -105,6 +105,28 @@ def test_polish_never_ends_above_its_start_and_meets_the_first_order_conditions(
         assert po.optimizer["objective_model"] == pytest.approx(polished.objective, rel=1e-4)
 
 
+def test_the_evaluator_decides_when_the_runs_data_flag_points_outside(coarse_problem, monkeypatch):
+    """A run whose last evaluation flags a point the node data did not solve is judged by the evaluator.
+
+    (The exact phase's difference stencils reach past the edge of the feasible region; the motion's
+    own samples can be fine.) Before, any such run was rejected as leaving the feasible region.
+    """
+    real = polish_module._sqp
+
+    def flagged(*args, **kwargs):
+        run = real(*args, **kwargs)
+        ok = run.ok.copy()
+        ok[len(ok) // 2] = False
+        return run._replace(ok=ok)
+
+    monkeypatch.setattr(polish_module, "_sqp", flagged)
+    polished = solve(coarse_problem, "test")
+    po = polished.meta.polish
+    assert po.accepted and polished.ok, po.reason  # the evaluator traces the motion itself: it is valid
+    assert po.optimizer["points_outside"] >= 1
+    assert polished.objective == pytest.approx(po.objective_after)
+
+
 def test_polish_handles_two_independent_joints():
     problem = load_problem("planar4")
     dp = solve(problem, "coarse", polish=False)

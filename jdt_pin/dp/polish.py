@@ -40,9 +40,12 @@ r >= 2 the box they span can hold infeasible corners, so a run that ends
 outside the feasible region is backtracked along its segment from its start
 (:func:`_backtrack`) and polished again from there (``restored`` in the
 report counts these). The polished motion is re-evaluated with
-Pinocchio like every result; if it is not better than the DP's motion, or
-breaks a constraint, the DP's result is returned unchanged with the reason in
-its metadata.
+Pinocchio like every result — the evaluator, which traces inverse kinematics
+along the motion itself, decides even where the run's last evaluation flagged
+points its node data did not solve (``points_outside`` in the report: e.g.
+difference stencils past the feasible region's edge); if it is not better than
+the DP's motion, or breaks a constraint, the DP's result is returned unchanged
+with the reason in its metadata.
 """
 
 from __future__ import annotations
@@ -526,22 +529,26 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
                  "model_error": model_error, "exact_rounds": exact_rounds, "restored": restores[0]}
-    polished = None
     reason = ""
+    meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
+    # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
+    # evaluation can flag points the node data do not solve that are not the motion's own (the exact
+    # phase's difference stencils at +-h reach past the edge of the feasible region)
+    polished = evaluate_motion(problem, times, x, w, accels, meta)
     if not ok.all():
-        reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
-    else:
-        meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
-        polished = evaluate_motion(problem, times, x, w, accels, meta)
-        if not polished.ok:
+        optimizer["points_outside"] = int((~ok).sum())
+    if not polished.ok:
+        if polished.status == Status.IK_FAILED and not ok.all():
+            reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
+        else:
             reason = f"the polished motion is not valid ({polished.status}: {polished.reason})"
-        elif result.ok and objective == "samples" and polished.objective > result.objective:
-            reason = f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}"
-        elif result.ok and objective == "continuous" and J > J0:
-            reason = f"the polished continuous integral {J:.6g} is above the DP's {J0:.6g} (knot-table model)"
+    elif result.ok and objective == "samples" and polished.objective > result.objective:
+        reason = f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}"
+    elif result.ok and objective == "continuous" and J > J0:
+        reason = f"the polished continuous integral {J:.6g} is above the DP's {J0:.6g} (knot-table model)"
     elapsed = time.perf_counter() - start
     info = Polish(objective_before=result.objective if result.status != Status.IK_FAILED else float("nan"),
-                  objective_after=polished.objective if polished is not None else float("nan"),
+                  objective_after=polished.objective,
                   accepted=not reason, reason=reason, optimizer=optimizer, time=elapsed)
     timings = dict(result.meta.timings or {})
     timings["polish"] = elapsed
