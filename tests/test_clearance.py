@@ -264,6 +264,7 @@ def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into(tmp_path):
     dp = annotate(problem, jdt_pin.solve(problem, "auto", progress=False, polish=False))
     assert dp.ok, dp.meta.reason
     assert dp.meta.clearance.min_slack >= -1e-4 and dp.meta.clearance.between_min_slack >= -1e-4
+    assert dp.meta.guarded_steps > 0 and "steps guarded" in dp.summary()  # the result says so
     # the viewer's page marks the closest approach and names it in the legend
     from jdt_pin.viz import viewer
 

@@ -173,9 +173,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     # 3. forward -------------------------------------------------------------
     start = time.perf_counter()
-    xs, ws, accels = _forward(problem, table, lattice, policy, backend, values)
+    xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
     del policy, values
     timings["forward"] = time.perf_counter() - start
+    meta = meta.updated(guarded_steps=guarded if lattice.continuous_control else None)
 
     # 4. evaluate ------------------------------------------------------------
     start = time.perf_counter()
@@ -274,7 +275,7 @@ class Values:
 
 def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend,
              values: Values | None = None):
-    """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state with the stored policy.
+    """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state; and how many steps were guarded.
 
     Each step interpolates the policy's accelerations at the cell's corners; where the stage values are
     kept (``values``), :func:`_guarded` replaces one that would land where no solve may stand.
@@ -285,6 +286,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
     ws = np.empty((N + 1, r))
     accels = np.zeros((N + 1, r))
     x, w = lattice.positions[lattice.start].copy(), np.zeros(r)
+    guarded = 0
     # the cell's corners: position bits, then velocity bits, and their local node (i, j) (0 is the actual state)
     local = (2,) * r
     corners = [(bits, (1 + int(np.ravel_multi_index(bits[:r], local)), 1 + int(np.ravel_multi_index(bits[r:], local))))
@@ -328,11 +330,13 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                 total, weight = backend.acceleration(nodes, code, 0, 0), 1.0
             a = backend.clip(nodes, total / weight, w)
             if V_next is not None:
+                interpolated = a
                 a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], x, w, a, k + 1 == N - 1)
+                guarded += a is not interpolated
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
     xs[N], ws[N] = x, np.where(np.abs(w) < 1e-9, 0.0, w)
-    return xs, ws, accels
+    return xs, ws, accels, guarded
 
 
 #: Accelerations the forward pass's guard tries where the interpolated one lands where it may not.

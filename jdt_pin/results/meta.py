@@ -24,6 +24,9 @@ key                  content (SI units)
 ``objective_dp``     the DP's own prediction of the objective (DP results)
 ``policy_bytes``     memory of the DP policy [bytes]; ``policy_compressed``: kept
                      zlib-compressed stage by stage (large grids)
+``guarded_steps``    forward-pass steps whose interpolated acceleration would have
+                     landed where no solve may stand, replaced by the guard (r = 1
+                     DP results; :func:`jdt_pin.dp.driver._guarded`)
 ``method``           local baseline's name; ``integration_step`` [s];
                      ``final_joint_speed`` [rad/s or m/s] (baselines)
 ``timings``          wall time per phase [s]; ``peak_rss_bytes``: peak memory [bytes]
@@ -341,6 +344,7 @@ class ResultMeta(_Section):
     objective_dp: float | None = None
     policy_bytes: int | None = None
     policy_compressed: bool | None = None
+    guarded_steps: int | None = None
     method: str | None = None
     integration_step: float | None = None
     final_joint_speed: float | None = None

@@ -129,6 +129,9 @@ class Result:
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {task_error:.3g} (m; rad)",
             ]
+            if m.guarded_steps:
+                lines.append(f"forward pass: {m.guarded_steps} steps guarded (the interpolated policy would have "
+                             "landed past a constraint boundary; the DP's motion can pay for that in peaks)")
             if m.polish is not None:
                 po = m.polish
                 origin = f"start motion ({m.local['best']})" if m.local and m.local.get("best") else "DP motion"
