@@ -24,6 +24,25 @@ def arm():
     return jdt_pin.load_problem(ROBOTS / "planar3.toml").robot
 
 
+class _Recorder:
+    """A stand-in for a meshcat visualizer: what each path was given (``drawn[path]``: geometry, transform)."""
+
+    def __init__(self):
+        self.drawn = {}
+
+    def __getitem__(self, path):
+        drawn = self.drawn
+
+        class Node:
+            def set_object(self, geometry, material=None):
+                drawn.setdefault(path, {})["geometry"] = geometry
+
+            def set_transform(self, matrix):
+                drawn.setdefault(path, {})["transform"] = np.asarray(matrix)
+
+        return Node()
+
+
 def _link1(clearance, qs):
     """Distance of link 1's cylinder (link1_0) to the one obstacle, at ``qs``."""
     return clearance.distances(qs)[..., clearance.pairs.index("link1_0 | o")]
@@ -67,35 +86,22 @@ def test_the_viewer_marks_the_closest_approach():
     from jdt_pin.results.meta import ClearanceReport
     from jdt_pin.viz import viewer
 
-    drawn = {}
-
-    class Node:
-        def __init__(self, path):
-            self.path = path
-
-        def set_object(self, geometry, material=None):
-            drawn.setdefault(self.path, {})["geometry"] = geometry
-
-        def set_transform(self, matrix):
-            drawn.setdefault(self.path, {})["transform"] = np.asarray(matrix)
-
-    class Recorder:
-        def __getitem__(self, path):
-            return Node(path)
+    recorder = _Recorder()
+    drawn = recorder.drawn
 
     offset = np.array([0.0, 2.0, -0.5])
     report = ClearanceReport(0.004, 0.024, "link3_1 | pillar", 0.8, points=[[1.0, 0.5, 0.0], [1.0, 0.524, 0.0]])
-    note = viewer._draw_closest(Recorder(), "jdt/closest_a", report, offset, 2.0)
+    note = viewer._draw_closest(recorder, "jdt/closest_a", report, offset, 2.0)
     assert np.allclose(drawn["jdt/closest_a/link"]["transform"][:3, 3], [1.0, 2.5, -0.5])
     assert np.allclose(drawn["jdt/closest_a/other"]["transform"][:3, 3], [1.0, 2.524, -0.5])
     assert "24.0 mm" in note and "4.0 mm outside the margin" in note and "link3_1 | pillar" in note and "0.8 s" in note
     # a closer approach between the samples is the one marked
     finer = dataclass_replace(report, between_min_slack=-0.001, between_time=0.805, between_pair="link3_1 | pillar",
                               between_min_distance=0.019, between_points=[[1.0, 0.6, 0.0], [1.0, 0.619, 0.0]])
-    note = viewer._draw_closest(Recorder(), "jdt/closest_b", finer, offset, 2.0)
+    note = viewer._draw_closest(recorder, "jdt/closest_b", finer, offset, 2.0)
     assert np.allclose(drawn["jdt/closest_b/link"]["transform"][:3, 3], [1.0, 2.6, -0.5])
     assert "19.0 mm" in note and "1.0 mm inside the margin" in note and "0.805 s" in note
-    assert viewer._draw_closest(Recorder(), "jdt/closest_c", None, offset, 2.0) is None
+    assert viewer._draw_closest(recorder, "jdt/closest_c", None, offset, 2.0) is None
 
 
 def test_distances_are_signed_inside_an_obstacle(arm):
@@ -213,28 +219,15 @@ def test_a_motion_passing_at_the_margin_is_found():
 def test_the_viewer_draws_each_obstacle_where_it_stands():
     from jdt_pin.viz import viewer
 
-    drawn = {}
-
-    class Node:
-        def __init__(self, path):
-            self.path = path
-
-        def set_object(self, geometry, material=None):
-            drawn.setdefault(self.path, {})["geometry"] = geometry
-
-        def set_transform(self, matrix):
-            drawn.setdefault(self.path, {})["transform"] = np.asarray(matrix)
-
-    class Recorder:
-        def __getitem__(self, path):
-            return Node(path)
+    recorder = _Recorder()
+    drawn = recorder.drawn
 
     spec = ClearanceSpec((Obstacle("ball", "sphere", (0.5, -0.5, 0.0), radius=0.05),
                           Obstacle("post", "cylinder", (1.0, 0.2, 0.0), rpy=(0.0, 0.0, 0.3), radius=0.03,
                                    length=0.5),
                           Obstacle("crate", "box", (0.0, 1.0, 0.1), size=(0.2, 0.3, 0.4))))
     offset = np.array([0.0, 2.0, -0.5])
-    viewer._draw_obstacles(Recorder(), "jdt/obstacles_a", spec.to_dict(), offset)
+    viewer._draw_obstacles(recorder, "jdt/obstacles_a", spec.to_dict(), offset)
     assert set(drawn) == {"jdt/obstacles_a/ball", "jdt/obstacles_a/post", "jdt/obstacles_a/crate"}
     for obstacle in spec.obstacles:
         T = drawn[f"jdt/obstacles_a/{obstacle.name}"]["transform"]
@@ -299,23 +292,9 @@ def test_a_whole_cell_from_a_urdf(arm, tmp_path):
     d = dict(zip(c.pairs, c.distances(arm.configuration(np.zeros(3)))))
     assert d["link1_0 | cell/crate_0"] == pytest.approx(0.6 - LINK_RADIUS - 0.05, abs=1e-6)  # sphere at y = -0.6
     assert d["link1_0 | cell/shelf_0"] == pytest.approx(0.45 - 0.15 - LINK_RADIUS, abs=1e-6)  # box face at y = -0.3
-    drawn = []
-
-    class Node:
-        def __init__(self, path):
-            self.path = path
-
-        def set_object(self, geometry, material=None):
-            drawn.append(self.path)
-
-        def set_transform(self, matrix):
-            pass
-
-    class Recorder:
-        def __getitem__(self, path):
-            return Node(path)
-
-    viewer._draw_obstacles(Recorder(), "jdt/obstacles_a", ClearanceSpec((cell,)).to_dict(), np.zeros(3))
+    recorder = _Recorder()
+    drawn = recorder.drawn
+    viewer._draw_obstacles(recorder, "jdt/obstacles_a", ClearanceSpec((cell,)).to_dict(), np.zeros(3))
     assert sorted(drawn) == ["jdt/obstacles_a/cell/crate_0", "jdt/obstacles_a/cell/shelf_0"]
     path = write_toml(tmp_path, base_toml(extra='\n[[obstacles]]\nshape = "urdf"\nurdf = "cell.urdf"\n'
                                                 "position = [0.0, -0.1, 0.0]\n"))
