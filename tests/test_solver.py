@@ -476,6 +476,7 @@ def test_a_compressed_policy_gives_the_same_motion(coarse_problem, monkeypatch):
     from jdt_pin.dp import driver
 
     monkeypatch.setattr(driver, "COMPRESS_ABOVE", 0)
+    monkeypatch.setattr(driver, "BLOCK_ROWS", 7)  # several blocks a stage, the last one short
     result = solve(coarse_problem, "test", polish=False)
     assert result.meta.policy_compressed
     monkeypatch.setattr(driver, "COMPRESS_ABOVE", 2**62)
@@ -483,3 +484,8 @@ def test_a_compressed_policy_gives_the_same_motion(coarse_problem, monkeypatch):
     assert not reference.meta.policy_compressed
     np.testing.assert_array_equal(result.qdd, reference.qdd)
     assert result.meta.policy_bytes < reference.meta.policy_bytes
+    codes = np.arange(30 * 11, dtype=np.uint16).reshape(30, 11) * 3  # a whole stage back, block by block
+    policy = driver.Policy(2, codes.shape, compress_above=0)
+    policy.store(1, codes)
+    np.testing.assert_array_equal(policy.stage(1), codes)
+    assert policy.code(1, 29, 10) == codes[29, 10] and policy.code(1, 8, 3) == codes[8, 3]

@@ -76,6 +76,8 @@ from .table import DynamicsTable
 
 #: Policies larger than this [bytes] are kept compressed, stage by stage (:class:`Policy`).
 COMPRESS_ABOVE = 256 * 2**20
+#: Position rows per compressed block of a stage's policy codes.
+BLOCK_ROWS = 256
 
 
 def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True,
@@ -211,9 +213,11 @@ class Policy:
     """The policy codes of every stage (``uint16`` per node), compressed when they would be large.
 
     Above :data:`COMPRESS_ABOVE` bytes in all, each stage's codes are kept
-    zlib-compressed (level 1; lossless), as differences along the velocity
-    axis — the optimal control varies smoothly with the state, so these are
-    small — and decompressed one stage at a time by the forward pass.
+    zlib-compressed (level 1; lossless) in blocks of :data:`BLOCK_ROWS`
+    position rows, as differences along the velocity axis — the optimal
+    control varies smoothly with the state, so these are small. The forward
+    pass reads a few codes a stage (:meth:`code`), and only their block is
+    decompressed.
     """
 
     def __init__(self, n_stages: int, shape: tuple[int, int], compress_above: int | None = None):
@@ -221,7 +225,8 @@ class Policy:
         limit = COMPRESS_ABOVE if compress_above is None else compress_above
         self.compressed = n_stages * math.prod(shape) * 2 > limit
         self._stages: list = [None] * n_stages
-        self._cached: tuple[int, np.ndarray] | None = None
+        self._blocks: dict[tuple[int, int], np.ndarray] = {}
+        self.block_rows = BLOCK_ROWS
 
     def store(self, k: int, codes: np.ndarray) -> None:
         """Keep stage ``k``'s codes (n_pos, n_vel)."""
@@ -229,23 +234,35 @@ class Policy:
         if self.compressed:  # differences along the velocity axis (modulo 2^16) are small: they compress well
             delta = codes.copy()
             delta[:, 1:] -= codes[:, :-1]
-            self._stages[k] = zlib.compress(delta.tobytes(), 1)
+            rows = self.block_rows
+            self._stages[k] = [zlib.compress(delta[i:i + rows].tobytes(), 1) for i in range(0, len(delta), rows)]
         else:
             self._stages[k] = codes
+
+    def code(self, k: int, i: int, j: int) -> int:
+        """Stage ``k``'s code at position row ``i`` and velocity column ``j``."""
+        if not self.compressed:
+            return int(self._stages[k][i, j])
+        return int(self._block(k, i // self.block_rows)[i % self.block_rows, j])
 
     def stage(self, k: int) -> np.ndarray:
         """Stage ``k``'s codes (n_pos, n_vel)."""
         if not self.compressed:
             return self._stages[k]
-        if self._cached is None or self._cached[0] != k:
-            delta = np.frombuffer(zlib.decompress(self._stages[k]), dtype=np.uint16).reshape(self.shape)
-            self._cached = (k, np.cumsum(delta, axis=1, dtype=np.uint16))
-        return self._cached[1]
+        return np.concatenate([self._block(k, b) for b in range(len(self._stages[k]))])
+
+    def _block(self, k: int, b: int) -> np.ndarray:
+        if (k, b) not in self._blocks:
+            if len(self._blocks) >= 16:  # the forward pass moves on stage by stage: keep only the latest
+                self._blocks.clear()
+            delta = np.frombuffer(zlib.decompress(self._stages[k][b]), dtype=np.uint16).reshape(-1, self.shape[1])
+            self._blocks[k, b] = np.cumsum(delta, axis=1, dtype=np.uint16)
+        return self._blocks[k, b]
 
     @property
     def nbytes(self) -> int:
         """Bytes held (compressed or not)."""
-        return sum(len(c) if isinstance(c, bytes) else c.nbytes for c in self._stages if c is not None)
+        return sum(sum(len(b) for b in c) if isinstance(c, list) else c.nbytes for c in self._stages if c is not None)
 
 
 class Values:
@@ -317,8 +334,8 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
                 if wt == 0.0:
                     continue
                 node = [n + b for (n, _), b in zip(located, bits)]
-                code = policy.stage(k)[lattice.flat(node[:r], lattice.position_axes),
-                                       lattice.flat(node[r:], lattice.velocity_axes)]
+                code = policy.code(k, lattice.flat(node[:r], lattice.position_axes),
+                                   lattice.flat(node[r:], lattice.velocity_axes))
                 if code >= STOP:
                     continue
                 total += wt * backend.acceleration(nodes, int(code), i, j)
