@@ -446,6 +446,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
                 lines.append(f"  WARNING: {what} boundary in (q_ind, t) "
                              f"moves at up to {speed:.3g} rad/s (t = {when:.3g} s), faster than the grid's position "
                              f"step per time step ({resolved:.3g} rad/s): a corridor along it may be found only "
-                             "coarsely or lost; use a smaller time step or a larger position step")
+                             "coarsely or lost, and the DP's own motion may need hard catch-up steps to keep to it "
+                             "(meta.guarded_steps); use a smaller time step or a larger position step")
     lines.append("check: OK" if good else "check: problems found (see above)")
     return lines, good
