@@ -133,3 +133,30 @@ def test_jdt_study_sets_a_peak_criterion_against_the_integrals_optimum(tmp_path,
     # the options belong to --against-local
     assert main(["study", str(path), "--peak-bound", "100"]) == 2
     assert "--peak-bound needs --against-local" in capsys.readouterr().err
+
+
+def test_the_bounded_form_is_a_criterion_on_the_command_line(tmp_path, capsys):
+    """`jdt solve P --criterion 'disturbance<=B'` is `--criterion disturbance --peak-bound B`; bad forms exit 2."""
+    from conftest import base_toml, write_toml
+
+    from jdt_pin.app.cli import main
+
+    path = write_toml(tmp_path, base_toml())
+    spelled, option = tmp_path / "spelled.npz", tmp_path / "option.npz"
+    assert main(["solve", str(path), "--preset", "tiny", "--criterion", "disturbance<=1300", "-o", str(spelled),
+                 "--quiet"]) == 0
+    assert main(["solve", str(path), "--preset", "tiny", "--criterion", "disturbance", "--peak-bound", "1300",
+                 "-o", str(option), "--quiet"]) == 0
+    a, b = jdt_pin.load_result(spelled), jdt_pin.load_result(option)
+    assert a.meta.peak_bound == b.meta.peak_bound == 1300.0 and a.meta.criterion.name == "disturbance"
+    assert a.meta.objective == pytest.approx(b.meta.objective, rel=1e-12)
+    assert a.P1[:-1].max() <= 1300.0 * (1 + 1e-3)
+    capsys.readouterr()
+    for bad, message in ((["--criterion", "peak_torque<=5"], "NAME<=B with NAME one of disturbance, torque"),
+                         (["--criterion", "disturbance<=lots"], "the bound after '<=' must be a number")):
+        with pytest.raises(SystemExit) as usage:  # argparse's usage error
+            main(["solve", str(path), "--preset", "tiny", *bad])
+        assert usage.value.code == 2 and message in capsys.readouterr().err
+    assert main(["solve", str(path), "--preset", "tiny", "--criterion", "disturbance<=1300", "--peak-bound",
+                 "1200"]) == 2
+    assert "two peak bounds" in capsys.readouterr().err

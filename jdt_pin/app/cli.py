@@ -11,7 +11,8 @@ Subcommands:
   print its constant inertia D-hat.
 * ``jdt solve PROBLEM [--criterion C] [--preset P] [-o OUT.npz] [--quiet]``:
   solve a problem file (or a shipped problem by name, e.g. ``planar3``) with
-  the global DP and save the result.
+  the global DP and save the result; C is a criterion's name or the bounded
+  form ``NAME<=B`` (minimise ∫P dt subject to P <= B at every sample).
 * ``jdt info OUT.npz``: print a saved result's summary.
 * ``jdt export OUT.npz --csv [FILE.csv]``: write a result's time series as CSV.
 * ``jdt plot OUT.npz [OTHER.npz ...] [--out DIR]``: the paper's figures for saved results.
@@ -72,6 +73,42 @@ MIN_SIM_STEP = 1e-5
 #: ``jdt solve --criterion``: jdt_pin.problem.criteria.BUILTIN_CRITERIA (not imported here: a fast start).
 SOLVE_CRITERIA = ("disturbance", "torque", "peak_disturbance", "peak_torque")
 PRESET_HELP = "grid preset of the problem file, or auto (derived from the problem) [default: default]"
+#: ``--criterion``'s help: a name, or the bounded form NAME<=B of an integral criterion.
+CRITERION_HELP = ("override the file's criterion: " + ", ".join(SOLVE_CRITERIA) + " (peak_*: minimise the worst "
+                  "instant max_t P, not ∫P dt), or the bounded form NAME<=B of an integral one, e.g. "
+                  "'disturbance<=1300': minimise ∫P dt subject to P <= B at every sample (as --peak-bound B)")
+
+
+def criterion_argument(text: str) -> tuple[str, float | None]:
+    """``--criterion``'s value: (name, bound), from ``NAME`` or the bounded form ``NAME<=B``.
+
+    Raises:
+        argparse.ArgumentTypeError: An unknown name, a peak criterion with a bound, or a bound that is not a number.
+    """
+    name, sep, bound = (part.strip() for part in text.partition("<="))
+    integral = [c for c in SOLVE_CRITERIA if not c.startswith("peak_")]
+    if name not in SOLVE_CRITERIA or (sep and name not in integral):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: choose one of {', '.join(SOLVE_CRITERIA)}, or NAME<=B with NAME one of {', '.join(integral)}")
+    if not sep:
+        return name, None
+    try:
+        value = float(bound)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: the bound after '<=' must be a number, got {bound!r}") from None
+    return name, value
+
+
+def _with_criterion(problem, args):
+    """``problem`` with ``--criterion`` (and its bound) and ``--peak-bound`` applied; one bound at most."""
+    name, bound = args.criterion or (None, None)
+    if bound is not None and args.peak_bound is not None:
+        raise ArgumentError(f"two peak bounds: --criterion {name}<={bound:g} and --peak-bound {args.peak_bound:g}; "
+                            "give one")
+    if name is not None:
+        problem = problem.with_criterion(name)
+    bound = bound if bound is not None else args.peak_bound
+    return problem if bound is None else problem.with_peak_bound(bound)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -123,8 +160,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve = sub.add_parser("solve", help="solve a problem file with the global DP")
     solve.add_argument("problem",
                        help="problem file (TOML) or a shipped problem's name (planar3, planar4, panda, xarm7)")
-    solve.add_argument("--criterion", choices=SOLVE_CRITERIA, default=None,
-                       help="override the file's criterion (peak_*: minimise the worst instant max_t P, not ∫P dt)")
+    solve.add_argument("--criterion", type=criterion_argument, default=None, metavar="C", help=CRITERION_HELP)
     solve.add_argument("--preset", default="default", help=PRESET_HELP)
     solve.add_argument("--peak-bound", type=float, default=None, metavar="P",
                        help="minimise ∫P dt subject to P <= this at every sample [N²·m²] (the problem file's "
@@ -198,9 +234,9 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="instead: the file's criterion by DP, DP + polish, the local optimiser from the held "
                             "start and the best of K seeded random starts, one table (and --figure)")
     study.add_argument("--seed", type=int, default=0, help="seed of --against-local's random starts")
-    study.add_argument("--criterion", choices=SOLVE_CRITERIA, default=None,
-                       help="with --against-local: override the file's criterion (a peak_* criterion is set "
-                            "against the integral's optimum: no local optimiser takes max_t P)")
+    study.add_argument("--criterion", type=criterion_argument, default=None, metavar="C",
+                       help="with --against-local: " + CRITERION_HELP + "; a peak_* criterion is set against the "
+                            "integral's optimum (no local optimiser takes max_t P)")
     study.add_argument("--peak-bound", type=float, default=None, metavar="B",
                        help="with --against-local: every method keeps P <= B at every sample (as jdt solve)")
     study.add_argument("--figure", default=None, help="with --against-local: the (t, q_ind) figure (PNG; r = 1)")
@@ -434,13 +470,9 @@ def _cmd_solve(args) -> int:
     from ..dp.resources import estimate, require_memory
     from ..problem.file import load_problem
 
-    problem = load_problem(args.problem)
-    if args.criterion is not None:
-        problem = problem.with_criterion(args.criterion)
+    problem = _with_criterion(load_problem(args.problem), args)
     if args.gravity_feedforward:
         problem = problem.with_gravity_feedforward(True)
-    if args.peak_bound is not None:
-        problem = problem.with_peak_bound(args.peak_bound)
     problem.grid(args.preset)  # unknown preset: clear error before any work
     max_memory = None
     if args.max_memory is not None:
@@ -689,11 +721,7 @@ def _cmd_study(args) -> int:
                                 f"{args.against_local}")
         from ..problem.file import load_problem
 
-        problem = load_problem(args.problem)
-        if args.criterion is not None:
-            problem = problem.with_criterion(args.criterion)
-        if args.peak_bound is not None:
-            problem = problem.with_peak_bound(args.peak_bound)
+        problem = _with_criterion(load_problem(args.problem), args)
         problem.grid(args.preset)  # an unknown preset is refused before any work
         results = against_local(problem, args.preset, args.against_local, args.seed, args.figure,
                                 out=lambda line: print(line, flush=True))
