@@ -133,7 +133,6 @@ def against_local(problem, preset: str = "default", starts: int = 6, seed: int =
     both measured by max_k P, the ∫P of each in the last column.
     """
     from ..analysis.local import local_optimum
-    from ..analysis.motion import annotate
 
     if problem.criterion.peak:
         return _peak_against_integral(problem, preset, figure, out)
@@ -143,11 +142,8 @@ def against_local(problem, preset: str = "default", starts: int = 6, seed: int =
             notes = "; ".join(filter(None, (extra, result.reason)))
             return f"| {name} | {result.status} | | | {seconds:.2f} | {notes} |"
         peak = (result.P1 if target.criterion.target == "tau_d" else result.P2)[:-1].max()
-        if target.clearance is None:
-            return f"| {name} | {result.objective:.6g} | {peak:.4g} | — | {seconds:.2f} | {extra} |"
-        c = annotate(target, result).meta.clearance
-        return (f"| {name} | {result.objective:.6g} | {peak:.4g} | {c.min_slack * 1e3:+.3g} / "
-                f"{c.between_min_slack * 1e3:+.3g} | {seconds:.2f} | {extra} |")
+        return (f"| {name} | {result.objective:.6g} | {peak:.4g} | {_clearance_cell(target, result)} | "
+                f"{seconds:.2f} | {extra} |")
 
     out(AGAINST_LOCAL_HEADER)
     results: dict[str, Result] = {}
@@ -195,14 +191,8 @@ def _peak_against_integral(problem, preset: str, figure, out) -> dict[str, Resul
         if not result.ok:
             return f"| {name} | {result.status} | | | {seconds:.2f} | {result.reason} |"
         values = getattr(result, P)[:-1]
-        clearance = "—"
-        if problem.clearance is not None:
-            from ..analysis.motion import annotate
-
-            c = annotate(problem, result).meta.clearance
-            clearance = f"{c.min_slack * 1e3:+.3g} / {c.between_min_slack * 1e3:+.3g}"
-        return (f"| {name} | {values.max():.6g} | {values.max():.4g} | {clearance} | {seconds:.2f} | "
-                f"∫{P} = {values.sum() * (result.t[1] - result.t[0]):.6g} |")
+        return (f"| {name} | {values.max():.6g} | {values.max():.4g} | {_clearance_cell(problem, result)} | "
+                f"{seconds:.2f} | ∫{P} = {values.sum() * (result.t[1] - result.t[0]):.6g} |")
 
     out(AGAINST_LOCAL_HEADER)
     results: dict[str, Result] = {}
@@ -221,3 +211,13 @@ def _peak_against_integral(problem, preset: str, figure, out) -> dict[str, Resul
 
         out(f"\nwrote {corridor_figure(problem, {k: r for k, r in results.items() if r.ok}, figure, preset)}")
     return results
+
+
+def _clearance_cell(problem, result: Result) -> str:
+    """The smallest clearance minus margin of ``result`` [mm]: at the samples / on a 10x finer grid ("—": none)."""
+    if problem.clearance is None:
+        return "—"
+    from ..analysis.motion import annotate
+
+    c = annotate(problem, result).meta.clearance
+    return f"{c.min_slack * 1e3:+.3g} / {c.between_min_slack * 1e3:+.3g}"

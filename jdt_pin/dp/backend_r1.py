@@ -589,13 +589,6 @@ def _below_bound(stage: StageArrays, ok, a_lo, a_hi, bound: float):
     return ok & ~empty & (lo <= hi), np.ascontiguousarray(lo), np.ascontiguousarray(hi)
 
 
-def _steps(axes: Axes) -> tuple[float, float, float, float]:
-    """dx, dw, x_min, w_min of the state grid (as :func:`_lattice_constants`)."""
-    dx = axes.x[1] - axes.x[0] if len(axes.x) > 1 else 1.0
-    dw = axes.w[1] - axes.w[0] if len(axes.w) > 1 else 1.0
-    return float(dx), float(dw), float(axes.x[0]), float(axes.w[0])
-
-
 class R1Backend:
     """The DP backend for one independent joint (kernels above); see :mod:`jdt_pin.dp.driver`."""
 
@@ -606,6 +599,11 @@ class R1Backend:
         # on CODES levels (the grid's control step plays no part)
         lower, upper = float(u[0]), float(u[-1])
         self.controls = Controls(lower, (upper - lower) / (CODES - 1), CODES, problem.control_type == "torque")
+        # the kernels' grid constants, for the forward pass's calls at single states
+        n_x, n_w = len(x), len(w)
+        self._sizes = (n_x, n_w, float(x[1] - x[0]) if n_x > 1 else 1.0, float(w[1] - w[0]) if n_w > 1 else 1.0,
+                       float(x[0]), float(w[0]))
+        self._u_hi = lower + (CODES - 1) * self.controls.step
         self.effort = problem.robot.effort_limits()
         self.use_effort = bool(problem.effort_limits)
         self.independent = int(problem.redundancy.independent_index[0])
@@ -657,9 +655,9 @@ class R1Backend:
             alpha, beta = -nodes.c_ind[0, 0] / b, 1.0 / b
         else:
             alpha, beta = 0.0, 1.0
-        n_x, n_w, dx, dw, x_min, w_min, _, u_hi = _lattice_constants(axes, u)
+        n_x, n_w, dx, dw, x_min, w_min = self._sizes
         value, best, _ = best_control(float(x[0]), float(w[0]), axes.dt, nodes.a_lo[0, 0], nodes.a_hi[0, 0], alpha,
-                                      beta, u.lower, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                                      beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
                                       nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0])
         if not value < np.inf:
             return None
@@ -673,9 +671,8 @@ class R1Backend:
         cost); inf where the landing is off the grid or infeasible by the DP's
         rule (:func:`_landing_value`).
         """
-        axes = self.axes
-        n_x, n_w, dx, dw, x_min, w_min = len(axes.x), len(axes.w), *_steps(axes)
-        dt = axes.dt
+        n_x, n_w, dx, dw, x_min, w_min = self._sizes
+        dt = self.axes.dt
         out = np.full(len(accelerations), np.inf)
         p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
         for m, a in enumerate(np.asarray(accelerations, dtype=float)):
@@ -709,9 +706,8 @@ class R1Backend:
 
     def _bounds(self, nodes: Nodes, w, at=(0, 0)) -> tuple[float, float]:
         """The acceleration interval at local node ``at`` (velocity ``w``): effort, control and grid bounds."""
-        axes, u = self.axes, self.controls
+        axes, u, u_hi = self.axes, self.controls, self._u_hi
         i, j = at
-        u_hi = u.lower + (u.count - 1) * u.step
         lo = max(nodes.a_lo[i, j], (axes.w[0] - w[0]) / axes.dt)
         hi = min(nodes.a_hi[i, j], (axes.w[-1] - w[0]) / axes.dt)
         if u.torque:
