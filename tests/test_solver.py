@@ -113,6 +113,42 @@ def _random_stage(rng, n_x, n_w, infeasible):
     return x, w, V_next, K.Nodes(ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind)
 
 
+def test_row_minima_give_the_least_value_of_any_range_of_rows():
+    rng = np.random.default_rng(3)
+    V = rng.uniform(0, 100, (37, 5))
+    V[rng.random(V.shape) < 0.5] = np.inf
+    table = K.row_minima(V)
+    for first in range(37):
+        for last in range(first, 37):
+            assert K._rows_low(table, first, last) == V[first:last + 1].min()
+
+
+@pytest.mark.parametrize("infeasible", [False, True])
+def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible):
+    """best_control with the rows' minima as bound against the same search with no bound (every piece evaluated)."""
+    rng = np.random.default_rng(11)
+    x, w, V_next, nodes = _random_stage(rng, 37, 23, infeasible)
+    table, unbounded = K.row_minima(V_next), np.full((6, len(x)), -np.inf)
+    dt, (u_lo, u_hi) = 0.05, (-10.0, 10.0)
+    dx, dw = x[1] - x[0], w[1] - w[0]
+    fewer = evaluated = 0
+    for i in range(len(x)):
+        for j in range(len(w)):
+            b = nodes.b_ind[i]
+            args = (x[i], w[j], dt, nodes.a_lo[i, j], nodes.a_hi[i, j], -nodes.c_ind[i, j] / b, 1.0 / b, u_lo, u_hi,
+                    x[0], dx, len(x), w[0], dw, len(w), V_next)
+            cost = (nodes.p0[i, j], nodes.p1[i, j], nodes.p2[i, j])
+            value, u, pieces = K.best_control(*args, table, *cost)
+            full, u_full, all_pieces = K.best_control(*args, unbounded, *cost)
+            assert np.isfinite(value) == np.isfinite(full)
+            if np.isfinite(full):
+                assert value == pytest.approx(full, rel=1e-12, abs=1e-12)
+                evaluated += 1
+                fewer += pieces < all_pieces
+    assert evaluated > 100
+    assert fewer > 0.1 * evaluated  # and the bound does cut pieces off (a rough V_next here: a loose bound)
+
+
 @pytest.mark.parametrize("infeasible", [False, True])
 def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible):
     """On random stages: the exact kernel against every control of a grid 20x finer than the old 0.2 N m step."""

@@ -346,8 +346,52 @@ def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
 
 
 @njit(cache=True)
+def _reach(excess, s2):
+    """How far from its minimiser a stage cost of curvature s2 > 0 stays within ``excess`` of its minimum.
+
+    Widened by a rounding margin (the branch and bound must never cut off
+    the minimiser).
+    """
+    return math.sqrt(max(excess, 0.0) / s2) * (1.0 + 1e-9) + 1e-12
+
+
+@njit(cache=True)
+def row_minima(V):
+    """Range minima of the rows of ``V`` (n_x, n_w): a table (L, n_x), table[l, i] the least of rows i ... i + 2^l - 1.
+
+    inf where those rows hold no finite value; :func:`_rows_low` reads the
+    least value of any range of rows from two entries.
+    """
+    n_x, n_w = V.shape
+    levels = 1
+    while (1 << levels) <= n_x:
+        levels += 1
+    table = np.full((levels, n_x), np.inf)
+    for i in range(n_x):
+        m = np.inf
+        for j in range(n_w):
+            if V[i, j] < m:
+                m = V[i, j]
+        table[0, i] = m
+    for level in range(1, levels):
+        half = 1 << (level - 1)
+        for i in range(n_x - (1 << level) + 1):
+            table[level, i] = min(table[level - 1, i], table[level - 1, i + half])
+    return table
+
+
+@njit(cache=True)
+def _rows_low(table, first, last):
+    """The least value of rows first ... last (first <= last) from a :func:`row_minima` table."""
+    level = 0
+    while (2 << level) <= last - first + 1:
+        level += 1
+    return min(table[level, first], table[level, last - (1 << level) + 1])
+
+
+@njit(cache=True)
 def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
-                 P0, P1, P2):
+                 row_low, P0, P1, P2):
     """Exact minimum over the real-valued control u in [u_lo, u_hi] of one node: (value, u, pieces).
 
     The acceleration is a = alpha + beta u (beta != 0), bounded to
@@ -357,6 +401,13 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     quadratic in u, minimised exactly. Landing outside the grid is excluded;
     a cell with infeasible corners is handled by :func:`_partial_cell`
     (sampled). Value inf (u nan) when no control is feasible.
+
+    ``row_low`` (n_x): a lower bound of ``V_next`` on each position row
+    (:func:`row_minima`). It makes the search a branch and bound: the value
+    at the stage cost's own minimiser is a first upper bound, and the
+    controls whose stage cost alone, plus the least cost-to-go of the rows
+    the landing can reach, is above the best value found are never
+    evaluated. The minimum is the same as without it.
     """
     t0, t1 = _interval(a_lo, a_hi, alpha, beta)
     t0, t1 = max(t0, u_lo), min(t1, u_hi)
@@ -374,11 +425,29 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     s2 = P2 * beta * beta * dt
     s1_ = (P1 * beta + 2.0 * P2 * alpha * beta) * dt
     s0_ = (P0 + P1 * alpha + P2 * alpha * alpha) * dt
+    # branch and bound: no landing has a cost-to-go below `low`, so a control whose stage cost exceeds
+    # best - low is never better than the best value found
+    ra, rb = fx0 + fx1 * t0, fx0 + fx1 * t1
+    low = _rows_low(row_low, max(math.floor(min(ra, rb)), 0), min(math.floor(max(ra, rb)) + 1, n_x - 1))
+    if low == np.inf:
+        return np.inf, np.nan, 0
+    # the stage cost is s_free + s2 (u - u_free)^2; its minimiser on [t0, t1] gives the first best value
+    curved = s2 > 0.0
+    u_free = -0.5 * s1_ / s2 if curved else t0
+    s_free = s0_ + 0.5 * s1_ * u_free
+    best_u = min(max(u_free, t0), t1) if curved else (t0 if s1_ >= 0.0 else t1)
+    fx, fw = fx0 + fx1 * best_u, fw0 + fw1 * best_u
+    xi = min(max(math.floor(fx), 0), n_x - 2)
+    wj = min(max(math.floor(fw), 0), n_w - 2)
+    best = _landing_value(V_next, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
+    if curved and best < np.inf:
+        reach = _reach(best - low - s_free, s2)
+        t0, t1 = max(t0, u_free - reach), min(t1, u_free + reach)
+    pieces = 1
+    if not t0 <= t1:
+        return best, best_u, pieces
     kx, sx, nx = _crossings(fx0, fx1, t0, t1)
     kw, sw, nw = _crossings(fw0, fw1, t0, t1)
-    best = np.inf
-    best_u = np.nan
-    pieces = 0
     a = t0
     xi = wj = -1
     while True:
@@ -405,11 +474,15 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             if value < best:
                 best = value
                 best_u = u
+                if curved:
+                    t1 = min(t1, u_free + _reach(best - low - s_free, s2))
         elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
             value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0_, s1_, s2)
             if value < best:
                 best = value
                 best_u = u
+                if curved:
+                    t1 = min(t1, u_free + _reach(best - low - s_free, s2))
         if b >= t1:
             break
         if ux <= b:
@@ -436,7 +509,7 @@ def _lattice_constants(axes, controls):
 
 
 @njit(cache=True, nogil=True)
-def _backward_rows(axes, controls, nodes, V_next, last, land_ok, first, stride, V, policy, counts):
+def _backward_rows(axes, controls, nodes, V_next, row_low, last, land_ok, first, stride, V, policy, counts):
     """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, policy, counts)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
@@ -464,7 +537,8 @@ def _backward_rows(axes, controls, nodes, V_next, last, land_ok, first, stride, 
             else:
                 alpha, beta = 0.0, 1.0
             value, u, pieces = best_control(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi,
-                                            x_min, dx, n_x, w_min, dw, n_w, V_next, p0[i, j], p1[i, j], p2[i, j])
+                                            x_min, dx, n_x, w_min, dw, n_w, V_next, row_low, p0[i, j], p1[i, j],
+                                            p2[i, j])
             counts[i] += pieces
             if value < np.inf:
                 V[i, j] = value
@@ -499,13 +573,14 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | 
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     counts = np.zeros(n_x, dtype=np.int64)
     threads = min(threads or _threads(), n_x)
+    row_low = row_minima(V_next)
     if threads == 1:
-        _backward_rows(axes, controls, nodes, V_next, last, land_ok, 0, 1, V, policy, counts)
+        _backward_rows(axes, controls, nodes, V_next, row_low, last, land_ok, 0, 1, V, policy, counts)
     else:
         if not _POOL:
             _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
         try:
-            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, last, land_ok, t, threads,
+            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, row_low, last, land_ok, t, threads,
                                     V, policy, counts) for t in range(threads)]
             for job in jobs:
                 job.result()
@@ -658,7 +733,7 @@ class R1Backend:
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
         value, best, _ = best_control(float(x[0]), float(w[0]), axes.dt, nodes.a_lo[0, 0], nodes.a_hi[0, 0], alpha,
                                       beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
-                                      nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0])
+                                      row_minima(V_next), nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0])
         if not value < np.inf:
             return None
         return np.array([alpha + beta * best])
