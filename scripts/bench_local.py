@@ -179,6 +179,8 @@ def main(argv=None) -> int:
     parser.add_argument("--family", default="arms", choices=FAMILIES,
                         help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2")
     parser.add_argument("--no-ipopt", action="store_true", help="leave out the CasADi + IPOPT reference")
+    parser.add_argument("--candidates", type=int, default=None,
+                        help="other ends the solve polishes (default: the solve's own, 3 for r >= 2, 0 for r = 1)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     use_ipopt = not args.no_ipopt and args.objective == "samples"
@@ -194,9 +196,10 @@ def main(argv=None) -> int:
                 problem = base.with_criterion(criterion)
                 grid = problem.grid("auto") if args.preset == "auto" else scaled_default(problem)
                 start = time.perf_counter()
-                result = solve(problem, grid, polish=args.objective)
+                result = solve(problem, grid, polish=args.objective, candidates=args.candidates)
                 elapsed = time.perf_counter() - start
-                dp = solve(problem, grid, polish=False) if args.objective == "continuous" else None
+                dp = (solve(problem, grid, polish=False, candidates=args.candidates)
+                      if args.objective == "continuous" else None)
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
                     result.meta.polish.objective_before if result.meta.polish else result.objective)
                 local, which = local_best(problem, grid, args.objective)

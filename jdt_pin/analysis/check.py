@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from ..dp.candidates import candidate_count
 from ..dp.discretisation import discretise
 from ..dp.resources import available_memory, estimate, format_bytes
 from ..errors import ProblemError, RobotFileError
@@ -135,7 +136,8 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
     too small for that fit (fixed costs decide their times): the knot table's
     seconds per knot and one real backward stage are measured instead
     (:func:`_measured_stages`). Returns (estimated seconds, how many times
-    smaller the larger sample was, its seconds).
+    smaller the larger sample was, its seconds). The samples solve the DP's
+    own end only (``candidates=0``): the figure is one backward pass.
     """
     from ..dp.driver import solve
 
@@ -153,20 +155,20 @@ def measured_solve_time(problem: Problem, grid, needs) -> tuple[float, float, fl
             break
     if not samples:
         return None
-    solve(problem, samples[0][0], polish=False)  # loads the compiled kernels, warms the caches
+    solve(problem, samples[0][0], polish=False, candidates=0)  # loads the compiled kernels, warms the caches
     if problem.redundancy.r >= 2:
         # the samples are thousands of times smaller (nodes fall as f^(3r+1)): fixed costs decide their
         # times, and neither a fit nor a ratio to them extrapolates (2-30x too high on planar4). Measure
         # the real grid's own work instead: IK per knot, and one whole stage of the backward pass.
         small, small_needs = samples[0]
         start = time.perf_counter()
-        solve(problem, small, polish=False)
+        solve(problem, small, polish=False, candidates=0)
         mini = time.perf_counter() - start
         return _measured_stages(problem, grid, small, needs), needs.nodes / max(small_needs.nodes, 1), mini
     measured = []
     for small, small_needs in samples:
         start = time.perf_counter()
-        timings = solve(problem, small, polish=False).meta.timings or {}
+        timings = solve(problem, small, polish=False, candidates=0).meta.timings or {}
         measured.append((time.perf_counter() - start, timings, small_needs))
     (mini, t1, n1) = measured[0]
     seconds = t1.get("precompute", 0.0) * needs.knots / max(n1.knots, 1)
@@ -394,7 +396,7 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         good = False
     for preset_name in [preset] if preset else problem.presets:
         grid = problem.grid(preset_name)
-        needs = estimate(problem, grid)
+        needs = estimate(problem, grid, candidate_count(problem, None))
         n_steps, dt = grid.stages(task.duration)
         lines.append(f"grid {preset_name!r}: {needs.stages} stages (dt {dt:.4g} s) x {needs.positions} "
                      f"positions x {needs.velocities} velocities = {needs.nodes:.4g} nodes, "

@@ -180,6 +180,10 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--max-memory", type=float, default=None, metavar="GIB",
                        help="refuse (before any work) a solve whose memory estimate exceeds this many GiB "
                             "[default: the memory available on this machine]")
+    solve.add_argument("--candidates", type=int, default=None, metavar="K",
+                       help="also solve the DP with its end restricted to K other rest positions (the local "
+                            "minima of its cost-to-come) and keep the best polished motion [default: 3 for two or "
+                            "more independent joints, 0 for one]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -466,6 +470,7 @@ def _results_output(args, problem, tag: str = "") -> Path:
 
 
 def _cmd_solve(args) -> int:
+    from ..dp.candidates import candidate_count
     from ..dp.driver import solve
     from ..dp.resources import estimate, require_memory
     from ..problem.file import load_problem
@@ -479,7 +484,8 @@ def _cmd_solve(args) -> int:
         if not (math.isfinite(args.max_memory) and args.max_memory > 0):
             raise ArgumentError(f"--max-memory must be a positive number of GiB, got {args.max_memory:g}")
         max_memory = args.max_memory * 2**30
-    require_memory(estimate(problem, problem.grid(args.preset)), max_memory)  # before the output probe and work
+    candidates = candidate_count(problem, args.candidates)
+    require_memory(estimate(problem, problem.grid(args.preset), candidates), max_memory)  # before the output probe
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
                             f"{problem.redundancy.r} ({', '.join(problem.redundancy.independent_joints)})")
@@ -487,7 +493,8 @@ def _cmd_solve(args) -> int:
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective
-    result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory)
+    result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory,
+                   candidates=candidates)
     path = result.save(output)
     if not args.refine:  # every output is written: a Ctrl-C from here on does not undo the command
         args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE

@@ -32,6 +32,12 @@ number r of independent joints:
    discretised problem, started from the DP's motion
    (:mod:`jdt_pin.dp.polish`).
 
+With other ends (``candidates``, by default 3 for r >= 2), a pass forward
+in time first finds where the DP's cost-to-come has local minima at rest
+(:mod:`jdt_pin.dp.candidates`); the backward pass then also solves the DP
+with its end restricted to each of them (the stages' node data are built
+once for all), phases 3–5 run for each, and the lowest ok objective wins.
+
 Rest at T is reached exactly: the last step's acceleration is a = -w/dt,
 checked against every bound, instead of a terminal penalty interpolated
 between grid nodes (which would make almost every path look infeasible).
@@ -65,6 +71,7 @@ from ..results.meta import Discretisation, Status
 from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
+from .candidates import candidate_count, candidate_ends, near
 from .diagnose import infeasibility_reason
 from .discretisation import StateGrid, discretise
 from .lattice import STOP
@@ -81,7 +88,7 @@ BLOCK_ROWS = 256
 
 
 def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True,
-          max_memory: float | None = None) -> Result:
+          max_memory: float | None = None, candidates: int | None = None) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
 
     With ``polish`` (the default; ``True`` or ``"samples"``: the reported
@@ -92,6 +99,16 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     does not improve it). Never raises for an infeasible problem: the
     result's status says why.
 
+    With ``candidates`` K > 0 (None: :data:`~jdt_pin.dp.candidates.CANDIDATES_ND`
+    for r >= 2, none for r = 1) the DP is also solved with its end restricted
+    to each of K other rest positions — the local minima of its cost-to-come
+    (:mod:`jdt_pin.dp.candidates`) — in the same backward pass, and each
+    motion is evaluated and polished like the DP's own. The result is the
+    lowest ok objective among them (the DP's own end unless a candidate is
+    strictly lower); ``meta.candidates`` lists each end, its cost-to-come,
+    prediction, status and objective, and which one was chosen (None: the
+    DP's own).
+
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
     ``max_memory`` [bytes] or, when None, the memory available on the machine.
@@ -99,15 +116,17 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     Raises:
         ProblemError: Unknown preset or a malformed grid (checked before any long work).
         ResourceError: The solve would need more memory than allowed (the message gives the estimate).
-        ArgumentError: An unknown ``polish`` objective, or a ``max_memory`` that is not a positive number.
+        ArgumentError: An unknown ``polish`` objective, a ``max_memory`` that is not a positive number, or
+            ``candidates`` that is not a non-negative integer.
     """
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
     if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, (int, float))
                                    or not math.isfinite(max_memory) or max_memory <= 0):
         raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
+    n_candidates = candidate_count(problem, candidates)
     grid = problem.grid(preset)
-    require_memory(estimate(problem, grid), max_memory)
+    require_memory(estimate(problem, grid, n_candidates), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"
     lattice = discretise(problem, grid)
     backend = (R1Backend if lattice.continuous_control else NDBackend)(problem, lattice)
@@ -130,31 +149,38 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     bar.close()
     timings["precompute"] = time.perf_counter() - start
 
-    # 2. backward ----------------------------------------------------------
+    # 2. backward (the DP's own end, and each candidate end) -------------
     start = time.perf_counter()
     positions, velocities = lattice.positions, lattice.velocities
     land = _landing_positions(problem, grid, lattice, backend, table)
-    policy = Policy(N, lattice.shape)
-    values = Values(N, lattice.shape) if hasattr(backend, "best_acceleration") else None
-    V_next = np.zeros(lattice.shape)
-    bar = progress_bar(progress, N, "backward pass")
+    ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates)
+    timings["candidates"] = time.perf_counter() - start
+    start = time.perf_counter()
+    lands = [land] + [land & near(lattice, end) for end in ends]
+    policies = [Policy(N, lattice.shape) for _ in lands]
+    keep_values = hasattr(backend, "best_acceleration")
+    values = [Values(N, lattice.shape) if keep_values else None for _ in lands]
+    V_next = [np.zeros(lattice.shape) for _ in lands]
+    bar = progress_bar(progress, N, "backward pass" if len(lands) == 1 else f"backward pass ({len(lands)} ends)")
     infeasible_stage = None
     transitions = 0
     for k in range(N - 1, -1, -1):
         nodes = backend.prepare(build_stage(problem, table.nodes(times[k], positions), velocities))
-        V_next, codes, covered = backend.backward(nodes, V_next, k == N - 1, land)
+        for c, land_c in enumerate(lands):
+            V_next[c], codes, covered = backend.backward(nodes, V_next[c], k == N - 1, land_c)
+            policies[c].store(k, codes)
+            del codes
+            if values[c] is not None:
+                values[c].store(k, V_next[c])
+            transitions += int(covered)
         del nodes  # this stage's node arrays are not kept
-        policy.store(k, codes)
-        del codes
-        if values is not None:
-            values.store(k, V_next)
-        transitions += int(covered)
-        if infeasible_stage is None and not np.isfinite(V_next).any():
+        if infeasible_stage is None and not np.isfinite(V_next[0]).any():
             infeasible_stage = k
         bar.update(1)
     bar.close()
     timings["backward"] = time.perf_counter() - start
-    objective_dp = float(V_next[lattice.start, lattice.rest])
+    predictions = [float(V[lattice.start, lattice.rest]) for V in V_next]
+    del V_next
     n_pos, n_vel = lattice.shape
     meta = problem_meta(
         problem, preset_name,
@@ -164,33 +190,76 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             nodes=int(N + 1) * n_pos * n_vel, transitions=transitions, knots=table.knot_count,
             feasible_knots=int(table.ok.sum()),
         ),
-        objective_dp=objective_dp,
-        policy_bytes=int(policy.nbytes),
-        policy_compressed=policy.compressed,
+        objective_dp=predictions[0],
+        policy_bytes=int(policies[0].nbytes),
+        policy_compressed=policies[0].compressed,
     )
-    if not np.isfinite(objective_dp):
+    if not np.isfinite(predictions[0]):
         reason = "no motion within the bounds: " + infeasibility_reason(problem, grid, lattice, table, backend, land,
                                                                          infeasible_stage)
         return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=reason)), timings)
 
-    # 3. forward -------------------------------------------------------------
+    # 3.-5. forward, evaluate, polish: each end's motion ------------------
+    results, rows, owners = [], [], []  # owners: each result's row in meta.candidates (None: the DP's own end)
+    for c, prediction in enumerate(predictions):
+        row = None if c == 0 else {"end": ends[c - 1].tolist(), "cost_to_come": float(come[c - 1]),
+                                   "objective_dp": prediction if np.isfinite(prediction) else None,
+                                   "status": Status.INFEASIBLE.value, "objective": None}
+        if row is not None:
+            rows.append(row)
+        if np.isfinite(prediction):
+            result = _motion(problem, table, lattice, backend, grid, policies[c], values[c],
+                             meta.updated(objective_dp=prediction), polish, timings,
+                             REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE)
+            results.append(result)
+            owners.append(None if row is None else len(rows) - 1)
+            if row is not None:
+                row.update(status=result.status.value, objective=float(result.objective))
+        policies[c] = values[c] = None  # each end's policy is freed once its motion is built
+    best = _best(results)
+    if n_candidates:
+        results[best] = results[best].with_meta(candidates={"count": n_candidates, "ends": rows,
+                                                            "chosen": owners[best]})
+    return _finish(results[best], timings)
+
+
+#: The statuses of a candidate end's DP motion that the polish starts from (the DP's own end: REPAIRABLE). A
+#: candidate's motion that leaves the inverse kinematics' branch is dropped: its polish costs seconds and, measured
+#: on random r = 2 arms, never ended ok.
+CANDIDATE_REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION)
+
+
+def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend, grid: Grid, policy: Policy,
+            values: Values | None, meta, polish, timings: dict, repairable=REPAIRABLE) -> Result:
+    """One end's result: its forward pass, evaluation and (when ``polish`` and its status is ``repairable``) polish.
+
+    Adds each phase's time to ``timings``.
+    """
     start = time.perf_counter()
     xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
-    del policy, values
-    timings["forward"] = time.perf_counter() - start
+    timings["forward"] = timings.get("forward", 0.0) + time.perf_counter() - start
     meta = meta.updated(guarded_steps=guarded if lattice.continuous_control else None)
-
-    # 4. evaluate ------------------------------------------------------------
     start = time.perf_counter()
-    result = evaluate_motion(problem, times, xs, ws, accels, meta)
-    timings["evaluate"] = time.perf_counter() - start
-
-    # 5. polish --------------------------------------------------------------
-    if polish and result.status in REPAIRABLE and not problem.criterion.peak:  # max_k P is not smooth
+    result = evaluate_motion(problem, lattice.times, xs, ws, accels, meta)
+    timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - start
+    if polish and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()
         result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish)
-        timings["polish"] = time.perf_counter() - start
-    return _finish(result, timings)
+        timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - start
+    return result
+
+
+def _best(results: list[Result]) -> int:
+    """Index of the result a solve returns: the lowest objective among the ok ones, else the DP's own (0).
+
+    A candidate replaces the DP's own motion only when it is ok and strictly lower.
+    """
+    best = 0
+    for i, result in enumerate(results[1:], start=1):
+        if result.status == Status.OK and (results[best].status != Status.OK
+                                           or result.objective < results[best].objective):
+            best = i
+    return best
 
 
 def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):

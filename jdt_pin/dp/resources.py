@@ -90,8 +90,12 @@ def format_bytes(n: float) -> str:
     return f"{n / 2**30:.3g} GiB" if n >= 2**30 else f"{n / 2**20:.3g} MiB"
 
 
-def estimate(problem: Problem, grid: Grid) -> Needs:
-    """The :class:`Needs` of solving ``problem`` on ``grid``, from counts alone."""
+def estimate(problem: Problem, grid: Grid, candidates: int = 0) -> Needs:
+    """The :class:`Needs` of solving ``problem`` on ``grid``, from counts alone.
+
+    ``candidates``: the other ends the solve polishes (:mod:`jdt_pin.dp.candidates`): each one's policy
+    (and stage values) is kept beside the DP's own, and costs a backward pass, plus one for the cost-to-come.
+    """
     rmap = problem.redundancy
     r, nv = rmap.r, problem.robot.nv
     x0 = rmap.independent_coordinates(problem.q0)
@@ -111,13 +115,15 @@ def estimate(problem: Problem, grid: Grid) -> Needs:
     else:  # ... and the torques on the velocity grid, the controls' landing scratch
         node_bytes = 1 + 8 * (1 + r + r * r) + 8 * (r + 2 * nv) + 8 + 8 + 2
         backward = per_stage * (n_steps + 1) * controls * SECONDS_PER_TRANSITION_R2 * 4.0 ** (r - 2)
+    passes = 1 + candidates
+    backward *= passes + (1 if candidates else 0)
     memory = {
         "knot_table": knots * (8 * width + 1),
-        "policy": 2 * n_steps * per_stage,
+        "policy": 2 * n_steps * per_stage * passes,
         "stage_arrays": STAGES_ALIVE * per_stage * node_bytes + positions * 8 * width * 4,
     }
     if not counts and 4 * n_steps * per_stage <= VALUES_AT_MOST:  # r = 1 keeps the stage values for the forward pass
-        memory["values"] = 4 * n_steps * per_stage
+        memory["values"] = 4 * n_steps * per_stage * passes
     return Needs(n_steps + 1, positions, velocities, controls, knots, memory,
                  {"precompute": knots * SECONDS_PER_KNOT, "backward": backward})
 

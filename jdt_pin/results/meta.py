@@ -27,6 +27,10 @@ key                  content (SI units)
 ``guarded_steps``    forward-pass steps whose interpolated acceleration would have
                      landed where no solve may stand, replaced by the guard (r = 1
                      DP results; :func:`jdt_pin.dp.driver._guarded`)
+``candidates``       the other ends a DP solve polished (:mod:`jdt_pin.dp.candidates`):
+                     ``count``; ``ends``, each with ``end`` (independent coordinates),
+                     ``cost_to_come``, ``objective_dp``, ``status``, ``objective``;
+                     ``chosen``: the index of the returned one (null: the DP's own end)
 ``method``           local baseline's name; ``integration_step`` [s];
                      ``final_joint_speed`` [rad/s or m/s] (baselines)
 ``timings``          wall time per phase [s]; ``peak_rss_bytes``: peak memory [bytes]
@@ -345,6 +349,7 @@ class ResultMeta(_Section):
     policy_bytes: int | None = None
     policy_compressed: bool | None = None
     guarded_steps: int | None = None
+    candidates: dict | None = None
     method: str | None = None
     integration_step: float | None = None
     final_joint_speed: float | None = None

@@ -139,6 +139,13 @@ class Result:
                     f"{po.objective_after:.6g} ({po.optimizer.get('iterations', '?')} SQP iterations, first-order "
                     f"residual {po.optimizer.get('kkt_residual', float('nan')):.2g}, {po.time:.3g} s)"
                     if po.accepted else f"not taken: {po.reason}"))
+            if m.candidates:
+                ends = m.candidates.get("ends", [])
+                tried = "; ".join(f"{row['objective']:.6g}" if row.get("objective") is not None else row["status"]
+                                  for row in ends)
+                chosen = m.candidates.get("chosen")
+                lines.append(f"other ends: {len(ends)} polished ({tried or 'none found'}); returned: "
+                             + ("the DP's own end" if chosen is None else f"the end at {ends[chosen]['end']}"))
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
             if m.robot is not None and m.robot.gravity_feedforward:

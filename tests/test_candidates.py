@@ -1,0 +1,107 @@
+"""Other ends of the motion: the DP's cost-to-come against brute force, and a solve that polishes several ends."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from test_solver import _planar4_lattice
+
+from jdt_pin import ArgumentError, load_problem, solve
+from jdt_pin.dp.backend_nd import NDBackend
+from jdt_pin.dp.candidates import candidate_count, candidate_ends, cost_to_come, near
+from jdt_pin.dp.discretisation import discretise
+from jdt_pin.dp.table import DynamicsTable
+
+
+def test_cost_to_come_equals_brute_force_on_a_lattice():
+    """Every control sequence of a lattice where each landing is a node; the stage cost at the later node."""
+    problem = _planar4_lattice()
+    grid = problem.grid("lattice")
+    lattice = discretise(problem, grid)
+    rmap, robot = problem.redundancy, problem.robot
+    table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes], problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    lower, upper = robot.position_limits()
+    N, dt, times = lattice.n_steps, lattice.dt, lattice.times
+    controls = [np.array(c) for c in lattice.controls]
+
+    def node_cost(k, x, w, a):  # the criterion's P dt at the state (x, w) of time t_k, acceleration a
+        nd = table.nodes(times[k], x[None])
+        poly = nd.poly
+        if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
+            return None
+        if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
+            return None
+        taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
+        return float(np.sum(taud**2)) * dt
+
+    def inside(v, axes):
+        return all(a[0] - 1e-9 <= c <= a[-1] + 1e-9 for c, a in zip(v, axes))
+
+    brute = {}
+    for seq in itertools.product(controls, repeat=N - 1):
+        x, w, total = lattice.positions[lattice.start].copy(), np.zeros(2), 0.0
+        for k in range(N):
+            a = seq[k] if k < N - 1 else -w / dt
+            if k == N - 1 and np.any(np.abs(a) > controls[-1][0] + 1e-9):  # the stop beyond the control bound
+                total = np.inf
+                break
+            x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
+            cost = node_cost(k + 1, x, w, a) if inside(x, lattice.position_axes) and inside(
+                w, lattice.velocity_axes) else None
+            if cost is None:
+                total = np.inf
+                break
+            total += cost
+        if np.isfinite(total):
+            end = int(np.argmin(np.abs(lattice.positions - x).sum(axis=1)))
+            brute[end] = min(brute.get(end, np.inf), total)
+    assert len(brute) > 3
+    C = cost_to_come(problem, lattice, NDBackend(problem, lattice), table)
+    for end, value in brute.items():
+        assert C[end] == pytest.approx(value, rel=1e-9)
+    assert np.all(np.isinf(np.delete(C, list(brute))))  # and nothing else is reached
+
+
+def test_candidate_ends_are_the_local_minima_of_the_cost_to_come(monkeypatch):
+    from jdt_pin.dp import candidates
+
+    problem = _planar4_lattice()
+    lattice = discretise(problem, problem.grid("lattice"))
+    counts = [len(a) for a in lattice.position_axes]
+    J = np.full(counts, 9.0)
+    J[1, 1], J[6, 2], J[7, 7], J[8, 0] = 3.0, 1.0, 2.0, np.inf  # three minima, the lowest first
+    J[0, 8] = 0.5  # lowest of all, but not where the arm may rest
+    land = np.ones(len(lattice.positions), dtype=bool)
+    land[np.ravel_multi_index((0, 8), counts)] = False
+    monkeypatch.setattr(candidates, "cost_to_come", lambda *args: J.reshape(-1).copy())
+    ends, values = candidate_ends(problem, lattice, None, None, land, 2)
+    np.testing.assert_array_equal(values, [1.0, 2.0])
+    np.testing.assert_allclose(ends, lattice.positions[[np.ravel_multi_index(ij, counts) for ij in ((6, 2), (7, 7))]])
+    assert near(lattice, ends[0]).sum() == 9  # a 3 x 3 block of position nodes around the end
+
+
+def test_a_solve_polishes_other_ends_and_returns_the_best():
+    problem = load_problem("planar4")
+    own = solve(problem, candidates=0)
+    more = solve(problem, candidates=2)
+    assert own.ok and more.ok
+    assert own.meta.candidates is None
+    rows = more.meta.candidates["ends"]
+    assert more.meta.candidates["count"] == 2 and 1 <= len(rows) <= 2
+    assert more.objective <= own.objective * (1 + 1e-12)
+    chosen = more.meta.candidates["chosen"]
+    objectives = [row["objective"] for row in rows if row["status"] == "ok"]
+    if chosen is None:  # the DP's own end, not beaten by any candidate
+        assert more.objective == pytest.approx(own.objective, rel=1e-12)
+        assert all(o >= own.objective for o in objectives)
+    else:
+        assert more.objective == pytest.approx(rows[chosen]["objective"], rel=1e-12)
+        assert more.objective == min(objectives) < own.objective
+    assert "other ends: " in more.summary()
+    assert candidate_count(problem, None) == 3 and candidate_count(load_problem("planar3"), None) == 0
+    for bad in (-1, 1.5, True, "2"):
+        with pytest.raises(ArgumentError, match="candidates must be a non-negative integer"):
+            solve(problem, candidates=bad)
