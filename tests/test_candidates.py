@@ -13,6 +13,7 @@ from jdt_pin.dp.backend_nd import NDBackend
 from jdt_pin.dp.candidates import candidate_count, candidate_ends, cost_to_come, near
 from jdt_pin.dp.discretisation import discretise
 from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.results.result import load_result
 
 
 def test_cost_to_come_equals_brute_force_on_a_lattice():
@@ -83,7 +84,7 @@ def test_candidate_ends_are_the_local_minima_of_the_cost_to_come(monkeypatch):
     assert near(lattice, ends[0]).sum() == 9  # a 3 x 3 block of position nodes around the end
 
 
-def test_a_solve_polishes_other_ends_and_returns_the_best():
+def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
     problem = load_problem("planar4")
     own = solve(problem, candidates=0)
     more = solve(problem, candidates=2)
@@ -101,6 +102,7 @@ def test_a_solve_polishes_other_ends_and_returns_the_best():
         assert more.objective == pytest.approx(rows[chosen]["objective"], rel=1e-12)
         assert more.objective == min(objectives) < own.objective
     assert "other ends: " in more.summary()
+    assert load_result(more.save(tmp_path / "r.npz")).meta.candidates == more.meta.candidates  # the file keeps it
     assert candidate_count(problem, None) == 3 and candidate_count(load_problem("planar3"), None) == 0
     for bad in (-1, 1.5, True, "2"):
         with pytest.raises(ArgumentError, match="candidates must be a non-negative integer"):
