@@ -153,9 +153,13 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     start = time.perf_counter()
     positions, velocities = lattice.positions, lattice.velocities
     land = _landing_positions(problem, grid, lattice, backend, table)
-    ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates)
-    timings["candidates"] = time.perf_counter() - start
-    start = time.perf_counter()
+    if n_candidates:
+        begin = time.perf_counter()
+        ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates)
+        timings["candidates"] = time.perf_counter() - begin
+        start += timings["candidates"]  # the backward pass's time leaves the cost-to-come out
+    else:
+        ends, come = np.zeros((0, lattice.r)), np.zeros(0)
     lands = [land] + [land & near(lattice, end) for end in ends]
     policies = [Policy(N, lattice.shape) for _ in lands]
     keep_values = hasattr(backend, "best_acceleration")
