@@ -149,7 +149,11 @@ def effort_bounds(w_grid, ok, tau0, tau1, tau2, tau_u, effort, use_effort):
 def node_polynomial(w_grid, c0, c1, c2):
     """c0 + c1 w + c2 w^2 at every node (n_x, n_w), from per-position coefficients (n_x,)."""
     w = np.asarray(w_grid)[None, :]
-    return np.ascontiguousarray(c0[:, None] + (c1[:, None] + c2[:, None] * w) * w)
+    out = c2[:, None] * w  # in place from here: no temporaries of the stage's size
+    out += c1[:, None]
+    out *= w
+    out += c0[:, None]
+    return out
 
 
 @njit(cache=True)
@@ -402,12 +406,14 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     a cell with infeasible corners is handled by :func:`_partial_cell`
     (sampled). Value inf (u nan) when no control is feasible.
 
-    ``row_low`` (n_x): a lower bound of ``V_next`` on each position row
-    (:func:`row_minima`). It makes the search a branch and bound: the value
-    at the stage cost's own minimiser is a first upper bound, and the
-    controls whose stage cost alone, plus the least cost-to-go of the rows
-    the landing can reach, is above the best value found are never
-    evaluated. The minimum is the same as without it.
+    ``row_low``: a :func:`row_minima` table of ``V_next``. It makes the
+    search a branch and bound: the value at the stage cost's own minimiser
+    is a first upper bound; the control interval is cut to where the stage
+    cost alone, plus the least cost-to-go of the rows the landing can
+    reach, is below it; and right of the stage cost's minimiser the sweep
+    stops at the first piece whose stage cost alone, plus that least
+    cost-to-go, reaches the best value found. The minimum is the same as
+    without it (a table of -inf turns it off).
     """
     t0, t1 = _interval(a_lo, a_hi, alpha, beta)
     t0, t1 = max(t0, u_lo), min(t1, u_hi)
@@ -454,6 +460,8 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
         ux = (kx - fx0) / fx1 if nx > 0 else np.inf
         uw = (kw - fw0) / fw1 if nw > 0 else np.inf
         b = max(a, min(ux, uw, t1))
+        if curved and a >= u_free and s0_ + (s1_ + s2 * a) * a + low >= best:
+            break  # the stage cost only grows from here: no later piece is better
         pieces += 1
         if xi < 0:  # the first piece's cell; later ones follow from the lines crossed
             mid = 0.5 * (a + b)
@@ -474,15 +482,11 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             if value < best:
                 best = value
                 best_u = u
-                if curved:
-                    t1 = min(t1, u_free + _reach(best - low - s_free, s2))
         elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
             value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0_, s1_, s2)
             if value < best:
                 best = value
                 best_u = u
-                if curved:
-                    t1 = min(t1, u_free + _reach(best - low - s_free, s2))
         if b >= t1:
             break
         if ux <= b:

@@ -59,6 +59,7 @@ import math
 import resource
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -282,15 +283,35 @@ def _finish(result: Result, timings: dict) -> Result:
                             peak_rss_bytes=int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024)
 
 
+_COMPRESSOR: list = []
+
+
+def _submit(fn, *args):
+    """``fn(*args)`` on the policy's compression thread (started on first use): its future."""
+    if not _COMPRESSOR:
+        _COMPRESSOR.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="jdt_pin-policy"))
+    try:
+        return _COMPRESSOR[0].submit(fn, *args)
+    except BaseException:
+        # an interrupt, possibly inside Thread.start() of a worker the executor has not yet registered (Python's
+        # exit would then wait on it for ever): shut the executor down, which tells every worker; a fresh one next
+        _COMPRESSOR.pop().shutdown(wait=False, cancel_futures=True)
+        raise
+
+
 class Policy:
     """The policy codes of every stage (``uint16`` per node), compressed when they would be large.
 
     Above :data:`COMPRESS_ABOVE` bytes in all, each stage's codes are kept
     zlib-compressed (level 1; lossless) in blocks of :data:`BLOCK_ROWS`
-    position rows, as differences along the velocity axis — the optimal
-    control varies smoothly with the state, so these are small. The forward
-    pass reads a few codes a stage (:meth:`code`), and only their block is
-    decompressed.
+    position rows, as differences along the position axis — the optimal
+    control varies smoothly with the state, and the position step is the
+    finer one on large grids, so these are small (on the ``paper`` grid
+    half the size of differences along the velocity axis). A stage is
+    compressed on a worker thread (zlib releases the GIL) while the
+    backward pass builds the next stage's node data, one stage at a time.
+    The forward pass reads a few codes a stage (:meth:`code`), and only
+    their block is decompressed.
     """
 
     def __init__(self, n_stages: int, shape: tuple[int, int], compress_above: int | None = None):
@@ -299,18 +320,32 @@ class Policy:
         self.compressed = n_stages * math.prod(shape) * 2 > limit
         self._stages: list = [None] * n_stages
         self._blocks: dict[tuple[int, int], np.ndarray] = {}
+        self._pending = None
         self.block_rows = BLOCK_ROWS
 
     def store(self, k: int, codes: np.ndarray) -> None:
         """Keep stage ``k``'s codes (n_pos, n_vel)."""
         codes = np.ascontiguousarray(codes, dtype=np.uint16)
-        if self.compressed:  # differences along the velocity axis (modulo 2^16) are small: they compress well
-            delta = codes.copy()
-            delta[:, 1:] -= codes[:, :-1]
-            rows = self.block_rows
-            self._stages[k] = [zlib.compress(delta[i:i + rows].tobytes(), 1) for i in range(0, len(delta), rows)]
+        if self.compressed:
+            self._settle()  # at most one stage in flight
+            self._pending = (k, _submit(self._compress, codes))
         else:
             self._stages[k] = codes
+
+    def _compress(self, codes: np.ndarray) -> list[bytes]:
+        # differences along the position axis (modulo 2^16), each block from its own first row
+        rows = self.block_rows
+        delta = codes.copy()
+        delta[1:] -= codes[:-1]
+        delta[::rows] = codes[::rows]
+        return [zlib.compress(delta[i:i + rows].tobytes(), 1) for i in range(0, len(delta), rows)]
+
+    def _settle(self) -> None:
+        """Wait for the stage in flight, if any."""
+        if self._pending is not None:
+            k, job = self._pending
+            self._pending = None
+            self._stages[k] = job.result()
 
     def code(self, k: int, i: int, j: int) -> int:
         """Stage ``k``'s code at position row ``i`` and velocity column ``j``."""
@@ -322,19 +357,22 @@ class Policy:
         """Stage ``k``'s codes (n_pos, n_vel)."""
         if not self.compressed:
             return self._stages[k]
+        self._settle()
         return np.concatenate([self._block(k, b) for b in range(len(self._stages[k]))])
 
     def _block(self, k: int, b: int) -> np.ndarray:
         if (k, b) not in self._blocks:
+            self._settle()
             if len(self._blocks) >= 16:  # the forward pass moves on stage by stage: keep only the latest
                 self._blocks.clear()
             delta = np.frombuffer(zlib.decompress(self._stages[k][b]), dtype=np.uint16).reshape(-1, self.shape[1])
-            self._blocks[k, b] = np.cumsum(delta, axis=1, dtype=np.uint16)
+            self._blocks[k, b] = np.cumsum(delta, axis=0, dtype=np.uint16)
         return self._blocks[k, b]
 
     @property
     def nbytes(self) -> int:
         """Bytes held (compressed or not)."""
+        self._settle()
         return sum(sum(len(b) for b in c) if isinstance(c, list) else c.nbytes for c in self._stages if c is not None)
 
 
