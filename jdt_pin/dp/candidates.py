@@ -29,6 +29,7 @@ from scipy.ndimage import minimum_filter
 
 from ..errors import ArgumentError
 from ..problem.problem import Problem
+from ..progress import progress_bar
 from .discretisation import StateGrid
 from .stage import build_stage
 from .table import DynamicsTable
@@ -52,12 +53,14 @@ def candidate_count(problem: Problem, candidates: int | None) -> int:
     return int(candidates)
 
 
-def cost_to_come(problem: Problem, lattice: StateGrid, backend, table: DynamicsTable) -> np.ndarray:
+def cost_to_come(problem: Problem, lattice: StateGrid, backend, table: DynamicsTable,
+                 progress: bool = False) -> np.ndarray:
     """C_N at rest (n_pos,): the DP's least cost from the start to rest at each position node at T (inf: none).
 
-    The backward kernel run forward in time on the reversed velocities (module docstring).
+    The backward kernel run forward in time on the negated velocities (module docstring); ``progress``: a bar.
     """
     N, times = lattice.n_steps, lattice.times
+    bar = progress_bar(progress, N, "cost-to-come (other ends)")
     C = np.full(lattice.shape, np.inf)
     C[lattice.start, lattice.rest] = 0.0
     unused = np.zeros(lattice.shape[0], dtype=bool)
@@ -65,18 +68,20 @@ def cost_to_come(problem: Problem, lattice: StateGrid, backend, table: DynamicsT
         nodes = backend.prepare(build_stage(problem, table.nodes(times[k + 1], lattice.positions),
                                             -lattice.velocities))
         C, _, _ = backend.backward(nodes, C, False, unused)
+        bar.update(1)
+    bar.close()
     return C[:, lattice.rest].copy()
 
 
 def candidate_ends(problem: Problem, lattice: StateGrid, backend, table: DynamicsTable, land: np.ndarray,
-                   count: int) -> tuple[np.ndarray, np.ndarray]:
+                   count: int, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``count`` rest positions (M, r) where the cost-to-come has a local minimum, and its values (M,).
 
-    ``land`` (n_pos,): where the arm may come to rest at T.
+    ``land`` (n_pos,): where the arm may come to rest at T; ``progress``: a bar for the cost-to-come.
     """
     if count == 0:
         return np.zeros((0, lattice.r)), np.zeros(0)
-    J = np.where(land, cost_to_come(problem, lattice, backend, table), np.inf)
+    J = np.where(land, cost_to_come(problem, lattice, backend, table, progress), np.inf)
     counts = tuple(len(a) for a in lattice.position_axes)
     lowest = minimum_filter(J.reshape(counts), size=3, mode="nearest").reshape(-1)
     minima = np.flatnonzero(np.isfinite(J) & (J <= lowest))

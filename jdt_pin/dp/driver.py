@@ -156,7 +156,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     land = _landing_positions(problem, grid, lattice, backend, table)
     if n_candidates:
         begin = time.perf_counter()
-        ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates)
+        ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates, progress)
         timings["candidates"] = time.perf_counter() - begin
         start += timings["candidates"]  # the backward pass's time leaves the cost-to-come out
     else:
