@@ -146,13 +146,15 @@ def effort_bounds(w_grid, ok, tau0, tau1, tau2, tau_u, effort, use_effort):
     return good_nodes, a_lo, a_hi
 
 
+@njit(cache=True)
 def node_polynomial(w_grid, c0, c1, c2):
     """c0 + c1 w + c2 w^2 at every node (n_x, n_w), from per-position coefficients (n_x,)."""
-    w = np.asarray(w_grid)[None, :]
-    out = c2[:, None] * w  # in place from here: no temporaries of the stage's size
-    out += c1[:, None]
-    out *= w
-    out += c0[:, None]
+    n_x, n_w = c0.shape[0], w_grid.shape[0]
+    out = np.empty((n_x, n_w))
+    for i in range(n_x):
+        for j in range(n_w):
+            w = w_grid[j]
+            out[i, j] = c0[i] + (c1[i] + c2[i] * w) * w
     return out
 
 
