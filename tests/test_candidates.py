@@ -12,6 +12,7 @@ from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp.backend_nd import NDBackend
 from jdt_pin.dp.candidates import candidate_count, candidate_ends, cost_to_come, near
 from jdt_pin.dp.discretisation import discretise
+from jdt_pin.dp.driver import SAME_OBJECTIVE
 from jdt_pin.dp.table import DynamicsTable
 from jdt_pin.results.result import load_result
 
@@ -97,10 +98,10 @@ def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
     objectives = [row["objective"] for row in rows if row["status"] == "ok"]
     if chosen is None:  # the DP's own end, not beaten by any candidate
         assert more.objective == pytest.approx(own.objective, rel=1e-12)
-        assert all(o >= own.objective for o in objectives)
+        assert all(o >= own.objective * (1 - SAME_OBJECTIVE) for o in objectives)
     else:
         assert more.objective == pytest.approx(rows[chosen]["objective"], rel=1e-12)
-        assert more.objective == min(objectives) < own.objective
+        assert more.objective == min(objectives) < own.objective * (1 - SAME_OBJECTIVE)
     assert "other ends: " in more.summary()
     assert load_result(more.save(tmp_path / "r.npz")).meta.candidates == more.meta.candidates  # the file keeps it
     assert candidate_count(problem, None) == 3 and candidate_count(load_problem("planar3"), None) == 0

@@ -257,14 +257,19 @@ def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend,
 def _best(results: list[Result]) -> int:
     """Index of the result a solve returns: the lowest objective among the ok ones, else the DP's own (0).
 
-    A candidate replaces the DP's own motion only when it is ok and strictly lower.
+    A candidate replaces the one kept so far only when it is ok and lower by more than :data:`SAME_OBJECTIVE`
+    (relative): two polishes that end at the same optimum keep the DP's own end.
     """
     best = 0
     for i, result in enumerate(results[1:], start=1):
-        if result.status == Status.OK and (results[best].status != Status.OK
-                                           or result.objective < results[best].objective):
+        if result.status == Status.OK and (results[best].status != Status.OK or result.objective
+                                           < results[best].objective * (1.0 - SAME_OBJECTIVE)):
             best = i
     return best
+
+
+#: Objectives closer than this (relative) are the same optimum (:func:`_best`).
+SAME_OBJECTIVE = 1e-9
 
 
 def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):
