@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import itertools
+import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from test_solver import _planar4_lattice
 
 from jdt_pin import ArgumentError, load_problem, solve
@@ -14,7 +16,11 @@ from jdt_pin.dp.candidates import candidate_count, candidate_ends, cost_to_come,
 from jdt_pin.dp.discretisation import discretise
 from jdt_pin.dp.driver import SAME_OBJECTIVE
 from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.problem.file import problem_from_dict
 from jdt_pin.results.result import load_result
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 
 def test_cost_to_come_equals_brute_force_on_a_lattice():
@@ -108,3 +114,30 @@ def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
     for bad in (-1, 1.5, True, "2"):
         with pytest.raises(ArgumentError, match="candidates must be a non-negative integer"):
             solve(problem, candidates=bad)
+
+
+def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
+    """On a random 4R arm the DP's own end polishes into a worse basin than another end.
+
+    The arm is ``scripts/bench_local.py --family r2`` seed 1, case 2, P2: the end restricted to the
+    cost-to-come's lowest minimum polishes 2.7 % lower (669.79 against 688.51).
+    """
+    lengths = [0.5546818713980419, 0.8578771195264319, 0.8187361424098488, 0.4772039273903017]
+    masses = [5.762385014280943, 6.209213946174629, 8.649842463619606, 6.559289630437489]
+    q0 = [0.5436106799119402, 1.9114322864960966, 0.634126108874637, -0.37797966217603496]
+    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
+    spec = {
+        "name": "r2case2", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
+        "task": {"kind": "planar", "waypoints": ["initial", [-1.2776457367659726, 1.7436147889336908]],
+                 "duration": 0.8048623161310948, "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3", "joint4"]},
+        "optimisation": {"criterion": "torque", "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+    }
+    problem = problem_from_dict(spec, base_dir=tmp_path)
+    own = solve(problem, "auto", candidates=0)
+    more = solve(problem, "auto", candidates=1)
+    assert own.ok and more.ok
+    assert more.meta.candidates["chosen"] == 0
+    assert more.objective < 0.99 * own.objective
