@@ -172,6 +172,7 @@ def measure(problem, result, objective):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=12)
+    parser.add_argument("--skip", type=int, default=0, help="draw but do not run the first SKIP cases")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--preset", default="auto", choices=("auto", "scaled"))
     parser.add_argument("--objective", default="samples", choices=("samples", "continuous"),
@@ -191,6 +192,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for index in range(args.cases):
             case = draw_case(rng, args.family)
+            if index < args.skip:
+                continue
             base = build(Path(tmp), case, index)
             for criterion in ("disturbance", "torque"):
                 problem = base.with_criterion(criterion)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 from conftest import ROOT
-from test_solver import _planar4_lattice
+from test_solver import _inside, _planar4_lattice, _r2_node_cost
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp.backend_nd import NDBackend
@@ -28,25 +28,12 @@ def test_cost_to_come_equals_brute_force_on_a_lattice():
     problem = _planar4_lattice()
     grid = problem.grid("lattice")
     lattice = discretise(problem, grid)
-    rmap, robot = problem.redundancy, problem.robot
+    rmap = problem.redundancy
     table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes], problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
-    lower, upper = robot.position_limits()
     N, dt, times = lattice.n_steps, lattice.dt, lattice.times
     controls = [np.array(c) for c in lattice.controls]
-
-    def node_cost(k, x, w, a):  # the criterion's P dt at the state (x, w) of time t_k, acceleration a
-        nd = table.nodes(times[k], x[None])
-        poly = nd.poly
-        if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
-            return None
-        if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
-            return None
-        taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
-        return float(np.sum(taud**2)) * dt
-
-    def inside(v, axes):
-        return all(a[0] - 1e-9 <= c <= a[-1] + 1e-9 for c, a in zip(v, axes))
+    node_cost = _r2_node_cost(problem, table, times, dt)  # P dt at the state (x, w) of time t_k, acceleration a
 
     brute = {}
     for seq in itertools.product(controls, repeat=N - 1):
@@ -57,7 +44,7 @@ def test_cost_to_come_equals_brute_force_on_a_lattice():
                 total = np.inf
                 break
             x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
-            cost = node_cost(k + 1, x, w, a) if inside(x, lattice.position_axes) and inside(
+            cost = node_cost(k + 1, x, w, a) if _inside(x, lattice.position_axes) and _inside(
                 w, lattice.velocity_axes) else None
             if cost is None:
                 total = np.inf

@@ -290,6 +290,37 @@ def _planar4_lattice(torque_limit=None):
                          control_type="acceleration" if torque_limit is None else "torque", grids={"lattice": grid})
 
 
+def _inside(v, axes):
+    """Every coordinate of ``v`` within its axis' range."""
+    return all(a[0] - 1e-9 <= c <= a[-1] + 1e-9 for c, a in zip(v, axes))
+
+
+def _r2_node_cost(problem, table, times, dt, torque_limit=None, excluded=None):
+    """node_cost(k, x, w, a): P1 dt at state (x, w) of time t_k with acceleration a, None where a limit is broken.
+
+    With ``torque_limit`` [N·m] the independent joints' torques are bounded too (``excluded[0]`` counts refusals).
+    """
+    robot, rmap = problem.robot, problem.redundancy
+    lower, upper = robot.position_limits()
+
+    def node_cost(k, x, w, a):
+        nd = table.nodes(times[k], x[None])
+        poly = nd.poly
+        if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
+            return None
+        if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
+            return None
+        if torque_limit is not None:
+            tau = poly.tau0[0] + poly.tau1[0] @ w + np.einsum("nrs,r,s->n", poly.tau2[0], w, w) + poly.tau_u[0] @ a
+            if np.any(np.abs(tau[rmap.independent_index]) > torque_limit + 1e-9):
+                excluded[0] += 1
+                return None
+        taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
+        return float(np.sum(taud**2)) * dt
+
+    return node_cost
+
+
 @pytest.mark.parametrize("torque_limit", [None, 5.0])
 def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
     """Every control sequence enumerated; with torque control the enumerated accelerations are bounded by torque."""
@@ -314,26 +345,7 @@ def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
     times = dt * np.arange(n_steps + 1)
     table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in axes_x], problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
-    robot = problem.robot
-    lower, upper = robot.position_limits()
-
-    def inside(v, axes):
-        return all(a[0] - 1e-9 <= c <= a[-1] + 1e-9 for c, a in zip(v, axes))
-
-    def node_cost(k, x, w, a):
-        nd = table.nodes(times[k], x[None])
-        poly = nd.poly
-        if not nd.ok[0] or np.any(nd.coords[0] < lower) or np.any(nd.coords[0] > upper):
-            return None
-        if np.any(np.abs(poly.v0[0] + poly.v1[0] @ w) > robot.velocity_limits()):
-            return None
-        if torque_limit is not None:
-            tau = poly.tau0[0] + poly.tau1[0] @ w + np.einsum("nrs,r,s->n", poly.tau2[0], w, w) + poly.tau_u[0] @ a
-            if np.any(np.abs(tau[rmap.independent_index]) > torque_limit + 1e-9):
-                excluded[0] += 1
-                return None
-        taud = poly.taud0[0] + poly.taud1[0] @ w + np.einsum("nrs,r,s->n", poly.taud2[0], w, w) + poly.taud_u[0] @ a
-        return float(np.sum(taud**2)) * dt
+    node_cost = _r2_node_cost(problem, table, times, dt, torque_limit, excluded)
 
     x_start = np.array([a[int(np.argmin(np.abs(a - x)))] for a, x in zip(axes_x, x0)])
     best = np.inf
@@ -348,7 +360,7 @@ def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
                 break
             total += cost
             x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
-            if not (inside(x, axes_x) and inside(w, axes_w)):
+            if not (_inside(x, axes_x) and _inside(w, axes_w)):
                 total = np.inf
                 break
         if total < np.inf and not table.nodes(times[-1], x[None]).ok[0]:
