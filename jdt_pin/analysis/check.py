@@ -422,8 +422,11 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         measured = measured_solve_time(problem, grid, needs)
         if measured is not None:
             seconds, factor, mini = measured
+            others = candidate_count(problem, None)
+            ends = (f" for the DP's own end (its {others} other ends add about {others + 1} backward passes and "
+                    f"{others} polishes; jdt solve --candidates 0 leaves them out)") if others else ""
             lines.append(f"  measured on this machine: a solve {factor:.3g}x smaller (same steps per cell) took "
-                         f"{mini:.2g} s, so this one takes about {seconds:.3g} s without the polish")
+                         f"{mini:.2g} s, so this one takes about {seconds:.3g} s without the polish{ends}")
         else:
             seconds = needs.total_seconds
         if seconds > TIME_BUDGET:
