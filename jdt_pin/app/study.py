@@ -196,10 +196,10 @@ def _peak_against_integral(problem, preset: str, figure, out) -> dict[str, Resul
 
     out(AGAINST_LOCAL_HEADER)
     results: dict[str, Result] = {}
-    for name, target, options in ((f"DP, max_k {P} (max-plus)", problem, {}),
-                                  (f"DP + polish minimising ∫{P} (the integral's optimum)", integral, {})):
+    for name, target in ((f"DP, max_k {P} (max-plus)", problem),
+                         (f"DP + polish minimising ∫{P} (the integral's optimum)", integral)):
         start = time.perf_counter()
-        result = solve(target, preset, progress=False, **options)
+        result = solve(target, preset, progress=False)
         out(row(name, result, time.perf_counter() - start))
         results[name] = result
     try:

@@ -78,7 +78,7 @@ from .discretisation import StateGrid, discretise
 from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
-from .resources import VALUES_AT_MOST, estimate, require_memory
+from .resources import estimate, keeps_values, require_memory
 from .stage import build_stage
 from .table import DynamicsTable
 
@@ -382,7 +382,7 @@ class Policy:
 
 
 class Values:
-    """The cost-to-go of every stage (float32 per node), kept when it fits in :data:`VALUES_AT_MOST` bytes.
+    """The cost-to-go of every stage (float32 per node), kept when it fits (:func:`~jdt_pin.dp.resources.keeps_values`).
 
     With them the forward pass can weigh, at an actual (off-grid) state, the
     same stage cost plus interpolated cost-to-go as the backward pass, where
@@ -392,7 +392,7 @@ class Values:
     """
 
     def __init__(self, n_stages: int, shape: tuple[int, int]):
-        self.kept = n_stages * math.prod(shape) * 4 <= VALUES_AT_MOST
+        self.kept = keeps_values(n_stages, math.prod(shape))
         self._stages: list = [None] * n_stages
 
     def store(self, k: int, V: np.ndarray) -> None:

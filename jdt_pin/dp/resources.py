@@ -30,6 +30,11 @@ from .table import DynamicsTable
 #: (:class:`~jdt_pin.dp.driver.Values`); above it the forward pass interpolates the policy alone.
 VALUES_AT_MOST = 256 * 2**20
 
+def keeps_values(n_stages: int, nodes_per_stage: int) -> bool:
+    """Whether an r = 1 solve keeps its stage values (float32) for the forward pass: at most :data:`VALUES_AT_MOST`."""
+    return 4 * n_stages * nodes_per_stage <= VALUES_AT_MOST
+
+
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
 SECONDS_PER_NODE_R1 = 3e-7
 #: Backward-pass seconds per (node, control) pair for r = 2 (planar4 default: 0.92 s for 6.7e7 pairs on
@@ -122,7 +127,7 @@ def estimate(problem: Problem, grid: Grid, candidates: int = 0) -> Needs:
         "policy": 2 * n_steps * per_stage * passes,
         "stage_arrays": STAGES_ALIVE * per_stage * node_bytes + positions * 8 * width * 4,
     }
-    if not counts and 4 * n_steps * per_stage <= VALUES_AT_MOST:  # r = 1 keeps the stage values for the forward pass
+    if not counts and keeps_values(n_steps, per_stage):  # r = 1 keeps the stage values for the forward pass
         memory["values"] = 4 * n_steps * per_stage * passes
     return Needs(n_steps + 1, positions, velocities, controls, knots, memory,
                  {"precompute": knots * SECONDS_PER_KNOT, "backward": backward})
@@ -154,10 +159,11 @@ def require_memory(needs: Needs, max_memory: float | None = None) -> None:
     if limit is None or needs.total_memory <= limit:
         return
     biggest = max(needs.memory, key=needs.memory.get)
+    fewer = "use fewer stages (a larger dt) or fewer position or velocity nodes (larger steps, narrower ranges)"
     advice = {
-        "policy": "use fewer stages (a larger dt) or fewer position or velocity nodes (larger steps, narrower ranges)",
+        "policy": fewer,
         "stage_arrays": "use fewer position or velocity nodes (larger steps, narrower ranges)",
-        "values": "use fewer stages (a larger dt) or fewer position or velocity nodes (larger steps, narrower ranges)",
+        "values": fewer,
         "knot_table": "use a larger knot_position_step or knot_dt, or a narrower position range",
     }[biggest]
     raise ResourceError(
