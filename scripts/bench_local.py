@@ -25,7 +25,9 @@ grid's stages): the objective is the left-rectangle ∫P dt of the Pinocchio
 re-evaluation, or with ``--objective continuous`` the integral along the
 continuous motion (3-node Gauss-Legendre per interval, Pinocchio), which
 the polish and the local optimiser then minimise. Prints one row per case and criterion, then the share of rows
-where the DP + polish is within 0.5 % of (or below) the best local optimum.
+where the DP + polish is within 0.5 % of (or below) the best local optimum. ``--solve-only`` leaves out the
+local starts and IPOPT (the rows then hold the solve's figures alone): for comparing two versions of the
+solver on the same cases.
 """
 
 from __future__ import annotations
@@ -180,11 +182,13 @@ def main(argv=None) -> int:
     parser.add_argument("--family", default="arms", choices=FAMILIES,
                         help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2")
     parser.add_argument("--no-ipopt", action="store_true", help="leave out the CasADi + IPOPT reference")
+    parser.add_argument("--solve-only", action="store_true",
+                        help="only the DP + polish (no local starts, no IPOPT): to compare two versions of the solver")
     parser.add_argument("--candidates", type=int, default=None,
                         help="other ends the solve polishes (default: the solve's own, 3 for r >= 2, 0 for r = 1)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    use_ipopt = not args.no_ipopt and args.objective == "samples"
+    use_ipopt = not args.no_ipopt and not args.solve_only and args.objective == "samples"
     rows = []
     print("| case | T [s] | criterion | DP | DP + polish | best local (start) | IPOPT (held start) | "
           "(DP + polish) / best - 1 | solve [s] |")
@@ -205,7 +209,7 @@ def main(argv=None) -> int:
                       if args.objective == "continuous" else None)
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
                     result.meta.polish.objective_before if result.meta.polish else result.objective)
-                local, which = local_best(problem, grid, args.objective)
+                local, which = (math.inf, "-") if args.solve_only else local_best(problem, grid, args.objective)
                 ipopt = ipopt_best(problem, grid) if use_ipopt else math.inf
                 best = min(local, ipopt)
                 value = measure(problem, result, args.objective) if result.ok else math.nan
@@ -215,6 +219,8 @@ def main(argv=None) -> int:
                       f"{f'{value:.6g}' if result.ok else result.status} | {local:.6g} ({which}) | "
                       f"{f'{ipopt:.6g}' if use_ipopt else '-'} | {ratio:+.3%} | {elapsed:.2f} |", flush=True)
     valid = [r for r in rows if math.isfinite(r)]
+    if not valid:
+        return 0
     within = sum(r <= 0.005 for r in valid)
     print(f"\nDP + polish within 0.5 % of the best local optimum (or below it): {within} of {len(valid)} "
           f"({len(rows) - len(valid)} rows without a comparison); median ratio {statistics.median(valid):+.3%}, "

@@ -89,6 +89,8 @@ def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
     assert more.objective <= own.objective * (1 + 1e-12)
     chosen = more.meta.candidates["chosen"]
     objectives = [row["objective"] for row in rows if row["status"] == "ok"]
+    for row in rows:  # a polish that reached an optimum found before names that optimum's end
+        assert row["joined"] is None or len(row["joined"]) == problem.redundancy.r
     if chosen is None:  # the DP's own end, not beaten by any candidate
         assert more.objective == pytest.approx(own.objective, rel=1e-12)
         assert all(o >= own.objective * (1 - SAME_OBJECTIVE) for o in objectives)

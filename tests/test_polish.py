@@ -136,6 +136,47 @@ def test_polish_handles_two_independent_joints():
     assert polished.meta.polish.optimizer["kkt_residual"] < KKT
 
 
+def test_a_polish_stops_once_it_reaches_an_optimum_found_before():
+    """Given the optimum it converges to as a basin, a polish stops early in it; a basin far away changes nothing."""
+    problem = load_problem("planar4")
+    dp = solve(problem, "coarse", polish=False)
+    full = polish_module.polish(problem, dp, "coarse")
+    assert full.meta.polish.accepted and full.meta.polish.optimizer["joined"] is None
+    optimum = problem.robot.coordinates(full.q)[:, problem.redundancy.independent_index]
+    joined = polish_module.polish(problem, dp, "coarse", basins=[optimum + 10.0, optimum])
+    report = joined.meta.polish.optimizer
+    assert report["joined"] == 1 and not report["success"]
+    assert report["iterations"] < full.meta.polish.optimizer["iterations"]
+    assert full.objective <= joined.objective <= dp.objective
+    far = polish_module.polish(problem, dp, "coarse", basins=[optimum + 10.0])
+    assert far.meta.polish.optimizer["joined"] is None
+    assert far.objective == full.objective
+
+
+def test_a_round_that_does_not_move_is_not_repeated(coarse_problem, monkeypatch):
+    """SLSQP stuck at its start (its first line search fails) ends the run: the next round would be identical."""
+    from scipy.optimize import OptimizeResult
+
+    rounds, runs = [], []
+    real_sqp = polish_module._sqp
+
+    def stuck(fun, x0, **kwargs):
+        rounds.append(1)
+        return OptimizeResult(x=np.zeros_like(x0), nit=0, success=False,
+                              message="Positive directional derivative for linesearch")
+
+    def counted(*args, **kwargs):
+        runs.append(1)
+        return real_sqp(*args, **kwargs)
+
+    dp = solve(coarse_problem, "test", polish=False)
+    monkeypatch.setattr(polish_module, "minimize", stuck)
+    monkeypatch.setattr(polish_module, "_sqp", counted)
+    polished = polish_module.polish(coarse_problem, dp, "test")
+    assert len(rounds) == len(runs) >= 1  # one round per run, not MAX_ROUNDS
+    assert polished.objective == pytest.approx(dp.objective, rel=1e-12)  # it did not move
+
+
 # ------------------------------------------------------------- a moving joint stop
 ELBOW_STOP = 1.75  # [rad]
 

@@ -437,13 +437,15 @@ def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
     nodes = Nodes(rng.random(n) > 0.1, rng.random(n) * 5, rng.normal(size=(n, r)), p2 @ p2.transpose(0, 2, 1),
                   rng.normal(size=(n, r)), rng.normal(size=(n_pos, r, r)) * 0.3, np.zeros((n, 3)),
                   np.zeros((n_pos, 3, r)))
-    V_next = rng.random(n) * 10
-    V_next[rng.random(n) < 0.25] = np.inf
+    V_next = rng.random((3, n)) * 10  # three value functions in one call (the DP's ends), each its own DP
+    V_next[rng.random((3, n)) < 0.25] = np.inf
     V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last, False, np.inf)
-    expected = _nd_reference(lattice, controls, nodes, V_next, last)
-    assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
-    assert np.array_equal(np.isfinite(V), np.isfinite(expected))
-    np.testing.assert_allclose(V[np.isfinite(V)], expected[np.isfinite(expected)], rtol=1e-12)
+    assert V.shape == policy.shape == (3, n)
+    for end in range(3):
+        expected = _nd_reference(lattice, controls, nodes, V_next[end], last)
+        assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
+        assert np.array_equal(np.isfinite(V[end]), np.isfinite(expected))
+        np.testing.assert_allclose(V[end][np.isfinite(V[end])], expected[np.isfinite(expected)], rtol=1e-12)
 
 
 def test_r2_coarse_solve_of_planar4():

@@ -163,10 +163,13 @@ def _landing_corners(shift_steps, w_land, origins, steps, counts, strides, r, fr
 
 @njit(cache=True, parallel=True)
 def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last, peak, bound):
-    """Values (n,), policy codes (n,) and (node, control) pairs evaluated of one stage.
+    """Values (E, n), policy codes (E, n) and (node, control) pairs evaluated of one stage, for E value functions.
 
-    When ``last``, ``V_next`` holds the terminal values (0 where the arm may
-    rest at T, inf elsewhere). With ``peak`` the recursion is max-plus: a
+    ``V_next`` (E, n): the next stage's values of E DPs that differ only in
+    their ends (the DP's own and its other ends, :mod:`jdt_pin.dp.candidates`):
+    the checks and the stage cost of a (node, control) pair are shared, only
+    the landing value is interpolated E times. When ``last``, ``V_next``
+    holds the terminal values (0 where the arm may rest at T, inf elsewhere). With ``peak`` the recursion is max-plus: a
     node's value is min over the controls of max(P, value at the landing
     state), the smallest achievable worst P from there on (P >= 0). A
     control whose P exceeds ``bound`` (inf: none) is infeasible. The parallel loop runs over the velocity
@@ -184,8 +187,9 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     n_c = 1 if last else controls.shape[0]
     nv = tc.shape[1]
     n_corners = 1 << (2 * r)
-    V = np.full(n, np.inf)
-    policy = np.full(n, NONE, dtype=np.uint16)
+    n_ends = V_next.shape[0]
+    V = np.full((n_ends, n), np.inf)
+    policy = np.full((n_ends, n), NONE, dtype=np.uint16)
     evaluated = np.zeros(n_vel, dtype=np.int64)
     for v in prange(n_vel):
         a = np.empty(r)
@@ -196,8 +200,8 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
         hi = np.empty(r, dtype=np.int64)
         weights = np.empty(n_corners)
         offsets = np.empty(n_corners, dtype=np.int64)
-        best = np.full(n_pos, np.inf)
-        best_c = np.full(n_pos, -1, dtype=np.int64)
+        best = np.full((n_ends, n_pos), np.inf)
+        best_c = np.full((n_ends, n_pos), -1, dtype=np.int64)
         for p in range(n_pos):
             if ok[p * n_vel + v]:
                 evaluated[v] += n_c
@@ -243,19 +247,6 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                             break
                 if not feasible:
                     continue
-                # the landing value: multilinear over the feasible corners, infeasible below FEASIBLE_WEIGHT
-                anchor = p * n_vel
-                total = 0.0
-                weight = 0.0
-                for k in range(m):
-                    value = V_next[anchor + offsets[k]]
-                    if value < np.inf:
-                        total += weights[k] * value
-                        weight += weights[k]
-                if weight < FEASIBLE_WEIGHT:
-                    continue
-                if weight < 1.0 - 1e-12:
-                    total /= weight
                 cost = p0[node]
                 for d in range(r):
                     cost += p1[node, d] * a[d]
@@ -263,17 +254,32 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
                         cost += p2[node, d, e] * a[d] * a[e]
                 if cost > bound:
                     continue
-                if peak:
-                    total = max(total, cost)
-                else:
-                    total += cost * dt
-                if total < best[p]:
-                    best[p] = total
-                    best_c[p] = c
-        for p in range(n_pos):
-            if best_c[p] >= 0:
-                V[p * n_vel + v] = best[p]
-                policy[p * n_vel + v] = STOP if last else best_c[p]
+                anchor = p * n_vel
+                for end in range(n_ends):
+                    # the landing value: multilinear over the feasible corners, infeasible below FEASIBLE_WEIGHT
+                    total = 0.0
+                    weight = 0.0
+                    for k in range(m):
+                        value = V_next[end, anchor + offsets[k]]
+                        if value < np.inf:
+                            total += weights[k] * value
+                            weight += weights[k]
+                    if weight < FEASIBLE_WEIGHT:
+                        continue
+                    if weight < 1.0 - 1e-12:
+                        total /= weight
+                    if peak:
+                        total = max(total, cost)
+                    else:
+                        total += cost * dt
+                    if total < best[end, p]:
+                        best[end, p] = total
+                        best_c[end, p] = c
+        for end in range(n_ends):
+            for p in range(n_pos):
+                if best_c[end, p] >= 0:
+                    V[end, p * n_vel + v] = best[end, p]
+                    policy[end, p * n_vel + v] = STOP if last else best_c[end, p]
     return V, policy, evaluated.sum()
 
 
@@ -313,13 +319,27 @@ class NDBackend:
 
     def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
         """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage."""
-        shape = V_next.shape
-        if last:
-            V_next = np.full(shape, np.inf)
-            V_next[land, self.rest] = 0.0
-        V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort,
-                                                 V_next.reshape(-1), last, self.peak, self.bound)
-        return V.reshape(shape), policy.reshape(shape), evaluated
+        (V,), (policy,), evaluated = self.backward_ends(nodes, [V_next], last, [land])
+        return V, policy, evaluated
+
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list):
+        """:meth:`backward` for E DPs that differ only in their ends, in one kernel call.
+
+        ``V_next``: E next-stage values (n_pos, n_vel); ``lands``: each one's rest positions (n_pos,) at T.
+        Returns E values, E policies and the (node, control) pairs evaluated, counted once per end.
+        """
+        shape = V_next[0].shape
+        stacked = np.empty((len(V_next), shape[0] * shape[1]))
+        for e, (values, land) in enumerate(zip(V_next, lands)):
+            if last:
+                terminal = np.full(shape, np.inf)
+                terminal[land, self.rest] = 0.0
+                values = terminal
+            stacked[e] = values.reshape(-1)
+        V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort, stacked, last,
+                                                 self.peak, self.bound)
+        return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
+                evaluated * len(V_next))
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
         """The acceleration (r,) of control ``code`` (the same at every node (i, j) of ``nodes``)."""

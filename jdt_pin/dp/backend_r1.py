@@ -720,6 +720,14 @@ class R1Backend:
         """Values (n_x, n_w), policy codes (n_x, n_w) and transitions covered of one stage."""
         return backward_stage(self.axes, self.controls, nodes, V_next, last, land)
 
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list):
+        """:meth:`backward` for E DPs that differ only in their ends: E values, E policies, the pieces in all.
+
+        (One kernel call per end: the real-valued control's branch and bound is per value function.)
+        """
+        steps = [self.backward(nodes, values, last, land) for values, land in zip(V_next, lands)]
+        return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps)
+
     def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray):
         """The DP's own minimiser at local node (0, 0) of ``nodes``, the actual state (x, w): its acceleration (1,).
 

@@ -171,13 +171,13 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     transitions = 0
     for k in range(N - 1, -1, -1):
         nodes = backend.prepare(build_stage(problem, table.nodes(times[k], positions), velocities))
-        for c, land_c in enumerate(lands):
-            V_next[c], codes, covered = backend.backward(nodes, V_next[c], k == N - 1, land_c)
-            policies[c].store(k, codes)
-            del codes
+        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands)
+        for c in range(len(lands)):
+            policies[c].store(k, codes[c])
             if values[c] is not None:
                 values[c].store(k, V_next[c])
-            transitions += int(covered)
+        del codes
+        transitions += int(covered)
         del nodes  # this stage's node arrays are not kept
         if infeasible_stage is None and not np.isfinite(V_next[0]).any():
             infeasible_stage = k
@@ -206,6 +206,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     # 3.-5. forward, evaluate, polish: each end's motion ------------------
     results, rows, owners = [], [], []  # owners: each result's row in meta.candidates (None: the DP's own end)
+    basins, basin_ends = [], []  # the converged polishes' independent positions, and each one's end
     for c, prediction in enumerate(predictions):
         row = None if c == 0 else {"end": ends[c - 1].tolist(), "cost_to_come": float(come[c - 1]),
                                    "objective_dp": prediction if np.isfinite(prediction) else None,
@@ -215,11 +216,18 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         if np.isfinite(prediction):
             result = _motion(problem, table, lattice, backend, grid, policies[c], values[c],
                              meta.updated(objective_dp=prediction), polish, timings,
-                             REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE)
+                             REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins)
             results.append(result)
             owners.append(None if row is None else len(rows) - 1)
+            report = result.meta.polish.optimizer if result.meta.polish is not None else {}
+            joined = report.get("joined")
             if row is not None:
-                row.update(status=result.status.value, objective=float(result.objective))
+                row.update(status=result.status.value, objective=float(result.objective),
+                           joined=None if joined is None else basin_ends[joined])
+            if result.ok and result.meta.polish is not None and result.meta.polish.accepted and report["success"]:
+                x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
+                basins.append(x)
+                basin_ends.append(x[-1].tolist())
         policies[c] = values[c] = None  # each end's policy is freed once its motion is built
     best = _best(results)
     if n_candidates:
@@ -235,10 +243,11 @@ CANDIDATE_REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION)
 
 
 def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend, grid: Grid, policy: Policy,
-            values: Values | None, meta, polish, timings: dict, repairable=REPAIRABLE) -> Result:
+            values: Values | None, meta, polish, timings: dict, repairable=REPAIRABLE, basins=()) -> Result:
     """One end's result: its forward pass, evaluation and (when ``polish`` and its status is ``repairable``) polish.
 
-    Adds each phase's time to ``timings``.
+    ``basins``: the independent positions of the optima earlier ends' polishes converged to (the polish
+    stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
     """
     start = time.perf_counter()
     xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
@@ -249,7 +258,8 @@ def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend,
     timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - start
     if polish and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()
-        result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish)
+        result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish,
+                               basins=basins)
         timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - start
     return result
 

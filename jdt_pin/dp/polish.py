@@ -45,7 +45,9 @@ along the motion itself, decides even where the run's last evaluation flagged
 points its node data did not solve (``points_outside`` in the report: e.g.
 difference stencils past the feasible region's edge); if it is not better than
 the DP's motion, or breaks a constraint, the DP's result is returned unchanged
-with the reason in its metadata.
+with the reason in its metadata. Given the optima of earlier polishes of the
+same problem (``basins``: the DP's other ends), a run stops once it comes
+within the corridors' resolution of one of them: it would end there.
 """
 
 from __future__ import annotations
@@ -323,10 +325,16 @@ class _Run(NamedTuple):
     rounds: int
     working_rows: int
     kkt: float
+    joined: int | None = None
 
 
-def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int) -> _Run:
-    """SLSQP on ``model`` from accelerations ``a0`` (N, r), in rounds (module docstring)."""
+def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int, basins=(), radius: float = 0.0
+         ) -> _Run:
+    """SLSQP on ``model`` from accelerations ``a0`` (N, r), in rounds (module docstring).
+
+    ``basins``: independent positions (N + 1, r) of optima found before; the run stops at the first
+    iterate whose positions lie within ``radius`` of one of them at every sample (``joined``: its index).
+    """
     # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
     N, r = model.N, model.r
     E = np.kron(model.Lw[N][None, :], np.eye(r))
@@ -381,6 +389,14 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int)
 
     constraints = [{"type": "eq", "fun": lambda z: E @ point(z), "jac": lambda z: E @ frame["T"]},
                    {"type": "ineq", "fun": ineq, "jac": ineq_jac}]
+    joined = [None]
+
+    def reached_basin(intermediate_result):  # SLSQP's per-iteration callback: stop in a basin found before
+        x = model.states(point(intermediate_result.x).reshape(N, r))[0]
+        for i, basin in enumerate(basins):
+            if np.max(np.abs(x - basin)) < radius:
+                joined[0] = i
+                raise StopIteration
     v = a0.ravel().copy()
     rounds, iterations, message, success, kkt = 0, 0, "", False, None
     while rounds < MAX_ROUNDS:
@@ -392,27 +408,31 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int)
         cache.clear()
         slopes.clear()
         res = minimize(scaled_objective, np.zeros(N * r), jac=gradient, method="SLSQP", constraints=constraints,
-                       options={"maxiter": ROUND_ITERATIONS, "ftol": 1e-12})
+                       options={"maxiter": ROUND_ITERATIONS, "ftol": 1e-12},
+                       callback=reached_basin if len(basins) else None)
         iterations += int(res.nit)
         message, success = str(res.message), bool(res.success)
+        if joined[0] is not None:
+            message, success = f"reached the basin of optimum {joined[0]} found before", False
+        moved = bool(np.any(res.x != 0.0))
         v = frame["origin"] + frame["T"] @ res.x
         a = v.reshape(N, r)
         J, G, dJ, dG, _, ok = model.evaluate(a)
         kkt = None
-        if np.any(G[~working] < 0.0):
+        if moved and joined[0] is None and np.any(G[~working] < 0.0):
             continue  # rows outside the working set were violated: add them and go on
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
         if kkt < CONVERGED and np.all(G > -MARGIN):
             success, message = True, f"first-order conditions met (residual {kkt:.2g} < {CONVERGED:g})"
-        if success or iterations >= maxiter:
-            break
+        if success or iterations >= maxiter or not moved or joined[0] is not None:
+            break  # a round that did not move would be repeated exactly: same point, frame and working set
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
-    return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt)
+    return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0])
 
 
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
-           maxiter: int = 160, objective: str = "samples") -> Result:
+           maxiter: int = 160, objective: str = "samples", basins=()) -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
 
     Args:
@@ -427,6 +447,11 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             interval, as :func:`jdt_pin.analysis.motion.continuous_integrals`).
         maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
             Gauss-Newton frame, until one converges).
+        basins: Independent positions (N + 1, r) [rad or m] at ``result``'s samples of optima found
+            before on the same problem (the other ends of :func:`jdt_pin.dp.driver.solve`). The polish
+            stops at the first iterate within a quarter of the knot table's position step (the
+            corridors' resolution) of one of them at every sample: it has reached that optimum's basin,
+            and would end there. ``optimizer["joined"]`` is that basin's index (None: it ran to its end).
 
     Returns:
         The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds
@@ -468,13 +493,15 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         return exact
 
     def in_corridors(m, a, shift):  # _sqp on m; where a corridor bound holds the motion, re-centred there
-        run = _sqp(m, a, terminal, tol, maxiter)
+        run = _sqp(m, a, terminal, tol, maxiter, basins, step)
         for _ in range(CORRIDOR_ROUNDS if partial else 0):
+            if run.joined is not None:
+                break
             G = m.evaluate(run.a, derivatives=False)[1]
             if not run.ok.all() or not (G[:, m.corridor_cols] < ACTIVE).any():
                 break
             m.corridor = _corridor(table, times, m.states(run.a)[0], x_range, step, shift)
-            again = _sqp(m, run.a, terminal, tol, maxiter)
+            again = _sqp(m, run.a, terminal, tol, maxiter, basins, step)
             if not (again.ok.all() and again.J < run.J * (1 - 1e-9)):
                 break
             run = _chained(run, again)
@@ -482,7 +509,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
 
     def restored(m, a_from, run, shift):  # a run that left the feasible region: backtracked, then polished again
         for attempt in range(RESTORE_ROUNDS):
-            if _within(m, run.a):
+            if run.joined is not None or _within(m, run.a):
                 break
             a_safe = _backtrack(m, a_from, run.a)
             if a_safe is None:
@@ -506,10 +533,11 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
         run = restored(model, a0, in_corridors(model, a0, False), False)
         J0 = run.J_start
-        exact = exact_model(run.a, _configurations(problem, model, run.a))
-        J_exact = exact.evaluate(run.a, derivatives=False)[0]
-        model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
-        if run.ok.all() and model_error > EXACT_MODEL_ERROR:
+        if run.joined is None:  # a run that joined an optimum found before stops there
+            exact = exact_model(run.a, _configurations(problem, model, run.a))
+            J_exact = exact.evaluate(run.a, derivatives=False)[0]
+            model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
+        if run.joined is None and run.ok.all() and model_error > EXACT_MODEL_ERROR:
             # the knot table's interpolation error moves the optimum: finish on exact node data
             finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
@@ -528,7 +556,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     optimizer = {"objective": objective, "success": run.success, "message": run.message,
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
-                 "model_error": model_error, "exact_rounds": exact_rounds, "restored": restores[0]}
+                 "model_error": model_error, "exact_rounds": exact_rounds, "restored": restores[0],
+                 "joined": run.joined}
     reason = ""
     meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last

@@ -29,7 +29,9 @@ key                  content (SI units)
                      DP results; :func:`jdt_pin.dp.driver._guarded`)
 ``candidates``       the other ends a DP solve polished (:mod:`jdt_pin.dp.candidates`):
                      ``count``; ``ends``, each with ``end`` (independent coordinates),
-                     ``cost_to_come``, ``objective_dp``, ``status``, ``objective``;
+                     ``cost_to_come``, ``objective_dp``, ``status``, ``objective``,
+                     ``joined`` (null, or the end of an earlier end's optimum whose
+                     basin its polish reached, where it stopped);
                      ``chosen``: the index of the returned one (null: the DP's own end)
 ``method``           local baseline's name; ``integration_step`` [s];
                      ``final_joint_speed`` [rad/s or m/s] (baselines)

@@ -141,8 +141,9 @@ class Result:
                     if po.accepted else f"not taken: {po.reason}"))
             if m.candidates:
                 ends = m.candidates.get("ends", [])
-                tried = "; ".join(f"{row['objective']:.6g}" if row.get("objective") is not None else row["status"]
-                                  for row in ends)
+                tried = "; ".join((f"{row['objective']:.6g}" + (" (stopped in an earlier end's basin)"
+                                                                 if row.get("joined") is not None else ""))
+                                  if row.get("objective") is not None else row["status"] for row in ends)
                 chosen = m.candidates.get("chosen")
                 lines.append(f"other ends: {len(ends)} polished ({tried or 'none found'}); returned: "
                              + ("the DP's own end" if chosen is None else f"the end at {ends[chosen]['end']}"))
