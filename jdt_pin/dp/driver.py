@@ -64,6 +64,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..errors import ArgumentError, InternalError, format_choices
+from ..model.dynamics import serial_blas
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..progress import progress_bar
@@ -88,6 +89,7 @@ COMPRESS_ABOVE = 256 * 2**20
 BLOCK_ROWS = 256
 
 
+@serial_blas
 def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True,
           max_memory: float | None = None, candidates: int | None = None) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).

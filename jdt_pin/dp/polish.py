@@ -63,6 +63,7 @@ from scipy.optimize import lsq_linear, minimize
 
 from .. import interrupts
 from ..errors import ArgumentError, ResultError, format_choices
+from ..model.dynamics import serial_blas
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..results.evaluate import evaluate_motion
@@ -431,6 +432,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
     return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0])
 
 
+@serial_blas
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
            maxiter: int = 160, objective: str = "samples", basins=()) -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.

@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from threadpoolctl import threadpool_limits
 
 from ..errors import ArgumentError, InertiaError
 from .joints import joint_kind
@@ -145,6 +146,13 @@ def default_threads() -> int:
         if value.isdigit() and int(value) > 0:
             cores = min(cores, int(value))
     return max(1, min(cores, 8))
+
+
+#: Decorator: the function runs with NumPy's BLAS on one thread. The solver's BLAS calls are small
+#: (a few rows), and OpenBLAS's threads spin after each one, taking the cores from Pinocchio's
+#: ``rneaInParallel`` (OpenMP) that runs between them: measured on a 2-core machine, an r = 2 polish
+#: on exact node data spent 2.8 ms per batch of 500 RNEA calls with BLAS threaded and 0.3 ms without.
+serial_blas = threadpool_limits.wrap(limits=1, user_api="blas")
 
 
 class DisturbanceModel:
