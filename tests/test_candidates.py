@@ -130,3 +130,36 @@ def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
     assert own.ok and more.ok
     assert more.meta.candidates["chosen"] == 0
     assert more.objective < 0.99 * own.objective
+
+
+def test_the_polish_reaches_the_grids_position_bound_beyond_the_last_node(tmp_path):
+    """The knot table spans the grid's position range, not just the DP's nodes.
+
+    The nodes are aligned with the start, so the last one can lie up to a step inside the range. On
+    this random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 8, P2) the optimum holds
+    joint4 at its bound π; with the table ending at the last node (3.079 rad) the polish stopped
+    there, 4 % above it (24.228 against 23.259).
+    """
+    lengths = [0.49637418046321036, 0.6651576468724227, 0.6636595961022824, 0.7793997918891489]
+    masses = [5.811375324040435, 8.756780879691183, 4.039073800978377, 5.533507781465587]
+    q0 = [0.27214618940453184, -1.1697718921860085, -1.0569281778467992, 1.304318738135012]
+    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
+    spec = {
+        "name": "r2case8", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
+        "task": {"kind": "planar", "waypoints": ["initial", [0.896557429179166, -0.5586717724561209]],
+                 "duration": 1.917343865253631, "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3", "joint4"]},
+        "optimisation": {"criterion": "torque", "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+    }
+    problem = problem_from_dict(spec, base_dir=tmp_path)
+    grid = problem.grid("auto")
+    last_node = discretise(problem, grid).position_axes[1][-1]
+    upper = grid.position_bounds(["joint4"])[0][1]
+    assert upper - last_node > 0.05  # the case: the range ends well past the last node
+    result = solve(problem, grid, candidates=0)
+    assert result.ok and result.meta.polish.accepted, result.meta.polish.reason
+    joint4 = problem.robot.coordinates(result.q)[:, 3]
+    assert joint4.max() > last_node + 0.9 * (upper - last_node)
+    assert joint4.max() <= upper + 1e-9

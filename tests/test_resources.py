@@ -10,7 +10,7 @@ from conftest import base_toml, write_toml
 
 import jdt_pin
 from jdt_pin.app.cli import main
-from jdt_pin.dp.discretisation import discretise
+from jdt_pin.dp.discretisation import discretise, table_bounds
 from jdt_pin.dp.resources import estimate
 from jdt_pin.dp.table import DynamicsTable
 from jdt_pin.errors import ProblemError, ResourceError
@@ -46,8 +46,8 @@ def test_counts_equal_the_lattice_and_the_knot_table(name):
     if name == "planar3":  # one knot table, built (the others take seconds)
         grid = problem.grid("default")
         lattice = discretise(problem, grid)
-        table = DynamicsTable(problem.redundancy, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes],
-                              problem.task.duration, grid.knot_position_step, grid.knot_dt)
+        table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                              grid.knot_position_step, grid.knot_dt)
         assert estimate(problem, grid).knots == table.knot_count
         assert estimate(problem, grid).memory["knot_table"] >= table.data.nbytes + table.ok.nbytes
 

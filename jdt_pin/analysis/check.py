@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from ..dp.candidates import candidate_count
-from ..dp.discretisation import discretise
+from ..dp.discretisation import discretise, table_bounds
 from ..dp.resources import available_memory, estimate, format_bytes
 from ..errors import ProblemError, RobotFileError
 from ..problem.problem import Problem
@@ -204,7 +204,7 @@ def _measured_stages(problem: Problem, grid, small, needs) -> float:
     rmap, task = problem.redundancy, problem.task
     lattice = discretise(problem, grid)
     start = time.perf_counter()
-    table = DynamicsTable(rmap, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes], task.duration,
+    table = DynamicsTable(rmap, problem.q0, table_bounds(problem, grid), task.duration,
                           small.knot_position_step, small.knot_dt)
     per_knot = (time.perf_counter() - start) / max(table.knot_count, 1)
     backend = NDBackend(problem, lattice)

@@ -103,8 +103,8 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
     rmap, task = problem.redundancy, problem.task
     N, dt = grid.stages(task.duration)
     times = dt * np.arange(N + 1)
-    ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
-    table = DynamicsTable(rmap, problem.q0, ranges, task.duration, grid.knot_position_step, grid.knot_dt,
+    table = DynamicsTable(rmap, problem.q0, grid.position_bounds(rmap.independent_joints), task.duration,
+                          grid.knot_position_step, grid.knot_dt,
                           clearance=problem.clearance)
     x0 = rmap.independent_coordinates(problem.q0)
     preset_name = preset if isinstance(preset, str) else "custom"

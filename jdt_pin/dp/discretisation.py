@@ -46,6 +46,25 @@ def enumerated_counts(problem: Problem, grid: Grid) -> tuple[int, ...]:
     return tuple(g.control.count() | odd for g in joints)
 
 
+def table_bounds(problem: Problem, grid: Grid) -> list[list[float]]:
+    """The range [lower, upper] per independent joint [rad or m] the solve's knot table covers.
+
+    The grid's position range (:meth:`~jdt_pin.problem.grid.Grid.position_bounds`: the polish may
+    use all of it, while the outermost position nodes can lie up to a step inside), with its lower
+    end moved down onto the lattice of knots through the first position node: the knots sit where
+    they would for the nodes alone, so the nodes' data do not depend on how far the range extends.
+    """
+    rmap, h = problem.redundancy, grid.knot_position_step
+    x0 = rmap.independent_coordinates(problem.q0)
+    bounds = []
+    for name, x in zip(rmap.independent_joints, x0):
+        position = grid.joints[name].position
+        first, _ = position.aligned_ends(anchor=float(x))
+        lower = first - math.ceil((first - position.lower) / h - 1e-9) * h
+        bounds.append([float(lower), float(position.upper)])
+    return bounds
+
+
 def product_points(axes) -> np.ndarray:
     """All combinations (C order) of the points of ``axes``: shape (prod len, len(axes))."""
     return np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(axes))

@@ -75,7 +75,7 @@ from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .candidates import candidate_count, candidate_ends, near
 from .diagnose import infeasibility_reason
-from .discretisation import StateGrid, discretise
+from .discretisation import StateGrid, discretise, table_bounds
 from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
@@ -146,7 +146,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         bar.update(n_done - done[0])
         done[0] = n_done
 
-    table = DynamicsTable(problem.redundancy, problem.q0, [[a[0], a[-1]] for a in lattice.position_axes],
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid),
                           problem.task.duration, grid.knot_position_step, grid.knot_dt, report,
                           clearance=problem.clearance)
     bar.close()

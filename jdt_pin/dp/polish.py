@@ -28,9 +28,10 @@ set, grown and re-solved when a row outside it is violated). The end point's
 first-order (KKT) residual — the gradient minus its best combination of
 active constraint gradients with multipliers of the right sign, relative to
 the gradient — is reported. Where the knot table's objective at its optimum
-differs from the exact one by more than :data:`EXACT_MODEL_ERROR` (its
-interpolation error moves the optimum, e.g. next to a singularity), the
-polish goes on from there on exact node data
+differs from the exact one by more than :data:`EXACT_MODEL_ERROR`, or the
+exact model's first-order residual there exceeds :data:`EXACT_KKT` (its
+interpolation error moves the optimum, e.g. next to a singularity, or makes
+a stationary point of its own), the polish goes on from there on exact node data
 (:class:`~jdt_pin.dp.exact.ExactNodes`: inverse kinematics and node
 polynomials solved at the points themselves); so it does from the start
 where the DP's motion lies outside the region the table's centred stencils
@@ -104,6 +105,11 @@ BACKTRACK_STEPS, RESTORE_ROUNDS = 10, 3
 #: the interpolation error is well inside the accuracy the presets aim at (0.3 %): on the shipped problems
 #: it is 3e-6 to 2e-4; next to a fold of the elbow (scripts/bench_local.py, case 0) 2e-3 to 5e-3.
 EXACT_MODEL_ERROR = 1e-3
+#: The exact model's first-order residual at the knot table's optimum above which the polish goes on with exact
+#: node data too: the table's interpolation error in the gradient can make a stationary point of its own (on a
+#: random r = 2 arm, 0.34 at a table optimum 3.6 % above the exact one nearby). On the shipped problems it is
+#: 5e-4 to 8e-3 (the Panda's P2: 0.19).
+EXACT_KKT = 0.1
 
 
 def require_smooth(problem: Problem) -> None:
@@ -472,7 +478,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     rmap, task = problem.redundancy, problem.task
     grid = problem.grid(preset)
     joints = [grid.joints[n] for n in rmap.independent_joints]
-    x_range = np.array([[g.position.lower, g.position.upper] for g in joints])
+    x_range = np.array(grid.position_bounds(rmap.independent_joints))
     control_range = np.array([[g.control.lower, g.control.upper] for g in joints])
     if table is None:
         table = DynamicsTable(rmap, problem.q0, x_range.tolist(), task.duration, grid.knot_position_step,
@@ -529,7 +535,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                 run, a_from = again, a_safe
         return run
 
-    exact_rounds, model_error, restores = None, None, [0]
+    exact_rounds, model_error, exact_kkt, restores = None, None, None, [0]
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
@@ -539,7 +545,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             exact = exact_model(run.a, _configurations(problem, model, run.a))
             J_exact = exact.evaluate(run.a, derivatives=False)[0]
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
-        if run.joined is None and run.ok.all() and model_error > EXACT_MODEL_ERROR:
+            exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
+        if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT):
             # the knot table's interpolation error moves the optimum: finish on exact node data
             finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
@@ -558,8 +565,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     optimizer = {"objective": objective, "success": run.success, "message": run.message,
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
-                 "model_error": model_error, "exact_rounds": exact_rounds, "restored": restores[0],
-                 "joined": run.joined}
+                 "model_error": model_error, "exact_kkt_residual": exact_kkt, "exact_rounds": exact_rounds,
+                 "restored": restores[0], "joined": run.joined}
     reason = ""
     meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
@@ -678,6 +685,14 @@ def _preconditioner(dY: np.ndarray, scale: float) -> np.ndarray:
     except np.linalg.LinAlgError:
         return np.eye(n)
     return solve_triangular(L.T, np.eye(n), lower=False)
+
+
+def _first_order_residual(model: _Model, a: np.ndarray, terminal, tol: np.ndarray) -> float:
+    """The KKT residual (:func:`_kkt_residual`) of ``model`` at accelerations ``a`` (N, r)."""
+    N, r = model.N, model.r
+    _, G, dJ, dG, _, _ = model.evaluate(a)
+    return _kkt_residual(dJ.ravel(), dG, G, np.kron(model.Lw[N][None, :], np.eye(r)), model,
+                         np.kron(model.Lx[N][None, :], np.eye(r)), terminal, tol, a)
 
 
 def _kkt_residual(grad, dG, G, eq, model, Jx, terminal, tol, a) -> float:

@@ -23,7 +23,7 @@ from ..errors import ResourceError
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..redundancy.polynomial import NodePolynomial
-from .discretisation import enumerated_counts
+from .discretisation import enumerated_counts, table_bounds
 from .table import DynamicsTable
 
 #: The stage values (r = 1) are kept for the forward pass when they take at most this [bytes]
@@ -111,7 +111,7 @@ def estimate(problem: Problem, grid: Grid, candidates: int = 0) -> Needs:
     controls = math.prod(counts) if counts else 0
     n_steps, _ = grid.stages(problem.task.duration)
     per_stage = positions * velocities
-    bounds = [g.position.aligned_ends(anchor=float(x)) for g, x in zip(joints, x0)]  # what the solve tabulates
+    bounds = table_bounds(problem, grid)  # what the solve tabulates
     knots = DynamicsTable.count_knots(bounds, problem.task.duration, grid.knot_position_step, grid.knot_dt)
     width = nv + NodePolynomial.width(nv, r)
     if not counts:  # StageArrays (ok, p0..p2) and the kernel's Nodes (bounds, cost copies, c_ind), values, codes

@@ -99,6 +99,15 @@ class Grid:
         n = max(1, int(round(ratio)))
         return n, duration / n
 
+    def position_bounds(self, independent_joints: Sequence[str]) -> list[list[float]]:
+        """[lower, upper] of each independent joint's position range [rad or m], in ``independent_joints`` order.
+
+        The range the knot table covers, and the polish's bounds: the DP's position nodes lie on
+        a grid aligned with the start, so the outermost ones can lie up to a step inside it.
+        """
+        return [[float(self.joints[n].position.lower), float(self.joints[n].position.upper)]
+                for n in independent_joints]
+
     def to_dict(self) -> dict:
         """Plain-data form (for result metadata)."""
         return {
