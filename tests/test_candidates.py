@@ -108,27 +108,27 @@ def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
 def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
     """On a random 4R arm the DP's own end polishes into a worse basin than another end.
 
-    The arm is ``scripts/bench_local.py --family r2`` seed 1, case 2, P2: the end restricted to the
-    cost-to-come's lowest minimum polishes 2.7 % lower (669.79 against 688.51).
+    The arm is ``scripts/bench_local.py --family r2`` seed 1, case 1, P1: the end restricted to the
+    cost-to-come's second-lowest minimum polishes 4.3 % lower (24132 against 25220).
     """
-    lengths = [0.5546818713980419, 0.8578771195264319, 0.8187361424098488, 0.4772039273903017]
-    masses = [5.762385014280943, 6.209213946174629, 8.649842463619606, 6.559289630437489]
-    q0 = [0.5436106799119402, 1.9114322864960966, 0.634126108874637, -0.37797966217603496]
+    lengths = [0.6527132885373732, 0.46355274202439467, 0.7798959676219347, 0.6282545619319194]
+    masses = [9.252939380762388, 8.538660110683944, 6.312267487774061, 10.673205056421992]
+    q0 = [0.8302294288394978, -1.0152305030922035, 0.12227401107167579, -0.8503687216786904]
     (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
     spec = {
-        "name": "r2case2", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "name": "r2case1", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
-        "task": {"kind": "planar", "waypoints": ["initial", [-1.2776457367659726, 1.7436147889336908]],
-                 "duration": 0.8048623161310948, "scaling": "quintic"},
+        "task": {"kind": "planar", "waypoints": ["initial", [1.5165207039860336, 0.47787901832681434]],
+                 "duration": 0.609785108586449, "scaling": "quintic"},
         "redundancy": {"independent_joints": ["joint3", "joint4"]},
-        "optimisation": {"criterion": "torque", "control": "torque", "effort_limits": False,
+        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
                          "terminal_position": "free"},
     }
     problem = problem_from_dict(spec, base_dir=tmp_path)
     own = solve(problem, "auto", candidates=0)
-    more = solve(problem, "auto", candidates=1)
+    more = solve(problem, "auto", candidates=2)
     assert own.ok and more.ok
-    assert more.meta.candidates["chosen"] == 0
+    assert more.meta.candidates["chosen"] == 1
     assert more.objective < 0.99 * own.objective
 
 

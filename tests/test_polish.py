@@ -16,6 +16,7 @@ from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
 from jdt_pin.analysis.refine import refine
 from jdt_pin.dp import polish as polish_module
+from jdt_pin.dp.discretisation import table_bounds
 from jdt_pin.dp.table import DynamicsTable
 from jdt_pin.problem.file import problem_from_dict
 
@@ -151,6 +152,44 @@ def test_a_polish_stops_once_it_reaches_an_optimum_found_before():
     far = polish_module.polish(problem, dp, "coarse", basins=[optimum + 10.0])
     assert far.meta.polish.optimizer["joined"] is None
     assert far.objective == full.objective
+
+
+def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_path, monkeypatch):
+    """The knot table's interpolation error can make a stationary point of its own.
+
+    A random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 3, P1): at the table
+    phase's optimum the exact model's first-order residual is far above the table's own, and the
+    exact phase goes on to a lower optimum nearby. Without that rule (only the objective's model
+    error decides) the polish stops 3.6 % higher.
+    """
+    lengths = [0.5702838933664787, 0.5884803373613814, 0.5878287152919626, 0.7460198297517713]
+    masses = [11.716899756197547, 9.74664134923732, 9.911339481728053, 9.5926850053958]
+    q0 = [0.6093918834035592, -1.641334279804746, 0.0009980060632386323, -1.1841653361984914]
+    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
+    spec = {
+        "name": "r2case3", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
+        "task": {"kind": "planar", "waypoints": ["initial", [0.2252815639274564, -0.7482689890830023]],
+                 "duration": 1.2590973837940593, "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3", "joint4"]},
+        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+    }
+    problem = problem_from_dict(spec, base_dir=tmp_path)
+    dp = solve(problem, "auto", polish=False, candidates=0)
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)  # the solve's own
+    finished = polish_module.polish(problem, dp, "auto", table)
+    report = finished.meta.polish.optimizer
+    assert finished.ok and finished.meta.polish.accepted, finished.meta.polish.reason
+    assert report["model_error"] < polish_module.EXACT_MODEL_ERROR  # the objective's error alone would not decide
+    assert report["exact_kkt_residual"] > polish_module.EXACT_KKT and report["exact_rounds"] is not None
+    assert report["kkt_residual"] < KKT
+    monkeypatch.setattr(polish_module, "EXACT_KKT", np.inf)
+    table_only = polish_module.polish(problem, dp, "auto", table)
+    assert table_only.meta.polish.optimizer["exact_rounds"] is None
+    assert finished.objective < 0.99 * table_only.objective
 
 
 def test_a_round_that_does_not_move_is_not_repeated(coarse_problem, monkeypatch):
