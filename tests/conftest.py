@@ -23,6 +23,26 @@ MASSES = (10.0, 8.0, 5.0)
 
 
 # ------------------------------------------------------------------ helpers
+def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, criterion: str):
+    """A random 4R arm of ``scripts/bench_local.py --family r2`` as a problem (joints 3 and 4 independent).
+
+    Horizontal plane, torque control, no effort limits, free end; ``end`` (2,) [m], ``duration`` [s].
+    """
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from make_planar_arm_urdf import planar_arm_urdf
+
+    (folder / "arm.urdf").write_text(planar_arm_urdf("arm", list(lengths), list(masses)))
+    spec = {
+        "name": "r2arm", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
+        "task": {"kind": "planar", "waypoints": ["initial", list(end)], "duration": duration, "scaling": "quintic"},
+        "redundancy": {"independent_joints": ["joint3", "joint4"]},
+        "optimisation": {"criterion": criterion, "control": "torque", "effort_limits": False,
+                         "terminal_position": "free"},
+    }
+    return problem_from_dict(spec, base_dir=folder)
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

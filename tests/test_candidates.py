@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import itertools
-import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import four_link_arm
 from test_solver import _inside, _planar4_lattice, _r2_node_cost
 
 from jdt_pin import ArgumentError, load_problem, solve
@@ -16,11 +15,7 @@ from jdt_pin.dp.candidates import candidate_count, candidate_ends, cost_to_come,
 from jdt_pin.dp.discretisation import discretise
 from jdt_pin.dp.driver import SAME_OBJECTIVE
 from jdt_pin.dp.table import DynamicsTable
-from jdt_pin.problem.file import problem_from_dict
 from jdt_pin.results.result import load_result
-
-sys.path.insert(0, str(ROOT / "scripts"))
-from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 
 def test_cost_to_come_equals_brute_force_on_a_lattice():
@@ -114,17 +109,8 @@ def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
     lengths = [0.6527132885373732, 0.46355274202439467, 0.7798959676219347, 0.6282545619319194]
     masses = [9.252939380762388, 8.538660110683944, 6.312267487774061, 10.673205056421992]
     q0 = [0.8302294288394978, -1.0152305030922035, 0.12227401107167579, -0.8503687216786904]
-    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
-    spec = {
-        "name": "r2case1", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
-        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
-        "task": {"kind": "planar", "waypoints": ["initial", [1.5165207039860336, 0.47787901832681434]],
-                 "duration": 0.609785108586449, "scaling": "quintic"},
-        "redundancy": {"independent_joints": ["joint3", "joint4"]},
-        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
-                         "terminal_position": "free"},
-    }
-    problem = problem_from_dict(spec, base_dir=tmp_path)
+    end, duration = [1.5165207039860336, 0.47787901832681434], 0.609785108586449
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance")
     own = solve(problem, "auto", candidates=0)
     more = solve(problem, "auto", candidates=2)
     assert own.ok and more.ok
@@ -143,17 +129,8 @@ def test_the_polish_reaches_the_grids_position_bound_beyond_the_last_node(tmp_pa
     lengths = [0.49637418046321036, 0.6651576468724227, 0.6636595961022824, 0.7793997918891489]
     masses = [5.811375324040435, 8.756780879691183, 4.039073800978377, 5.533507781465587]
     q0 = [0.27214618940453184, -1.1697718921860085, -1.0569281778467992, 1.304318738135012]
-    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
-    spec = {
-        "name": "r2case8", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
-        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
-        "task": {"kind": "planar", "waypoints": ["initial", [0.896557429179166, -0.5586717724561209]],
-                 "duration": 1.917343865253631, "scaling": "quintic"},
-        "redundancy": {"independent_joints": ["joint3", "joint4"]},
-        "optimisation": {"criterion": "torque", "control": "torque", "effort_limits": False,
-                         "terminal_position": "free"},
-    }
-    problem = problem_from_dict(spec, base_dir=tmp_path)
+    end, duration = [0.896557429179166, -0.5586717724561209], 1.917343865253631
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
     grid = problem.grid("auto")
     last_node = discretise(problem, grid).position_axes[1][-1]
     upper = grid.position_bounds(["joint4"])[0][1]

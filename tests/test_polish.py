@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, four_link_arm
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
@@ -165,17 +165,8 @@ def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_p
     lengths = [0.5702838933664787, 0.5884803373613814, 0.5878287152919626, 0.7460198297517713]
     masses = [11.716899756197547, 9.74664134923732, 9.911339481728053, 9.5926850053958]
     q0 = [0.6093918834035592, -1.641334279804746, 0.0009980060632386323, -1.1841653361984914]
-    (tmp_path / "arm.urdf").write_text(planar_arm_urdf("arm", lengths, masses))
-    spec = {
-        "name": "r2case3", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
-        "initial": {"unit": "rad", "joints": {f"joint{i + 1}": v for i, v in enumerate(q0)}},
-        "task": {"kind": "planar", "waypoints": ["initial", [0.2252815639274564, -0.7482689890830023]],
-                 "duration": 1.2590973837940593, "scaling": "quintic"},
-        "redundancy": {"independent_joints": ["joint3", "joint4"]},
-        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
-                         "terminal_position": "free"},
-    }
-    problem = problem_from_dict(spec, base_dir=tmp_path)
+    end, duration = [0.2252815639274564, -0.7482689890830023], 1.2590973837940593
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance")
     dp = solve(problem, "auto", polish=False, candidates=0)
     grid = problem.grid("auto")
     table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
