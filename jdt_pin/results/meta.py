@@ -281,7 +281,11 @@ class Polish(_Section):
     the DP's motion and of the polished one; ``accepted``: whether the result
     holds the polished motion (``reason`` says why not); ``optimizer``: the
     SQP's report (iterations, working-set rounds, first-order residual
-    ``kkt_residual``, the model's objective before/after); ``time`` [s].
+    ``kkt_residual``, the model's objective before/after, the knot table's
+    ``model_error`` and the exact model's ``exact_kkt_residual`` at the
+    table's optimum, ``exact_rounds`` on exact node data, and ``joined``: the
+    index of an earlier end's optimum whose basin it reached, or None);
+    ``time`` [s].
     """
 
     objective_before: float
