@@ -183,6 +183,48 @@ def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_p
     assert finished.objective < 0.99 * table_only.objective
 
 
+def test_on_exact_data_a_corridor_widens_where_inverse_kinematics_solves(coarse_results, coarse_problem):
+    """A corridor shrunk to the motion itself widens by WIDEN_STEPS steps (IK solves there), within the range."""
+    from jdt_pin.dp.exact import ExactNodes
+
+    result, rmap = coarse_results["disturbance"], coarse_problem.redundancy
+    exact = ExactNodes(rmap, result.t, result.q)
+    x = coarse_problem.robot.coordinates(result.q)[:, rmap.independent_index]
+    g = coarse_problem.grid("test").joints["joint3"].position
+    x_range, step = np.array([[g.lower, g.upper]]), 0.01
+    warm = exact.warm.copy()
+    out = polish_module._widened(exact, result.t, x, np.stack([x, x], axis=-1), x_range, step)
+    np.testing.assert_array_equal(exact.warm, warm)  # the probes leave the warm starts alone
+    reach = polish_module.WIDEN_STEPS * step
+    np.testing.assert_allclose(out[:, 0, 0], np.maximum(x[:, 0] - reach, g.lower), atol=1e-12)
+    np.testing.assert_allclose(out[:, 0, 1], np.minimum(x[:, 0] + reach, g.upper), atol=1e-12)
+    assert exact.points(result.t, out[:, :, 1]).ok.all()
+
+
+def test_the_exact_phase_is_not_held_back_by_the_tables_corridors(tmp_path, monkeypatch):
+    """On exact data the corridors widen where exact inverse kinematics solves.
+
+    A random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 11, P2) whose optimum lies next to
+    the edge of the feasible region: with the knot table's corridors alone the exact phase stops at one of
+    their bounds (11.74); widened, it reaches IPOPT's optimum (11.52).
+    """
+    lengths = [0.7813929832651587, 0.6136917146492192, 0.5284978517983858, 0.5053652582696869]
+    masses = [2.709503107444076, 2.7443855639465857, 2.6909021073258215, 2.8991876663737166]
+    q0 = [2.0987679208127856, -1.3320549859294226, -1.0399647585614857, 0.06998501687186742]
+    end, duration = [0.5856708081667903, 1.4261088234667498], 1.1515968308367956
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    dp = solve(problem, "auto", polish=False, candidates=0)
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)  # the solve's own
+    widened = polish_module.polish(problem, dp, "auto", table)
+    assert widened.ok and widened.meta.polish.accepted, widened.meta.polish.reason
+    assert widened.meta.polish.optimizer["exact_rounds"] is not None
+    monkeypatch.setattr(polish_module, "WIDEN_STEPS", 0)
+    held = polish_module.polish(problem, dp, "auto", table)
+    assert widened.objective < 0.99 * held.objective
+
+
 def test_a_round_that_does_not_move_is_not_repeated(coarse_problem, monkeypatch):
     """SLSQP stuck at its start (its first line search fails) ends the run: the next round would be identical."""
     from scipy.optimize import OptimizeResult

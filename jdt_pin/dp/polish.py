@@ -97,6 +97,9 @@ ACTIVE = 1e-4
 CONVERGED = 1e-6
 #: Re-centrings of the corridors at most, while one of their bounds holds the polished motion back.
 CORRIDOR_ROUNDS = 4
+#: On exact node data a corridor is widened by up to this many of its steps (a quarter knot step each: two
+#: knot steps, the width of a cubic stencil that one failed knot makes unusable) where exact IK solves.
+WIDEN_STEPS = 8
 #: A run that ends outside the knot table's feasible region is backtracked towards its start (halvings of
 #: the segment) and polished again from there, this many times at most.
 BACKTRACK_STEPS, RESTORE_ROUNDS = 10, 3
@@ -493,11 +496,15 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     partial = not table.ok.all()  # some knots failed: keep the motion where the table is feasible
     terminal, tol = problem.terminal_position, problem.terminal_window(grid)
 
+    def corridor(m, x, shift):  # the table's corridors around x; on exact data, widened where exact IK solves
+        found = _corridor(table, times, x, x_range, step, shift)
+        return _widened(m.table, times, x, found, x_range, step) if isinstance(m.table, ExactNodes) else found
+
     def exact_model(a, warm):  # the model on exact node data, warm-started from configurations ``warm``
         exact = copy.copy(model)
         exact.table = ExactNodes(rmap, times, warm, clearance=problem.clearance)
         if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
-            exact.corridor = _corridor(table, times, model.states(a)[0], x_range, step, True)
+            exact.corridor = corridor(exact, model.states(a)[0], True)
         return exact
 
     def in_corridors(m, a, shift):  # _sqp on m; where a corridor bound holds the motion, re-centred there
@@ -508,7 +515,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             G = m.evaluate(run.a, derivatives=False)[1]
             if not run.ok.all() or not (G[:, m.corridor_cols] < ACTIVE).any():
                 break
-            m.corridor = _corridor(table, times, m.states(run.a)[0], x_range, step, shift)
+            m.corridor = corridor(m, m.states(run.a)[0], shift)
             again = _sqp(m, run.a, terminal, tol, maxiter, basins, step)
             if not (again.ok.all() and again.J < run.J * (1 - 1e-9)):
                 break
@@ -524,7 +531,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                 break
             safe = run._replace(a=a_safe, J=m.evaluate(a_safe, derivatives=False)[0], ok=np.ones_like(run.ok),
                                 success=False, message="backtracked into the feasible region")
-            m.corridor = _corridor(table, times, m.states(a_safe)[0], x_range, step, shift)
+            m.corridor = corridor(m, m.states(a_safe)[0], shift)
             again = _chained(run, in_corridors(m, a_safe, shift))
             restores[0] += 1
             if _within(m, again.a):
@@ -668,6 +675,36 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
             while hi < m - 1 and ok[k, hi + 1]:
                 hi += 1
             out[k, d] = axis[lo], axis[hi]
+    return out
+
+
+def _widened(exact: ExactNodes, times: np.ndarray, x: np.ndarray, corridor: np.ndarray, x_range: np.ndarray,
+             step: float) -> np.ndarray:
+    """``corridor`` (N + 1, r, 2) moved outwards, in steps of ``step``, while exact inverse kinematics solves.
+
+    The knot table's feasible region ends up to a stencil's width (:data:`WIDEN_STEPS` steps) short of
+    where inverse kinematics does: a stencil is usable only where all its knots are. On exact node data
+    the polish may go as far as the solutions reach (on the initial branch), within ``x_range``. The
+    probes leave the exact data's warm starts as they were.
+    """
+    out = corridor.copy()
+    n, r = x.shape
+    warm = exact.warm.copy()
+    for d in range(r):
+        for side, sign in ((0, -1.0), (1, 1.0)):
+            going = np.ones(n, dtype=bool)
+            for _ in range(WIDEN_STEPS):
+                edge = np.clip(out[:, d, side] + sign * step, x_range[d, 0], x_range[d, 1])
+                going &= edge != out[:, d, side]
+                rows = np.flatnonzero(going)
+                if len(rows) == 0:
+                    break
+                points = x[rows].copy()
+                points[:, d] = edge[rows]
+                ok = exact.points(times[rows], points).ok
+                out[rows[ok], d, side] = edge[rows[ok]]
+                going[rows[~ok]] = False
+    exact.warm[:] = warm
     return out
 
 
