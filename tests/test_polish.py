@@ -154,6 +154,15 @@ def test_a_polish_stops_once_it_reaches_an_optimum_found_before():
     assert far.objective == full.objective
 
 
+def _arm_dp(problem):
+    """``problem``, its DP motion on ``auto`` (no polish, the DP's own end) and the solve's own knot table."""
+    dp = solve(problem, "auto", polish=False, candidates=0)
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    return problem, dp, table
+
+
 def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_path, monkeypatch):
     """The knot table's interpolation error can make a stationary point of its own.
 
@@ -166,11 +175,7 @@ def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_p
     masses = [11.716899756197547, 9.74664134923732, 9.911339481728053, 9.5926850053958]
     q0 = [0.6093918834035592, -1.641334279804746, 0.0009980060632386323, -1.1841653361984914]
     end, duration = [0.2252815639274564, -0.7482689890830023], 1.2590973837940593
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance")
-    dp = solve(problem, "auto", polish=False, candidates=0)
-    grid = problem.grid("auto")
-    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
-                          grid.knot_position_step, grid.knot_dt)  # the solve's own
+    problem, dp, table = _arm_dp(four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance"))
     finished = polish_module.polish(problem, dp, "auto", table)
     report = finished.meta.polish.optimizer
     assert finished.ok and finished.meta.polish.accepted, finished.meta.polish.reason
@@ -212,11 +217,7 @@ def test_the_exact_phase_is_not_held_back_by_the_tables_corridors(tmp_path, monk
     masses = [2.709503107444076, 2.7443855639465857, 2.6909021073258215, 2.8991876663737166]
     q0 = [2.0987679208127856, -1.3320549859294226, -1.0399647585614857, 0.06998501687186742]
     end, duration = [0.5856708081667903, 1.4261088234667498], 1.1515968308367956
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
-    dp = solve(problem, "auto", polish=False, candidates=0)
-    grid = problem.grid("auto")
-    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
-                          grid.knot_position_step, grid.knot_dt)  # the solve's own
+    problem, dp, table = _arm_dp(four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque"))
     widened = polish_module.polish(problem, dp, "auto", table)
     assert widened.ok and widened.meta.polish.accepted, widened.meta.polish.reason
     assert widened.meta.polish.optimizer["exact_rounds"] is not None
