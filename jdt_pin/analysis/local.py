@@ -104,8 +104,7 @@ def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int 
     N, dt = grid.stages(task.duration)
     times = dt * np.arange(N + 1)
     table = DynamicsTable(rmap, problem.q0, grid.position_bounds(rmap.independent_joints), task.duration,
-                          grid.knot_position_step, grid.knot_dt,
-                          clearance=problem.clearance)
+                          grid.knot_position_step, grid.knot_dt, clearance=problem.clearance)
     x0 = rmap.independent_coordinates(problem.q0)
     preset_name = preset if isinstance(preset, str) else "custom"
     outcomes, best, best_start = [], None, None

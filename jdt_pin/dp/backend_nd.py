@@ -169,10 +169,11 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last
     their ends (the DP's own and its other ends, :mod:`jdt_pin.dp.candidates`):
     the checks and the stage cost of a (node, control) pair are shared, only
     the landing value is interpolated E times. When ``last``, ``V_next``
-    holds the terminal values (0 where the arm may rest at T, inf elsewhere). With ``peak`` the recursion is max-plus: a
-    node's value is min over the controls of max(P, value at the landing
-    state), the smallest achievable worst P from there on (P >= 0). A
-    control whose P exceeds ``bound`` (inf: none) is infeasible. The parallel loop runs over the velocity
+    holds the terminal values (0 where the arm may rest at T, inf elsewhere).
+    With ``peak`` the recursion is max-plus: a node's value is min over the
+    controls of max(P, value at the landing state), the smallest achievable
+    worst P from there on (P >= 0). A control whose P exceeds ``bound`` (inf:
+    none) is infeasible. The parallel loop runs over the velocity
     nodes: for one velocity node and one control the landing cell's offset
     and weights are the same at every position node (the positions are grid
     points), so they are computed once and every position node reuses them.

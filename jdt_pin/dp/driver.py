@@ -221,12 +221,13 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                              REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins)
             results.append(result)
             owners.append(None if row is None else len(rows) - 1)
-            report = result.meta.polish.optimizer if result.meta.polish is not None else {}
+            polished = result.meta.polish
+            report = polished.optimizer if polished is not None else {}
             joined = report.get("joined")
             if row is not None:
                 row.update(status=result.status.value, objective=float(result.objective),
                            joined=None if joined is None else basin_ends[joined])
-            if result.ok and result.meta.polish is not None and result.meta.polish.accepted and report["success"]:
+            if result.ok and polished is not None and polished.accepted and report.get("success"):
                 x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
                 basins.append(x)
                 basin_ends.append(x[-1].tolist())

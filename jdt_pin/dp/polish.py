@@ -347,8 +347,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
     """
     # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
     N, r = model.N, model.r
-    E = np.kron(model.Lw[N][None, :], np.eye(r))
-    Jx = np.kron(model.Lx[N][None, :], np.eye(r))  # x_N - x_0 = Jx v
+    E, Jx = _terminal_maps(model)
     J0, G0, *_ = model.evaluate(a0, derivatives=False)
     scale = max(abs(J0), 1e-12)
     working = np.zeros(G0.shape, dtype=bool)
@@ -724,12 +723,17 @@ def _preconditioner(dY: np.ndarray, scale: float) -> np.ndarray:
     return solve_triangular(L.T, np.eye(n), lower=False)
 
 
+def _terminal_maps(model: _Model) -> tuple[np.ndarray, np.ndarray]:
+    """The linear maps from the accelerations (N r,) to w_N (the rest condition) and to x_N - x_0."""
+    N, r = model.N, model.r
+    return np.kron(model.Lw[N][None, :], np.eye(r)), np.kron(model.Lx[N][None, :], np.eye(r))
+
+
 def _first_order_residual(model: _Model, a: np.ndarray, terminal, tol: np.ndarray) -> float:
     """The KKT residual (:func:`_kkt_residual`) of ``model`` at accelerations ``a`` (N, r)."""
-    N, r = model.N, model.r
     _, G, dJ, dG, _, _ = model.evaluate(a)
-    return _kkt_residual(dJ.ravel(), dG, G, np.kron(model.Lw[N][None, :], np.eye(r)), model,
-                         np.kron(model.Lx[N][None, :], np.eye(r)), terminal, tol, a)
+    E, Jx = _terminal_maps(model)
+    return _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
 
 
 def _kkt_residual(grad, dG, G, eq, model, Jx, terminal, tol, a) -> float:

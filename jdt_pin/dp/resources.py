@@ -30,6 +30,7 @@ from .table import DynamicsTable
 #: (:class:`~jdt_pin.dp.driver.Values`); above it the forward pass interpolates the policy alone.
 VALUES_AT_MOST = 256 * 2**20
 
+
 def keeps_values(n_stages: int, nodes_per_stage: int) -> bool:
     """Whether an r = 1 solve keeps its stage values (float32) for the forward pass: at most :data:`VALUES_AT_MOST`."""
     return 4 * n_stages * nodes_per_stage <= VALUES_AT_MOST
