@@ -12,12 +12,16 @@ control. Both criteria are solved:
   problem, :mod:`jdt_pin.problem.auto`; ``scaled``: the shipped planar3
   ``default`` preset with its time step and knots scaled to the duration
   and its velocity range scaled by 1.01 s / T);
-* ``dp+polish``: the result of ``jdt_pin.solve`` (the DP, then the local polish);
+* ``dp+polish``: the result of ``jdt_pin.solve`` (the DP, then the local polish; for r = 2 also its
+  other ends and its seeds, :mod:`jdt_pin.dp.seeds`, each polished), and ``returned``: which of them
+  the solve returned (``own``, ``end k`` or ``seed NAME``). The seeds are three of the local starts
+  below (the held start and the two schemes' motions), so a row a seed wins ties with them by
+  construction: the summary also counts the rows a DP motion (own or end) wins alone;
 * ``local``: the same local SQP (:func:`jdt_pin.dp.polish.polish`) started
   from motions that need no global search — the wrist held (zero
   acceleration), quintic wrist moves of -1, -0.5, +0.5 and +1 rad, and
   from the wrist motions of two local schemes (minimum-norm velocity and
-  local disturbance minimisation, :mod:`jdt_pin.analysis.baselines`), and the
+  local disturbance minimisation, :mod:`jdt_pin.schemes.local`), and the
   best of these seven.
 
 All three are evaluated by the same evaluator on the same samples (the
@@ -48,9 +52,9 @@ from ipopt_reference import ipopt_reference  # noqa: E402
 from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 from jdt_pin import load_problem, solve  # noqa: E402
-from jdt_pin.analysis.baselines import run_baseline  # noqa: E402
 from jdt_pin.analysis.motion import continuous_integrals  # noqa: E402
 from jdt_pin.dp.polish import polish  # noqa: E402
+from jdt_pin.dp.seeds import seed_motion  # noqa: E402
 from jdt_pin.dp.table import DynamicsTable  # noqa: E402
 from jdt_pin.problem.file import problem_from_dict  # noqa: E402
 from jdt_pin.problem.grid import JointGrid, Range  # noqa: E402
@@ -134,10 +138,7 @@ def local_best(problem, grid, objective="samples"):
     best = (math.inf, "-")
     quintic = 30 * s**2 * (1 - s) ** 2 / times[-1]
     starts = [(f"{move:+g} rad", np.outer(quintic, np.full(rmap.r, move))) for move in MOVES]  # every joint moves
-    for method in BASELINES:  # the independent velocity of a local scheme, brought to rest in the last step
-        baseline = run_baseline(problem, method, n_samples=N + 1)
-        if len(baseline.t) == N + 1:
-            starts.append((method, baseline.qd[:, rmap.independent_index].copy()))
+    motions = []
     for name, w in starts:
         w[-1] = 0.0
         a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, rmap.r))])
@@ -145,6 +146,12 @@ def local_best(problem, grid, objective="samples"):
         x[0] = x0
         for k in range(N):
             x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
+        motions.append((name, (x, w, a)))
+    for method in BASELINES:  # the independent velocity of a local scheme, brought to rest in the last step
+        motion = seed_motion(problem, times, method)
+        if motion is not None:
+            motions.append((method, motion))
+    for name, (x, w, a) in motions:
         start = evaluate_motion(problem, times, x, w, a, problem_meta(problem, "local-start"))
         try:
             result = polish(problem, start, grid, table, objective=objective)
@@ -164,6 +171,23 @@ def ipopt_best(problem, grid):
         print(f"    IPOPT: {exc}", file=sys.stderr)
         return math.inf
     return ref.result.objective if ref.result.ok and ref.status == "solved" else math.inf
+
+
+def returned(result):
+    """Which motion the solve returned: the DP's own end, another end ("end k") or a seed ("seed NAME")."""
+    info = result.meta.candidates or {}
+    if info.get("chosen_seed"):
+        return f"seed {info['chosen_seed']}"
+    return "own" if info.get("chosen") is None else f"end {info['chosen'] + 1}"
+
+
+def best_dp_motion(result):
+    """The lowest ok objective among the solve's DP motions (own end and other ends, polished), seeds left out."""
+    info = result.meta.candidates
+    if not info:
+        return result.objective if result.ok else math.inf
+    rows = [info["own"]] + info["ends"]
+    return min((row["objective"] for row in rows if row["status"] == "ok"), default=math.inf)
 
 
 def measure(problem, result, objective):
@@ -189,10 +213,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     use_ipopt = not args.no_ipopt and not args.solve_only and args.objective == "samples"
-    rows = []
-    print("| case | T [s] | criterion | DP | DP + polish | best local (start) | IPOPT (held start) | "
+    rows, dp_rows = [], []  # dp_rows: the same ratio for the best DP motion (own or other end) alone
+    print("| case | T [s] | criterion | DP | DP + polish | returned | best local (start) | IPOPT (held start) | "
           "(DP + polish) / best - 1 | solve [s] |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for index in range(args.cases):
             case = draw_case(rng, args.family)
@@ -207,7 +231,9 @@ def main(argv=None) -> int:
                 elapsed = time.perf_counter() - start
                 dp = (solve(problem, grid, polish=False, candidates=args.candidates)
                       if args.objective == "continuous" else None)
+                own = (result.meta.candidates or {}).get("own")
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
+                    own["objective_before"] if own else
                     result.meta.polish.objective_before if result.meta.polish else result.objective)
                 local, which = (math.inf, "-") if args.solve_only else local_best(problem, grid, args.objective)
                 ipopt = ipopt_best(problem, grid) if use_ipopt else math.inf
@@ -215,8 +241,10 @@ def main(argv=None) -> int:
                 value = measure(problem, result, args.objective) if result.ok else math.nan
                 ratio = value / best - 1 if result.ok and math.isfinite(best) else math.nan
                 rows.append(ratio)
+                dp_rows.append(best_dp_motion(result) / best - 1 if math.isfinite(best) else math.nan)
                 print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
-                      f"{f'{value:.6g}' if result.ok else result.status} | {local:.6g} ({which}) | "
+                      f"{f'{value:.6g}' if result.ok else result.status} | {returned(result)} | "
+                      f"{local:.6g} ({which}) | "
                       f"{f'{ipopt:.6g}' if use_ipopt else '-'} | {ratio:+.3%} | {elapsed:.2f} |", flush=True)
     valid = [r for r in rows if math.isfinite(r)]
     if not valid:
@@ -225,6 +253,10 @@ def main(argv=None) -> int:
     print(f"\nDP + polish within 0.5 % of the best local optimum (or below it): {within} of {len(valid)} "
           f"({len(rows) - len(valid)} rows without a comparison); median ratio {statistics.median(valid):+.3%}, "
           f"worst {max(valid):+.3%}, best {min(valid):+.3%}")
+    alone = [r for r in dp_rows if math.isfinite(r)]
+    if alone != valid:
+        print(f"the best DP motion alone (own or other end, polished; the seeds left out): "
+              f"{sum(r <= 0.005 for r in alone)} of {len(alone)} within 0.5 %, worst {max(alone):+.3%}")
     return 0
 
 

@@ -75,8 +75,8 @@ def test_candidate_ends_are_the_local_minima_of_the_cost_to_come(monkeypatch):
 
 def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
     problem = load_problem("planar4")
-    own = solve(problem, candidates=0)
-    more = solve(problem, candidates=2)
+    own = solve(problem, candidates=0, seeds=())
+    more = solve(problem, candidates=2, seeds=())
     assert own.ok and more.ok
     assert own.meta.candidates is None
     rows = more.meta.candidates["ends"]
@@ -111,8 +111,8 @@ def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
     q0 = [0.8302294288394978, -1.0152305030922035, 0.12227401107167579, -0.8503687216786904]
     end, duration = [1.5165207039860336, 0.47787901832681434], 0.609785108586449
     problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance")
-    own = solve(problem, "auto", candidates=0)
-    more = solve(problem, "auto", candidates=2)
+    own = solve(problem, "auto", candidates=0, seeds=())
+    more = solve(problem, "auto", candidates=2, seeds=())
     assert own.ok and more.ok
     assert more.meta.candidates["chosen"] == 1
     assert more.objective < 0.99 * own.objective
@@ -135,7 +135,7 @@ def test_the_polish_reaches_the_grids_position_bound_beyond_the_last_node(tmp_pa
     last_node = discretise(problem, grid).position_axes[1][-1]
     upper = grid.position_bounds(["joint4"])[0][1]
     assert upper - last_node > 0.05  # the case: the range ends well past the last node
-    result = solve(problem, grid, candidates=0)
+    result = solve(problem, grid, candidates=0, seeds=())
     assert result.ok and result.meta.polish.accepted, result.meta.polish.reason
     joint4 = problem.robot.coordinates(result.q)[:, 3]
     assert joint4.max() > last_node + 0.9 * (upper - last_node)

@@ -392,3 +392,15 @@ def test_init_on_a_tree_locks_the_joints_that_do_not_move_the_frame(tmp_path, ca
                  "-o", str(tmp_path / "head.toml")]) == 2
     assert "only 1 moving joint(s) carry the frame 'head' (head_pan): a 'pose' task needs at least 6" in \
         capsys.readouterr().err
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--seeds", "held,hold"], "unknown seed(s) 'hold'; valid choices"),
+    (["--seeds", "held", "--no-polish"], "--seeds are polished"),
+])
+def test_solve_refuses_bad_seeds_before_any_work(tmp_path, capsys, options, message):
+    out = tmp_path / "x.npz"
+    assert main(["solve", "planar4", "--quiet", "-o", str(out), *options]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

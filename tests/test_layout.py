@@ -23,6 +23,7 @@ LAYERS = [
     {"redundancy"},
     {"problem"},
     {"results"},
+    {"schemes"},
     {"dp"},
     {"analysis"},
     {"viz"},

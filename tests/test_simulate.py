@@ -9,10 +9,10 @@ import pytest
 from conftest import PLANAR3_TOML, ROBOTS, base_toml, write_toml
 
 from jdt_pin import JdtPinError, load_problem, load_result
-from jdt_pin.analysis.baselines import local_acceleration, run_baseline
 from jdt_pin.analysis.refine import refine
 from jdt_pin.analysis.simulate import ServoGains, simulate
 from jdt_pin.app.cli import main
+from jdt_pin.schemes.local import local_acceleration, run_baseline
 
 
 def test_perfect_model_and_zero_gains_reproduce_the_reference(coarse_results):

@@ -482,8 +482,8 @@ def test_callable_criterion_fit_is_exact_for_any_r(rng):
 
 def test_r2_callable_criterion_matches_builtin():
     problem = _planar4_lattice()
-    builtin = solve(problem, "lattice")
-    custom = solve(problem.with_criterion(lambda tau, tau_d: np.sum(tau_d**2, axis=-1)), "lattice")
+    builtin = solve(problem, "lattice", seeds=())  # the DP's motions: their predictions are compared
+    custom = solve(problem.with_criterion(lambda tau, tau_d: np.sum(tau_d**2, axis=-1)), "lattice", seeds=())
     assert builtin.ok and custom.ok
     assert custom.meta.objective_dp == pytest.approx(builtin.meta.objective_dp, rel=1e-9)
 

@@ -1,6 +1,6 @@
-"""After a solve: the continuous motion, smooth refinement, local baselines, simulation, metrics, checks."""
+"""After a solve: the continuous motion, smooth refinement, simulation, metrics, checks (and the local baselines)."""
 
-from .baselines import METHODS, run_baseline
+from ..schemes import METHODS, run_baseline
 from .check import check_problem
 from .metrics import comparison_table, metrics, paper_verdict
 from .motion import annotate, continuous_integrals, independent_motion, torque_jumps

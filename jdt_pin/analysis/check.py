@@ -18,6 +18,7 @@ import numpy as np
 from ..dp.candidates import candidate_count
 from ..dp.discretisation import discretise, table_bounds
 from ..dp.resources import available_memory, estimate, format_bytes
+from ..dp.seeds import seed_names
 from ..errors import ProblemError, RobotFileError
 from ..problem.problem import Problem
 from ..redundancy import RedundancyMap
@@ -422,9 +423,10 @@ def check_problem(problem: Problem, preset: str = "default") -> tuple[list[str],
         measured = measured_solve_time(problem, grid, needs)
         if measured is not None:
             seconds, factor, mini = measured
-            others = candidate_count(problem, None)
+            others, seeds = candidate_count(problem, None), len(seed_names(problem, None))
             ends = (f" for the DP's own end (its {others} other ends add about {others + 1} backward passes and "
-                    f"{others} polishes; jdt solve --candidates 0 leaves them out)") if others else ""
+                    f"{others} polishes, its {seeds} seeds {seeds} polishes; jdt solve --candidates 0 --seeds none "
+                    "leaves them out)") if others or seeds else ""
             lines.append(f"  measured on this machine: a solve {factor:.3g}x smaller (same steps per cell) took "
                          f"{mini:.2g} s, so this one takes about {seconds:.3g} s without the polish{ends}")
         else:

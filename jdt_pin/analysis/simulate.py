@@ -35,8 +35,8 @@ from scipy.interpolate import CubicHermiteSpline
 from ..errors import ArgumentError, ResultFileError, SimulationError
 from ..files import atomic_write
 from ..results.result import Result
+from ..schemes.integrate import rk4_step
 from ..task.path import CartesianPath
-from .integrate import rk4_step
 
 #: Default servo bandwidth [rad/s] and damping ratio.
 DEFAULT_WN = 20.0

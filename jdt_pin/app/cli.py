@@ -184,6 +184,11 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="also solve the DP with its end restricted to K other rest positions (the local "
                             "minima of its cost-to-come) and keep the best polished motion [default: 3 for two or "
                             "more independent joints, 0 for one]")
+    solve.add_argument("--seeds", default=None, metavar="NAMES",
+                       help="also polish these motions that need no global search and keep the best: a "
+                            "comma-separated list of held, min_velocity, local_disturbance, local_torque, or none "
+                            "[default: held,min_velocity,local_disturbance for two or more independent joints, "
+                            "held for one]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -473,6 +478,7 @@ def _cmd_solve(args) -> int:
     from ..dp.candidates import candidate_count
     from ..dp.driver import solve
     from ..dp.resources import estimate, require_memory
+    from ..dp.seeds import seed_names
     from ..problem.file import load_problem
 
     problem = _with_criterion(load_problem(args.problem), args)
@@ -485,6 +491,9 @@ def _cmd_solve(args) -> int:
             raise ArgumentError(f"--max-memory must be a positive number of GiB, got {args.max_memory:g}")
         max_memory = args.max_memory * 2**30
     candidates = candidate_count(problem, args.candidates)
+    seeds = seed_names(problem, args.seeds)
+    if seeds and args.no_polish and args.seeds is not None:
+        raise ArgumentError("--seeds are polished: they cannot be combined with --no-polish")
     require_memory(estimate(problem, problem.grid(args.preset), candidates), max_memory)  # before the output probe
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
@@ -494,7 +503,7 @@ def _cmd_solve(args) -> int:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     polish = False if args.no_polish else args.polish_objective
     result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory,
-                   candidates=candidates)
+                   candidates=candidates, seeds=seeds if polish else ())
     path = result.save(output)
     if not args.refine:  # every output is written: a Ctrl-C from here on does not undo the command
         args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE

@@ -80,6 +80,7 @@ from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
+from .seeds import seed_motion, seed_names
 from .stage import build_stage
 from .table import DynamicsTable
 
@@ -91,7 +92,7 @@ BLOCK_ROWS = 256
 
 @serial_blas
 def solve(problem: Problem, preset: str | Grid = "default", progress: bool = False, polish: bool | str = True,
-          max_memory: float | None = None, candidates: int | None = None) -> Result:
+          max_memory: float | None = None, candidates: int | None = None, seeds=None) -> Result:
     """Solve ``problem`` on the grid ``preset`` (a preset name or a :class:`~jdt_pin.problem.Grid`).
 
     With ``polish`` (the default; ``True`` or ``"samples"``: the reported
@@ -112,6 +113,15 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     prediction, status and objective, and which one was chosen (None: the
     DP's own).
 
+    With ``seeds`` (names from :data:`~jdt_pin.dp.seeds.SEEDS`, or a
+    comma-separated string; None: :data:`~jdt_pin.dp.seeds.SEEDS_ND` for
+    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (the held joint) for r = 1; ``()``: none) the motions a local optimiser
+    would start from (the held joints, local schemes) are polished too, after
+    the DP's, and compete the same way (:mod:`jdt_pin.dp.seeds`):
+    ``meta.candidates["seeds"]`` lists each one's status and objective, and
+    ``chosen_seed`` names the seed returned (None: a DP motion). Seeds need
+    the polish; without it (or for a peak criterion) the default is none.
+
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
     ``max_memory`` [bytes] or, when None, the memory available on the machine.
@@ -119,8 +129,9 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     Raises:
         ProblemError: Unknown preset or a malformed grid (checked before any long work).
         ResourceError: The solve would need more memory than allowed (the message gives the estimate).
-        ArgumentError: An unknown ``polish`` objective, a ``max_memory`` that is not a positive number, or
-            ``candidates`` that is not a non-negative integer.
+        ArgumentError: An unknown ``polish`` objective, a ``max_memory`` that is not a positive number,
+            ``candidates`` that is not a non-negative integer, an unknown seed, or seeds asked for without
+            the polish.
     """
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
@@ -128,6 +139,12 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                                    or not math.isfinite(max_memory) or max_memory <= 0):
         raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     n_candidates = candidate_count(problem, candidates)
+    seed_list = seed_names(problem, seeds)
+    if seed_list and (not polish or problem.criterion.peak) and seeds is not None:
+        raise ArgumentError("seeds are polished: they need polish on and an integral criterion "
+                            f"(got polish={polish!r}, criterion {problem.criterion.name!r})")
+    if not polish or problem.criterion.peak:
+        seed_list = ()
     grid = problem.grid(preset)
     require_memory(estimate(problem, grid, n_candidates), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"
@@ -206,9 +223,24 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                                                                          infeasible_stage)
         return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=reason)), timings)
 
-    # 3.-5. forward, evaluate, polish: each end's motion ------------------
-    results, rows, owners = [], [], []  # owners: each result's row in meta.candidates (None: the DP's own end)
+    # 3.-5. forward, evaluate, polish: each end's motion, then each seed's ---
+    results, rows, seed_rows = [], [], []
+    owners = []  # each result's origin: None (the DP's own end), ("end", row) or ("seed", row)
     basins, basin_ends = [], []  # the converged polishes' independent positions, and each one's end
+
+    def record(result: Result, row: dict | None):
+        polished = result.meta.polish
+        report = polished.optimizer if polished is not None else {}
+        joined = report.get("joined")
+        if row is not None:
+            row.update(status=result.status.value, objective=float(result.objective),
+                       joined=None if joined is None else basin_ends[joined])
+        if result.ok and polished is not None and polished.accepted and report.get("success"):
+            x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
+            basins.append(x)
+            basin_ends.append(x[-1].tolist())
+        results.append(result)
+
     for c, prediction in enumerate(predictions):
         row = None if c == 0 else {"end": ends[c - 1].tolist(), "cost_to_come": float(come[c - 1]),
                                    "objective_dp": prediction if np.isfinite(prediction) else None,
@@ -216,26 +248,31 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         if row is not None:
             rows.append(row)
         if np.isfinite(prediction):
-            result = _motion(problem, table, lattice, backend, grid, policies[c], values[c],
-                             meta.updated(objective_dp=prediction), polish, timings,
-                             REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins)
-            results.append(result)
-            owners.append(None if row is None else len(rows) - 1)
-            polished = result.meta.polish
-            report = polished.optimizer if polished is not None else {}
-            joined = report.get("joined")
-            if row is not None:
-                row.update(status=result.status.value, objective=float(result.objective),
-                           joined=None if joined is None else basin_ends[joined])
-            if result.ok and polished is not None and polished.accepted and report.get("success"):
-                x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
-                basins.append(x)
-                basin_ends.append(x[-1].tolist())
+            record(_motion(problem, table, lattice, backend, grid, policies[c], values[c],
+                           meta.updated(objective_dp=prediction), polish, timings,
+                           REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins), row)
+            owners.append(None if row is None else ("end", len(rows) - 1))
         policies[c] = values[c] = None  # each end's policy is freed once its motion is built
+    for name in seed_list:
+        begin = time.perf_counter()
+        motion = seed_motion(problem, times, name)
+        timings["seeds"] = timings.get("seeds", 0.0) + time.perf_counter() - begin
+        row = {"seed": name, "status": Status.DIVERGED.value, "objective": None, "joined": None}
+        seed_rows.append(row)
+        if motion is not None:  # not a DP motion: no DP prediction
+            record(_evaluated(problem, table, grid, times, motion, meta.updated(objective_dp=None), polish, timings,
+                              (Status.OK,), basins), row)
+            owners.append(("seed", len(seed_rows) - 1))
     best = _best(results)
-    if n_candidates:
-        results[best] = results[best].with_meta(candidates={"count": n_candidates, "ends": rows,
-                                                            "chosen": owners[best]})
+    if n_candidates or seed_list:
+        kind, index = owners[best] or (None, None)
+        results[best] = results[best].with_meta(candidates={
+            "count": n_candidates, "ends": rows, "seeds": seed_rows,
+            "own": {"status": results[0].status.value, "objective": float(results[0].objective),
+                    "objective_before": float(results[0].meta.polish.objective_before if results[0].meta.polish
+                                              else results[0].objective)},
+            "chosen": index if kind == "end" else None,
+            "chosen_seed": seed_rows[index]["seed"] if kind == "seed" else None})
     return _finish(results[best], timings)
 
 
@@ -247,17 +284,26 @@ CANDIDATE_REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION)
 
 def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend, grid: Grid, policy: Policy,
             values: Values | None, meta, polish, timings: dict, repairable=REPAIRABLE, basins=()) -> Result:
-    """One end's result: its forward pass, evaluation and (when ``polish`` and its status is ``repairable``) polish.
-
-    ``basins``: the independent positions of the optima earlier ends' polishes converged to (the polish
-    stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
-    """
+    """One end's result: its forward pass, then :func:`_evaluated` (evaluation, and polish when asked)."""
     start = time.perf_counter()
     xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
     timings["forward"] = timings.get("forward", 0.0) + time.perf_counter() - start
     meta = meta.updated(guarded_steps=guarded if lattice.continuous_control else None)
+    return _evaluated(problem, table, grid, lattice.times, (xs, ws, accels), meta, polish, timings, repairable,
+                      basins)
+
+
+def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion, meta, polish, timings: dict,
+               repairable, basins) -> Result:
+    """The result of an independent motion (x, w, a) at ``times``: evaluated, then polished (when asked).
+
+    The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``.
+
+    ``basins``: the independent positions of the optima earlier polishes converged to (the polish
+    stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
+    """
     start = time.perf_counter()
-    result = evaluate_motion(problem, lattice.times, xs, ws, accels, meta)
+    result = evaluate_motion(problem, times, *motion, meta)
     timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - start
     if polish and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()

@@ -27,12 +27,16 @@ key                  content (SI units)
 ``guarded_steps``    forward-pass steps whose interpolated acceleration would have
                      landed where no solve may stand, replaced by the guard (r = 1
                      DP results; :func:`jdt_pin.dp.driver._guarded`)
-``candidates``       the other ends a DP solve polished (:mod:`jdt_pin.dp.candidates`):
-                     ``count``; ``ends``, each with ``end`` (independent coordinates),
-                     ``cost_to_come``, ``objective_dp``, ``status``, ``objective``,
-                     ``joined`` (null, or the end of an earlier end's optimum whose
-                     basin its polish reached, where it stopped);
-                     ``chosen``: the index of the returned one (null: the DP's own end)
+``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
+                     :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
+                     the DP's own end's ``status``, ``objective`` and ``objective_before``
+                     (its DP motion's, before the polish); ``ends``, each with
+                     ``end`` (independent coordinates), ``cost_to_come``, ``objective_dp``,
+                     ``status``, ``objective``, ``joined`` (null, or the end of an earlier
+                     optimum whose basin its polish reached, where it stopped); ``seeds``,
+                     each with ``seed`` (its name), ``status``, ``objective``, ``joined``;
+                     ``chosen``: the index in ``ends`` of the returned one, and
+                     ``chosen_seed``: the returned seed's name (both null: the DP's own end)
 ``method``           local baseline's name; ``integration_step`` [s];
                      ``final_joint_speed`` [rad/s or m/s] (baselines)
 ``timings``          wall time per phase [s]; ``peak_rss_bytes``: peak memory [bytes]

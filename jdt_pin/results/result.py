@@ -121,10 +121,11 @@ class Result:
             f"control: {m.control_type or '?'}  preset: {m.preset or '?'}",
         ]
         if self.ok and len(self.t):
-            dp = m.objective_dp if m.objective_dp is not None else float("nan")
+            dp = (f"{m.objective_dp:.6g}" if m.objective_dp is not None else
+                  "none (a seed's motion, not the DP's)" if (m.candidates or {}).get("chosen_seed") else "nan")
             task_error = m.max_task_error if m.max_task_error is not None else float("nan")
             lines += [
-                f"objective (Pinocchio re-evaluation): {m.objective:.6g}   DP prediction: {dp:.6g}",
+                f"objective (Pinocchio re-evaluation): {m.objective:.6g}   DP prediction: {dp}",
                 f"integral P1 = {m.integral_P1:.6g} N^2 m^2 s, integral P2 = {m.integral_P2:.6g} N^2 m^2 s",
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {task_error:.3g} (m; rad)",
@@ -134,19 +135,32 @@ class Result:
                              "landed past a constraint boundary; the DP's motion can pay for that in peaks)")
             if m.polish is not None:
                 po = m.polish
-                origin = f"start motion ({m.local['best']})" if m.local and m.local.get("best") else "DP motion"
+                seed = (m.candidates or {}).get("chosen_seed")
+                origin = (f"start motion ({m.local['best']})" if m.local and m.local.get("best") else
+                          f"seed motion ({seed})" if seed else "DP motion")
                 lines.append(f"polish: {origin} {po.objective_before:.6g} -> " + (
                     f"{po.objective_after:.6g} ({po.optimizer.get('iterations', '?')} SQP iterations, first-order "
                     f"residual {po.optimizer.get('kkt_residual', float('nan')):.2g}, {po.time:.3g} s)"
                     if po.accepted else f"not taken: {po.reason}"))
             if m.candidates:
-                ends = m.candidates.get("ends", [])
-                tried = "; ".join((f"{row['objective']:.6g}" + (" (stopped in an earlier end's basin)"
-                                                                 if row.get("joined") is not None else ""))
-                                  if row.get("objective") is not None else row["status"] for row in ends)
-                chosen = m.candidates.get("chosen")
-                lines.append(f"other ends: {len(ends)} polished ({tried or 'none found'}); returned: "
-                             + ("the DP's own end" if chosen is None else f"the end at {ends[chosen]['end']}"))
+                ends, seeds = m.candidates.get("ends", []), m.candidates.get("seeds", [])
+
+                def outcome(row):
+                    if row.get("objective") is None:
+                        return row["status"]
+                    return f"{row['objective']:.6g}" + (" (stopped in an earlier optimum's basin)"
+                                                        if row.get("joined") is not None else "")
+
+                chosen, seed = m.candidates.get("chosen"), m.candidates.get("chosen_seed")
+                returned = ("the DP's own end" if chosen is None and seed is None else
+                            f"the end at {ends[chosen]['end']}" if seed is None else f"the seed {seed!r}")
+                if ends or m.candidates.get("count"):
+                    lines.append(f"other ends: {len(ends)} polished ("
+                                 + ("; ".join(outcome(row) for row in ends) or "none found") + ")")
+                if seeds:
+                    lines.append(f"seeds: {len(seeds)} polished ("
+                                 + "; ".join(f"{row['seed']} {outcome(row)}" for row in seeds) + ")")
+                lines.append(f"returned: {returned}")
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
             if m.robot is not None and m.robot.gravity_feedforward:

@@ -1,0 +1,98 @@
+r"""Local seeds: motions that need no global search, polished beside the DP's own.
+
+The DP is global on its lattice, and the lattice is coarse where r >= 2
+(20 stages, a few accelerations per joint). Its motion can then sit in a
+worse basin of the discretised problem than a motion the lattice represents
+poorly: measured on random 4R arms, an optimum that whips the wrist at
+9.5 rad/s along the edge of the inverse kinematics' fold (the DP's grid
+spans ±3.6 rad/s and ±9.5 rad/s², the motion needs 75 rad/s²), which a
+local optimiser started from the held wrist finds and the DP does not, on
+any grid measured. So the solve also polishes a few *seeds* — the
+motions a user without a global method would start a local optimiser from —
+and keeps the best (:func:`jdt_pin.dp.driver.solve`; ``meta.candidates``
+says which won, so a seed's win is never mistaken for the DP's):
+
+* ``"held"``: the independent joints held at their start values;
+* ``"min_velocity"``, ``"local_disturbance"``, ``"local_torque"``: the
+  independent joints' velocity of that local scheme
+  (:func:`jdt_pin.schemes.local.run_baseline`) at the DP's samples,
+  brought to rest on the last step, with constant acceleration per step
+  (the DP's discretisation), so that the start is a motion of the same
+  discretised problem. A scheme that diverges gives no seed.
+
+A seed is polished only where its motion is valid as it stands (status ok):
+repairing a start that breaks a constraint can take the polish tens of
+seconds (the price of a start in the wrong place), and a seed is meant to
+cost little.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ArgumentError, format_choices
+from ..problem.problem import Problem
+
+#: Every seed :func:`seed_motion` builds.
+SEEDS = ("held", "min_velocity", "local_disturbance", "local_torque")
+#: The seeds a solve polishes when it does not say, for r >= 2 (measured on random 4R arms: two of 24 rows won
+#: by a seed, docs/benchmarks.md).
+SEEDS_ND = ("held", "min_velocity", "local_disturbance")
+#: The same for r = 1: the held joint only. Its DP's own motion reached the best optimum measured on random 3R
+#: arms (24 of 24 rows); the held seed is the start a user would try first, and next to the DP's optimum its
+#: polish stops in that basin within a few iterations (planar3: +0.0-0.15 s), while the local schemes'
+#: seeds would add their integration (about 0.25 s each).
+SEEDS_R1 = ("held",)
+#: Largest integration step of a local scheme's seed [s]: a fifth of the schemes' own default. The seed is only
+#: a start; on planar3, planar4 and the Panda its velocities agree with 1 ms steps to 1.4e-6 rad/s, at a third
+#: to a fifth of the time (feedback gains 400 / 40: RK4 is stable to steps of about 0.1 s).
+SEED_STEP = 5e-3
+
+
+def seed_names(problem: Problem, seeds) -> tuple[str, ...]:
+    """The seeds a solve of ``problem`` polishes: ``seeds`` (names, or a comma-separated string), or the default.
+
+    None: :data:`SEEDS_ND` for r >= 2, :data:`SEEDS_R1` for r = 1; ``()`` or ``"none"``: none.
+
+    Raises:
+        ArgumentError: An unknown seed name, or ``seeds`` that is not a sequence of names.
+    """
+    if seeds is None:
+        return SEEDS_ND if problem.redundancy.r >= 2 else SEEDS_R1
+    if isinstance(seeds, str):
+        seeds = () if seeds.strip() in ("", "none") else tuple(s.strip() for s in seeds.split(","))
+    try:
+        names = tuple(seeds)
+    except TypeError:
+        raise ArgumentError(f"seeds must be a sequence of names from {format_choices(SEEDS)}, got {seeds!r}") from None
+    unknown = [s for s in names if s not in SEEDS]
+    if unknown:
+        raise ArgumentError(f"unknown seed(s) {', '.join(map(repr, unknown))}; valid choices: "
+                            f"{format_choices(SEEDS)} (or 'none')")
+    return tuple(dict.fromkeys(names))  # each once, in the order given
+
+
+def seed_motion(problem: Problem, times: np.ndarray, name: str):
+    """The seed ``name``'s motion (x, w, a), each (N + 1, r), on the samples ``times``; None if its scheme diverged.
+
+    Units: rad or m, rad/s or m/s, rad/s² or m/s² (module docstring for each seed).
+    """
+    rmap = problem.redundancy
+    n, r = len(times), rmap.r
+    x0 = rmap.independent_coordinates(problem.q0)
+    if name == "held":
+        return np.tile(x0, (n, 1)), np.zeros((n, r)), np.zeros((n, r))
+    from ..schemes.local import run_baseline
+
+    baseline = run_baseline(problem, name, n_samples=n, dt=SEED_STEP)
+    if len(baseline.t) != n or not np.allclose(baseline.t, times, rtol=0.0, atol=1e-9 * times[-1]):
+        return None
+    w = np.array(baseline.qd[:, rmap.independent_index], dtype=float)
+    w[-1] = 0.0  # at rest at T, reached on the last step as every DP motion
+    dt = float(times[1] - times[0])
+    a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, r))])
+    x = np.empty((n, r))
+    x[0] = x0
+    for k in range(n - 1):
+        x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
+    return x, w, a

@@ -1,0 +1,71 @@
+"""Local seeds polished beside the DP's motion: their motions, their names, and a solve one of them wins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import four_link_arm
+
+from jdt_pin import ArgumentError, load_problem, solve
+from jdt_pin.dp.seeds import SEEDS, SEEDS_ND, SEEDS_R1, seed_motion, seed_names
+from jdt_pin.results.result import load_result
+from jdt_pin.schemes.local import run_baseline
+
+
+def test_seed_names_default_per_r_and_reject_unknown_names():
+    planar3, planar4 = load_problem("planar3"), load_problem("planar4")
+    assert seed_names(planar3, None) == SEEDS_R1 and seed_names(planar4, None) == SEEDS_ND
+    assert seed_names(planar4, "none") == () and seed_names(planar4, ()) == ()
+    assert seed_names(planar3, "held, min_velocity,held") == ("held", "min_velocity")
+    with pytest.raises(ArgumentError, match="unknown seed.*'hold'.*valid choices"):
+        seed_names(planar4, ["held", "hold"])
+    with pytest.raises(ArgumentError, match="seeds must be a sequence"):
+        seed_names(planar4, 3)
+    with pytest.raises(ArgumentError, match="seeds are polished"):  # before any work
+        solve(planar4, polish=False, seeds=("held",))
+
+
+@pytest.mark.parametrize("name", SEEDS)
+def test_a_seed_is_a_motion_of_the_dps_discretisation(name):
+    """At rest at both ends, constant acceleration per step; a local scheme's seed keeps its velocities."""
+    problem = load_problem("planar4")
+    N, dt = problem.grid("default").stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    x, w, a = seed_motion(problem, times, name)
+    rmap = problem.redundancy
+    assert x.shape == w.shape == a.shape == (N + 1, rmap.r)
+    np.testing.assert_allclose(x[0], rmap.independent_coordinates(problem.q0), atol=1e-12)
+    assert np.all(w[[0, -1]] == 0.0) and np.all(a[-1] == 0.0)
+    np.testing.assert_allclose(x[1:], x[:-1] + w[:-1] * dt + 0.5 * a[:-1] * dt**2, atol=1e-12)
+    np.testing.assert_allclose(w[1:], w[:-1] + a[:-1] * dt, atol=1e-9)
+    if name == "held":
+        assert np.all(w == 0.0)
+    else:
+        baseline = run_baseline(problem, name, n_samples=N + 1)  # its own 1 ms steps: the seed's are coarser
+        np.testing.assert_allclose(w[:-1], baseline.qd[:-1, rmap.independent_index], atol=1e-4)
+        assert np.abs(w).max() > 1e-3  # the scheme moves the independent joints
+
+
+def test_a_seed_wins_where_the_dps_lattice_misses_the_basin(tmp_path):
+    """A random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 7, P2) whose optimum whips the wrist.
+
+    The local optimum reaches 9.5 rad/s and 75 rad/s² along the edge of the inverse kinematics' fold; the
+    DP's lattice spans ±3.6 rad/s and ±9.5 rad/s², and its own end polishes to 2762.6. The seed of local
+    disturbance minimisation polishes to 469.4: the solve returns it and says so.
+    """
+    lengths = [0.8671482208767473, 0.566709047217165, 0.9476099738314662, 0.7090931821537538]
+    masses = [5.036840529445848, 3.743839025083002, 6.8520396241603025, 5.762973001513523]
+    q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
+    end, duration = [1.9579871331542322, 0.8730413417613074], 1.4966015617272992
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    result = solve(problem, "auto", candidates=0, seeds=("local_disturbance",))
+    assert result.ok
+    info = result.meta.candidates
+    own, (seed,) = info["own"], info["seeds"]
+    assert info["chosen_seed"] == "local_disturbance" and info["chosen"] is None
+    assert seed["status"] == "ok" and result.objective == pytest.approx(seed["objective"], rel=1e-12)
+    assert result.objective < 0.5 * own["objective"]
+    assert result.meta.objective_dp is None  # not a DP motion: no DP prediction
+    summary = result.summary()
+    assert "returned: the seed 'local_disturbance'" in summary and "seed motion (local_disturbance)" in summary
+    assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info  # the file keeps it
