@@ -114,8 +114,15 @@ def main(argv=None) -> int:
     print(f"wall time [s], median of {len(runs)}: " + ", ".join(f"{k} {v:.3f}" for k, v in t.items())
           + f", total {wall:.3f}")
     print(f"peak RSS: {rss / 2**20:.0f} MiB   policy: {m.policy_bytes / 2**20:.1f} MiB")
-    dp_motion = m.polish.objective_before if m.polish is not None else m.objective
-    print(f"objective: DP prediction {m.objective_dp:.6g}, DP motion {dp_motion:.6g}")
+    own = (m.candidates or {}).get("own")  # the DP's own end (the result may be another end's or a seed's)
+    dp_motion = own["objective_before"] if own else m.polish.objective_before if m.polish is not None else m.objective
+    prediction = own["objective_dp"] if own else m.objective_dp
+    print(f"objective: DP prediction {prediction:.6g}, DP motion {dp_motion:.6g} (the DP's own end)")
+    if m.candidates:
+        info = m.candidates
+        returned = (f"the seed {info['chosen_seed']!r}" if info.get("chosen_seed") else "the DP's own end"
+                    if info.get("chosen") is None else f"the end at {info['ends'][info['chosen']]['end']}")
+        print(f"returned: {returned}")
     if m.polish is not None:
         po = m.polish
         print(f"polish: {'accepted' if po.accepted else 'not taken: ' + po.reason}; objective {m.objective:.6g} "

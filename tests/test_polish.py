@@ -144,14 +144,18 @@ def test_a_polish_stops_once_it_reaches_an_optimum_found_before():
     full = polish_module.polish(problem, dp, "coarse")
     assert full.meta.polish.accepted and full.meta.polish.optimizer["joined"] is None
     optimum = problem.robot.coordinates(full.q)[:, problem.redundancy.independent_index]
-    joined = polish_module.polish(problem, dp, "coarse", basins=[optimum + 10.0, optimum])
+    joined = polish_module.polish(problem, dp, "coarse", basins=[(optimum + 10.0, 0.0), (optimum, full.objective)])
     report = joined.meta.polish.optimizer
     assert report["joined"] == 1 and not report["success"]
     assert report["iterations"] < full.meta.polish.optimizer["iterations"]
     assert full.objective <= joined.objective <= dp.objective
-    far = polish_module.polish(problem, dp, "coarse", basins=[optimum + 10.0])
+    far = polish_module.polish(problem, dp, "coarse", basins=[(optimum + 10.0, 0.0)])
     assert far.meta.polish.optimizer["joined"] is None
     assert far.objective == full.objective
+    # an optimum there said to be far higher: the run is below it already, so it is not bound for it
+    higher = polish_module.polish(problem, dp, "coarse", basins=[(optimum, 10.0 * dp.objective)])
+    assert higher.meta.polish.optimizer["joined"] is None
+    assert higher.objective == full.objective
 
 
 def _arm_dp(problem):

@@ -14,7 +14,7 @@ from jdt_pin.schemes.local import run_baseline
 
 def test_seed_names_default_per_r_and_reject_unknown_names():
     planar3, planar4 = load_problem("planar3"), load_problem("planar4")
-    assert seed_names(planar3, None) == SEEDS_R1 and seed_names(planar4, None) == SEEDS_ND
+    assert seed_names(planar3, None) == SEEDS_R1 == () and seed_names(planar4, None) == SEEDS_ND
     assert seed_names(planar4, "none") == () and seed_names(planar4, ()) == ()
     assert seed_names(planar3, "held, min_velocity,held") == ("held", "min_velocity")
     with pytest.raises(ArgumentError, match="unknown seed.*'hold'.*valid choices"):

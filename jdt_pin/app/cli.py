@@ -188,7 +188,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="also polish these motions that need no global search and keep the best: a "
                             "comma-separated list of held, min_velocity, local_disturbance, local_torque, or none "
                             "[default: held,min_velocity,local_disturbance for two or more independent joints, "
-                            "held for one]")
+                            "none for one]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",

@@ -115,7 +115,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     With ``seeds`` (names from :data:`~jdt_pin.dp.seeds.SEEDS`, or a
     comma-separated string; None: :data:`~jdt_pin.dp.seeds.SEEDS_ND` for
-    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (the held joint) for r = 1; ``()``: none) the motions a local optimiser
+    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (none) for r = 1; ``()``: none) the motions a local optimiser
     would start from (the held joints, local schemes) are polished too, after
     the DP's, and compete the same way (:mod:`jdt_pin.dp.seeds`):
     ``meta.candidates["seeds"]`` lists each one's status and objective, and
@@ -226,7 +226,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     # 3.-5. forward, evaluate, polish: each end's motion, then each seed's ---
     results, rows, seed_rows = [], [], []
     owners = []  # each result's origin: None (the DP's own end), ("end", row) or ("seed", row)
-    basins, basin_ends = [], []  # the converged polishes' independent positions, and each one's end
+    basins, basin_ends = [], []  # the converged polishes' (independent positions, objective), and each one's end
 
     def record(result: Result, row: dict | None):
         polished = result.meta.polish
@@ -237,7 +237,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                        joined=None if joined is None else basin_ends[joined])
         if result.ok and polished is not None and polished.accepted and report.get("success"):
             x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
-            basins.append(x)
+            basins.append((x, float(result.objective)))
             basin_ends.append(x[-1].tolist())
         results.append(result)
 
@@ -269,6 +269,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         results[best] = results[best].with_meta(candidates={
             "count": n_candidates, "ends": rows, "seeds": seed_rows,
             "own": {"status": results[0].status.value, "objective": float(results[0].objective),
+                    "objective_dp": predictions[0],
                     "objective_before": float(results[0].meta.polish.objective_before if results[0].meta.polish
                                               else results[0].objective)},
             "chosen": index if kind == "end" else None,
@@ -299,7 +300,7 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
 
     The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``.
 
-    ``basins``: the independent positions of the optima earlier polishes converged to (the polish
+    ``basins``: the (independent positions, objective) of the optima earlier polishes converged to (the polish
     stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
     """
     start = time.perf_counter()

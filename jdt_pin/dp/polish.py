@@ -47,8 +47,9 @@ points its node data did not solve (``points_outside`` in the report: e.g.
 difference stencils past the feasible region's edge); if it is not better than
 the DP's motion, or breaks a constraint, the DP's result is returned unchanged
 with the reason in its metadata. Given the optima of earlier polishes of the
-same problem (``basins``: the DP's other ends), a run stops once it comes
-within the corridors' resolution of one of them: it would end there.
+same problem (``basins``: the DP's other ends, the seeds), a run stops once it
+comes within the corridors' resolution of one of them, unless its objective is
+already below that optimum's: it would end there.
 """
 
 from __future__ import annotations
@@ -113,6 +114,10 @@ EXACT_MODEL_ERROR = 1e-3
 #: random r = 2 arm, 0.34 at a table optimum 3.6 % above the exact one nearby). On the shipped problems it is
 #: 5e-4 to 8e-3 (the Panda's P2: 0.19).
 EXACT_KKT = 0.1
+#: A polish in an earlier optimum's basin goes on where its objective is below that optimum's by more than this
+#: (relative; above the knot table's model error, 0.1 %): two optima that close in positions can differ (planar4
+#: P2: a seed stopped at 3.944 in the basin of one at 3.957, first-order residual 0.13).
+BELOW_BASIN = 2e-3
 
 
 def require_smooth(problem: Problem) -> None:
@@ -342,8 +347,9 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
          ) -> _Run:
     """SLSQP on ``model`` from accelerations ``a0`` (N, r), in rounds (module docstring).
 
-    ``basins``: independent positions (N + 1, r) of optima found before; the run stops at the first
-    iterate whose positions lie within ``radius`` of one of them at every sample (``joined``: its index).
+    ``basins``: (independent positions (N + 1, r), objective) of optima found before; the run stops at the
+    first iterate whose positions lie within ``radius`` of one of them at every sample (``joined``: its
+    index), unless the model's objective there is below that optimum's by more than :data:`BELOW_BASIN`.
     """
     # equality rows: rest at T (w_N = E v); inequality rows: terminal position, then the working set's rows
     N, r = model.N, model.r
@@ -402,8 +408,9 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
 
     def reached_basin(intermediate_result):  # SLSQP's per-iteration callback: stop in a basin found before
         x = model.states(point(intermediate_result.x).reshape(N, r))[0]
-        for i, basin in enumerate(basins):
-            if np.max(np.abs(x - basin)) < radius:
+        J = intermediate_result.fun * scale
+        for i, (basin, optimum) in enumerate(basins):
+            if np.max(np.abs(x - basin)) < radius and J >= optimum * (1.0 - BELOW_BASIN):
                 joined[0] = i
                 raise StopIteration
     v = a0.ravel().copy()
@@ -457,11 +464,13 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             interval, as :func:`jdt_pin.analysis.motion.continuous_integrals`).
         maxiter: SLSQP iterations in all (rounds of :data:`ROUND_ITERATIONS`, each from a fresh
             Gauss-Newton frame, until one converges).
-        basins: Independent positions (N + 1, r) [rad or m] at ``result``'s samples of optima found
-            before on the same problem (the other ends of :func:`jdt_pin.dp.driver.solve`). The polish
-            stops at the first iterate within a quarter of the knot table's position step (the
-            corridors' resolution) of one of them at every sample: it has reached that optimum's basin,
-            and would end there. ``optimizer["joined"]`` is that basin's index (None: it ran to its end).
+        basins: Pairs (independent positions (N + 1, r) [rad or m] at ``result``'s samples, objective)
+            of optima found before on the same problem (the other ends and seeds of
+            :func:`jdt_pin.dp.driver.solve`). The polish stops at the first iterate within a quarter of
+            the knot table's position step (the corridors' resolution) of one of them at every sample:
+            it has reached that optimum's basin, and would end there. An iterate already lower than
+            that optimum (by more than :data:`BELOW_BASIN`) goes on: it is not bound for it.
+            ``optimizer["joined"]`` is that basin's index (None: it ran to its end).
 
     Returns:
         The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds

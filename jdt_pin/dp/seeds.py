@@ -38,11 +38,9 @@ SEEDS = ("held", "min_velocity", "local_disturbance", "local_torque")
 #: The seeds a solve polishes when it does not say, for r >= 2 (measured on random 4R arms: two of 24 rows won
 #: by a seed, docs/benchmarks.md).
 SEEDS_ND = ("held", "min_velocity", "local_disturbance")
-#: The same for r = 1: the held joint only. Its DP's own motion reached the best optimum measured on random 3R
-#: arms (24 of 24 rows); the held seed is the start a user would try first, and next to the DP's optimum its
-#: polish stops in that basin within a few iterations (planar3: +0.0-0.15 s), while the local schemes'
-#: seeds would add their integration (about 0.25 s each).
-SEEDS_R1 = ("held",)
+#: The same for r = 1: none. Its DP's own motion reached the best optimum measured on random 3R arms (24 of 24
+#: rows, the held seed on or off), and the held seed's polish costs 0.1 s on planar3 and 0.4-1.0 s on the Panda.
+SEEDS_R1 = ()
 #: Largest integration step of a local scheme's seed [s]: a fifth of the schemes' own default. The seed is only
 #: a start; on planar3, planar4 and the Panda its velocities agree with 1 ms steps to 1.4e-6 rad/s, at a third
 #: to a fifth of the time (feedback gains 400 / 40: RK4 is stable to steps of about 0.1 s).
