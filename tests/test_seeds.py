@@ -69,3 +69,11 @@ def test_a_seed_wins_where_the_dps_lattice_misses_the_basin(tmp_path):
     summary = result.summary()
     assert "returned: the seed 'local_disturbance'" in summary and "seed motion (local_disturbance)" in summary
     assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info  # the file keeps it
+
+
+def test_a_solve_with_several_motions_shows_their_progress(capsys):
+    """One bar over the DP's ends and the seeds (their polishes are most of an r = 2 solve's time)."""
+    result = solve(load_problem("planar4"), "coarse", progress=True, candidates=1, seeds=("held",))
+    assert result.ok
+    err = capsys.readouterr().err
+    assert "motions: forward, evaluate, polish (2 DP ends, 1 seed)" in err

@@ -241,6 +241,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             basin_ends.append(x[-1].tolist())
         results.append(result)
 
+    n_motions = int(np.isfinite(predictions).sum()) + len(seed_list)
+    counts = [(n_motions - len(seed_list), "DP end"), (len(seed_list), "seed")]
+    bar = progress_bar(progress and n_motions > 1, n_motions, "motions: forward, evaluate" + (
+        ", polish" if polish else "") + " (" + ", ".join(f"{n} {w}{'s' * (n != 1)}" for n, w in counts if n) + ")")
     for c, prediction in enumerate(predictions):
         row = None if c == 0 else {"end": ends[c - 1].tolist(), "cost_to_come": float(come[c - 1]),
                                    "objective_dp": prediction if np.isfinite(prediction) else None,
@@ -252,6 +256,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                            meta.updated(objective_dp=prediction), polish, timings,
                            REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins), row)
             owners.append(None if row is None else ("end", len(rows) - 1))
+            bar.update(1)
         policies[c] = values[c] = None  # each end's policy is freed once its motion is built
     for name in seed_list:
         begin = time.perf_counter()
@@ -263,6 +268,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             record(_evaluated(problem, table, grid, times, motion, meta.updated(objective_dp=None), polish, timings,
                               (Status.OK,), basins), row)
             owners.append(("seed", len(seed_rows) - 1))
+        bar.update(1)
+    bar.close()
     best = _best(results)
     if n_candidates or seed_list:
         kind, index = owners[best] or (None, None)
