@@ -167,6 +167,36 @@ def _arm_dp(problem):
     return problem, dp, table
 
 
+def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_it_backtracked_to(tmp_path):
+    """The held start of a random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 7, P2).
+
+    Its table phase leaves the feasible region, is backtracked into it once, polished again, and
+    then leaves it where no backtrack finds a way in. That run used to be returned as it was, and
+    the evaluator rejected it (inverse kinematics fails at t = 1.35 s): the start came back
+    unpolished (9767.7). Now the last backtracked point goes on to the exact phase: 525.05.
+    """
+    from jdt_pin.dp.seeds import seed_motion
+    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
+
+    lengths = [0.8671482208767473, 0.566709047217165, 0.9476099738314662, 0.7090931821537538]
+    masses = [5.036840529445848, 3.743839025083002, 6.8520396241603025, 5.762973001513523]
+    q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
+    end, duration = [1.9579871331542322, 0.8730413417613074], 1.4966015617272992
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    start = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
+    assert start.ok
+    polished = polish_module.polish(problem, start, grid, table)
+    info = polished.meta.polish
+    assert info.accepted, info.reason
+    assert info.optimizer["restored"] >= 1 and polished.ok
+    assert polished.objective < 0.1 * start.objective
+
+
 def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_path, monkeypatch):
     """The knot table's interpolation error can make a stationary point of its own.
 

@@ -531,11 +531,14 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         return run
 
     def restored(m, a_from, run, shift):  # a run that left the feasible region: backtracked, then polished again
+        safe = None
         for attempt in range(RESTORE_ROUNDS):
             if run.joined is not None or _within(m, run.a):
                 break
             a_safe = _backtrack(m, a_from, run.a)
             if a_safe is None:
+                if safe is not None:  # no way back from this run: the last point backtracked into the region
+                    run = safe
                 break
             safe = run._replace(a=a_safe, J=m.evaluate(a_safe, derivatives=False)[0], ok=np.ones_like(run.ok),
                                 success=False, message="backtracked into the feasible region")
