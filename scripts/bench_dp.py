@@ -34,6 +34,7 @@ import numba
 from jdt_pin import Grid, load_problem, solve
 from jdt_pin.analysis.motion import continuous_integrals
 from jdt_pin.problem.grid import JointGrid, Range
+from jdt_pin.results.result import returned_motion
 
 
 def warm_up(problem) -> None:
@@ -119,10 +120,7 @@ def main(argv=None) -> int:
     prediction = own["objective_dp"] if own else m.objective_dp
     print(f"objective: DP prediction {prediction:.6g}, DP motion {dp_motion:.6g} (the DP's own end)")
     if m.candidates:
-        info = m.candidates
-        returned = (f"the seed {info['chosen_seed']!r}" if info.get("chosen_seed") else "the DP's own end"
-                    if info.get("chosen") is None else f"the end at {info['ends'][info['chosen']]['end']}")
-        print(f"returned: {returned}")
+        print(f"returned: {returned_motion(m.candidates)}")
     if m.polish is not None:
         po = m.polish
         print(f"polish: {'accepted' if po.accepted else 'not taken: ' + po.reason}; objective {m.objective:.6g} "

@@ -52,6 +52,7 @@ from ipopt_reference import ipopt_reference  # noqa: E402
 from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
 
 from jdt_pin import load_problem, solve  # noqa: E402
+from jdt_pin.analysis.local import start_motion  # noqa: E402
 from jdt_pin.analysis.motion import continuous_integrals  # noqa: E402
 from jdt_pin.dp.polish import polish  # noqa: E402
 from jdt_pin.dp.seeds import seed_motion  # noqa: E402
@@ -134,19 +135,8 @@ def local_best(problem, grid, objective="samples"):
     ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
     table = DynamicsTable(rmap, problem.q0, ranges, problem.task.duration, grid.knot_position_step,
                           grid.knot_dt)  # shared by the starts
-    s = times / times[-1]
     best = (math.inf, "-")
-    quintic = 30 * s**2 * (1 - s) ** 2 / times[-1]
-    starts = [(f"{move:+g} rad", np.outer(quintic, np.full(rmap.r, move))) for move in MOVES]  # every joint moves
-    motions = []
-    for name, w in starts:
-        w[-1] = 0.0
-        a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, rmap.r))])
-        x = np.empty((N + 1, rmap.r))
-        x[0] = x0
-        for k in range(N):
-            x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
-        motions.append((name, (x, w, a)))
+    motions = [(f"{move:+g} rad", start_motion(times, x0, np.full(rmap.r, move))) for move in MOVES]  # every joint
     for method in BASELINES:  # the independent velocity of a local scheme, brought to rest in the last step
         motion = seed_motion(problem, times, method)
         if motion is not None:

@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from ..dp.polish import polish, require_smooth
+from ..dp.seeds import motion_from_velocities
 from ..dp.table import DynamicsTable
 from ..errors import ArgumentError, JdtPinError
 from ..problem.grid import Grid
@@ -65,16 +66,9 @@ def start_motion(times: np.ndarray, x0: np.ndarray, move: np.ndarray):
     The speed follows the quintic's derivative at the samples (zero at the last);
     the acceleration is constant on each step and the positions follow from it.
     """
-    T, dt = times[-1], times[1] - times[0]
+    T = times[-1]
     s = times / T
-    w = np.outer(30.0 * s**2 * (1.0 - s) ** 2 / T, move)
-    w[-1] = 0.0
-    a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, len(move)))])
-    x = np.empty_like(w)
-    x[0] = x0
-    for k in range(len(times) - 1):
-        x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
-    return x, w, a
+    return motion_from_velocities(x0, np.outer(30.0 * s**2 * (1.0 - s) ** 2 / T, move), times[1] - times[0])
 
 
 def local_optimum(problem: Problem, preset: str | Grid = "default", starts: int = 0, seed: int = 0,

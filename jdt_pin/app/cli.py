@@ -478,7 +478,7 @@ def _cmd_solve(args) -> int:
     from ..dp.candidates import candidate_count
     from ..dp.driver import solve
     from ..dp.resources import estimate, require_memory
-    from ..dp.seeds import seed_names
+    from ..dp.seeds import seed_names, seeds_to_polish
     from ..problem.file import load_problem
 
     problem = _with_criterion(load_problem(args.problem), args)
@@ -491,9 +491,10 @@ def _cmd_solve(args) -> int:
             raise ArgumentError(f"--max-memory must be a positive number of GiB, got {args.max_memory:g}")
         max_memory = args.max_memory * 2**30
     candidates = candidate_count(problem, args.candidates)
-    seeds = seed_names(problem, args.seeds)
-    if seeds and args.no_polish and args.seeds is not None:
+    polish = False if args.no_polish else args.polish_objective
+    if args.no_polish and args.seeds is not None and seed_names(problem, args.seeds):  # named by its flag
         raise ArgumentError("--seeds are polished: they cannot be combined with --no-polish")
+    seeds = seeds_to_polish(problem, args.seeds, polish)
     require_memory(estimate(problem, problem.grid(args.preset), candidates), max_memory)  # before the output probe
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "
@@ -501,9 +502,8 @@ def _cmd_solve(args) -> int:
     output = _results_output(args, problem)
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
-    polish = False if args.no_polish else args.polish_objective
     result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory,
-                   candidates=candidates, seeds=seeds if polish else ())
+                   candidates=candidates, seeds=seeds)
     path = result.save(output)
     if not args.refine:  # every output is written: a Ctrl-C from here on does not undo the command
         args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE

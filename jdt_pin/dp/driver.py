@@ -80,7 +80,7 @@ from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
-from .seeds import seed_motion, seed_names
+from .seeds import seed_motion, seeds_to_polish
 from .stage import build_stage
 from .table import DynamicsTable
 
@@ -139,12 +139,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                                    or not math.isfinite(max_memory) or max_memory <= 0):
         raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     n_candidates = candidate_count(problem, candidates)
-    seed_list = seed_names(problem, seeds)
-    if seed_list and (not polish or problem.criterion.peak) and seeds is not None:
-        raise ArgumentError("seeds are polished: they need polish on and an integral criterion "
-                            f"(got polish={polish!r}, criterion {problem.criterion.name!r})")
-    if not polish or problem.criterion.peak:
-        seed_list = ()
+    seed_list = seeds_to_polish(problem, seeds, polish)
     grid = problem.grid(preset)
     require_memory(estimate(problem, grid, n_candidates), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"

@@ -70,6 +70,40 @@ def seed_names(problem: Problem, seeds) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))  # each once, in the order given
 
 
+def seeds_to_polish(problem: Problem, seeds, polish) -> tuple[str, ...]:
+    """The seeds a solve with ``polish`` (its ``polish`` argument) polishes: :func:`seed_names`, or none.
+
+    Seeds are polished: without the polish, or for a peak criterion (which is not polished), there are
+    none; asking for some there is an error.
+
+    Raises:
+        ArgumentError: As :func:`seed_names`, or seeds asked for (``seeds`` not None) that would not be polished.
+    """
+    names = seed_names(problem, seeds)
+    if not polish or problem.criterion.peak:
+        if names and seeds is not None:
+            raise ArgumentError("seeds are polished: they need the polish on and an integral criterion "
+                                f"(got polish={polish!r}, criterion {problem.criterion.name!r})")
+        return ()
+    return names
+
+
+def motion_from_velocities(x0: np.ndarray, w: np.ndarray, dt: float):
+    """(x, w, a), each (N + 1, r), of the velocities ``w`` on the DP's discretisation from ``x0``.
+
+    The velocity is brought to rest at the last sample (as every DP motion), the acceleration is constant
+    on each step of ``dt`` [s] and the positions follow from it.
+    """
+    w = np.array(w, dtype=float)
+    w[-1] = 0.0
+    a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, w.shape[1]))])
+    x = np.empty_like(w)
+    x[0] = x0
+    for k in range(len(w) - 1):
+        x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
+    return x, w, a
+
+
 def seed_motion(problem: Problem, times: np.ndarray, name: str):
     """The seed ``name``'s motion (x, w, a), each (N + 1, r), on the samples ``times``; None if its scheme diverged.
 
@@ -85,12 +119,4 @@ def seed_motion(problem: Problem, times: np.ndarray, name: str):
     baseline = run_baseline(problem, name, n_samples=n, dt=SEED_STEP)
     if len(baseline.t) != n or not np.allclose(baseline.t, times, rtol=0.0, atol=1e-9 * times[-1]):
         return None
-    w = np.array(baseline.qd[:, rmap.independent_index], dtype=float)
-    w[-1] = 0.0  # at rest at T, reached on the last step as every DP motion
-    dt = float(times[1] - times[0])
-    a = np.vstack([np.diff(w, axis=0) / dt, np.zeros((1, r))])
-    x = np.empty((n, r))
-    x[0] = x0
-    for k in range(n - 1):
-        x[k + 1] = x[k] + w[k] * dt + 0.5 * a[k] * dt * dt
-    return x, w, a
+    return motion_from_velocities(x0, baseline.qd[:, rmap.independent_index], float(times[1] - times[0]))

@@ -51,6 +51,14 @@ from .meta import ResultMeta, Status
 ARRAY_KEYS = ("t", "q", "qd", "qdd", "tau", "tau_d", "P1", "P2", "x_des", "x")
 
 
+def returned_motion(candidates: dict) -> str:
+    """Which motion a solve returned, from its ``meta.candidates``: the DP's own end, another end or a seed."""
+    chosen, seed = candidates.get("chosen"), candidates.get("chosen_seed")
+    if seed is not None:
+        return f"the seed {seed!r}"
+    return "the DP's own end" if chosen is None else f"the end at {candidates['ends'][chosen]['end']}"
+
+
 @dataclass(frozen=True)
 class Result:
     """A solved (or infeasible) problem; see the module docstring for the fields."""
@@ -151,16 +159,13 @@ class Result:
                     return f"{row['objective']:.6g}" + (" (stopped in an earlier optimum's basin)"
                                                         if row.get("joined") is not None else "")
 
-                chosen, seed = m.candidates.get("chosen"), m.candidates.get("chosen_seed")
-                returned = ("the DP's own end" if chosen is None and seed is None else
-                            f"the end at {ends[chosen]['end']}" if seed is None else f"the seed {seed!r}")
                 if ends or m.candidates.get("count"):
                     lines.append(f"other ends: {len(ends)} polished ("
                                  + ("; ".join(outcome(row) for row in ends) or "none found") + ")")
                 if seeds:
                     lines.append(f"seeds: {len(seeds)} polished ("
                                  + "; ".join(f"{row['seed']} {outcome(row)}" for row in seeds) + ")")
-                lines.append(f"returned: {returned}")
+                lines.append(f"returned: {returned_motion(m.candidates)}")
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
             if m.robot is not None and m.robot.gravity_feedforward:
