@@ -37,10 +37,10 @@ def test_counts_equal_the_lattice_and_the_knot_table(name):
         assert (needs.positions, needs.velocities) == lattice.shape
         assert needs.stages == lattice.n_steps + 1 and needs.controls == lattice.n_controls
         assert needs.memory["policy"] == 2 * lattice.n_steps * lattice.shape[0] * lattice.shape[1]
-        # r = 1 keeps the stage values (float32) for the forward pass's guard where they fit, as the solve does
+        # the stage values (float32) are kept for the forward pass's guard where they fit, as the solve does
         from jdt_pin.dp.driver import Values
 
-        kept = lattice.continuous_control and Values(lattice.n_steps, lattice.shape).kept
+        kept = Values(lattice.n_steps, lattice.shape).kept
         assert needs.memory.get("values", 0) == (4 * lattice.n_steps * lattice.shape[0] * lattice.shape[1]
                                                  if kept else 0)
     if name == "planar3":  # one knot table, built (the others take seconds)

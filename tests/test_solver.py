@@ -448,6 +448,57 @@ def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
         np.testing.assert_allclose(V[end][np.isfinite(V[end])], expected[np.isfinite(expected)], rtol=1e-12)
 
 
+def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
+    """The forward pass's guard weighs an off-grid state as the backward pass does (r = 2, numpy against numba).
+
+    At every node of a random stage (infeasible corners, torque bounds) the least of
+    :meth:`NDBackend.step_values` over the enumerated controls is the kernel's value there, inf where the
+    kernel has none, and :meth:`NDBackend.best_acceleration` is a control that reaches it.
+    """
+    from jdt_pin.dp.backend_nd import Controls, Effort, Lattice, NDBackend, Nodes, backward_stage_nd
+    from jdt_pin.dp.discretisation import product_points
+
+    r, dt = 2, 0.0937
+    pos_axes = [np.linspace(-0.3, 0.3, 5), np.linspace(0.0, 0.4, 4)]
+    vel_axes = [np.linspace(-1.0, 1.0, 5)] * 2
+    axes = pos_axes + vel_axes
+    counts = np.array([len(a) for a in axes])
+    strides = np.array([int(np.prod(counts[d + 1:])) for d in range(4)])
+    positions, velocities = product_points(pos_axes), product_points(vel_axes)
+    n_pos, n_vel = len(positions), len(velocities)
+    lattice = Lattice(positions, velocities, dt, np.array([a[0] for a in axes]), np.array([a[1] - a[0] for a in axes]),
+                      counts, strides, np.stack(np.unravel_index(np.arange(n_pos), counts[:2]), axis=1))
+    controls = Controls(product_points([np.linspace(-7.1, 7.1, 5)] * 2), np.array([-3.0, -4.0]), np.array([3.0, 4.0]),
+                        True)
+    n = n_pos * n_vel
+    p2 = rng.normal(size=(n, r, r))
+    nodes = Nodes(rng.random(n) > 0.1, rng.random(n) * 5, rng.normal(size=(n, r)), p2 @ p2.transpose(0, 2, 1),
+                  rng.normal(size=(n, r)), rng.normal(size=(n_pos, r, r)) * 0.3, np.zeros((n, 3)),
+                  np.zeros((n_pos, 3, r)))
+    V_next = rng.random((1, n)) * 10
+    V_next[rng.random((1, n)) < 0.25] = np.inf
+    V, _, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, False, False, np.inf)
+    backend = NDBackend.__new__(NDBackend)  # the kernel's structs, without a problem
+    backend.lattice, backend.controls, backend.effort = lattice, controls, Effort(np.ones(3), False)
+    backend.peak, backend.bound = False, np.inf
+    backend.w_bounds = (np.array([a[0] for a in vel_axes]), np.array([a[-1] for a in vel_axes]))
+    found = 0
+    for p, v in itertools.product(range(n_pos), range(n_vel)):
+        node = p * n_vel + v
+        one = Nodes(nodes.ok[[node]], nodes.p0[[node]], nodes.p1[[node]], nodes.p2[[node]], nodes.c_ind[[node]],
+                    nodes.B[[p]], nodes.tc[[node]], nodes.tu[[p]])  # local node 0: the state itself
+        values = backend.step_values(one, V_next[0].reshape(n_pos, n_vel), positions[p], velocities[v],
+                                     controls.points)
+        best = backend.best_acceleration(one, V_next[0].reshape(n_pos, n_vel), positions[p], velocities[v])
+        if np.isfinite(V[0, node]):
+            found += 1
+            assert values.min() == pytest.approx(V[0, node], rel=1e-12)
+            assert any(np.array_equal(best, c) for c in controls.points[values == values.min()])
+        else:
+            assert not np.isfinite(values).any() and best is None
+    assert n // 10 < found < n  # the bounds and missing corners decided, but not everything
+
+
 def test_r2_coarse_solve_of_planar4():
     problem = load_problem(ROBOTS / "planar4.toml")
     result = solve(problem, "coarse")

@@ -34,6 +34,7 @@ The kernel takes four small structs: :class:`Lattice`, :class:`Controls`,
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import NamedTuple
 
@@ -341,6 +342,113 @@ class NDBackend:
                                                  self.peak, self.bound)
         return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
                 evaluated * len(V_next))
+
+    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray):
+        """The DP's own minimiser at local node 0 of ``nodes``, the actual state (x, w): its acceleration (r,).
+
+        The backward pass's minimisation (every enumerated control, stage cost
+        plus the multilinear cost-to-go of ``V_next`` with its landing rule) at
+        a state off the grid; None where no control is feasible there.
+        """
+        values = self.step_values(nodes, V_next, x, w, self.controls.points)
+        best = int(np.argmin(values))
+        return self.controls.points[best].copy() if np.isfinite(values[best]) else None
+
+    def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
+                    accelerations: np.ndarray) -> np.ndarray:
+        """Stage cost P dt (peak: max with) plus the cost-to-go of each acceleration (M, r) from the state (x, w).
+
+        The state is local node 0 of ``nodes`` (built with the stage cost); the
+        cost-to-go is the backward pass's: multilinear over the landing cell's
+        feasible corners of ``V_next`` (n_pos, n_vel), infeasible below
+        :data:`FEASIBLE_WEIGHT`. inf where the node is infeasible, a bound at
+        the state is broken (control, effort, ``peak_bound``) or the landing is
+        off the grid or infeasible.
+        """
+        dt, r = self.lattice.dt, len(w)
+        A = np.asarray(accelerations, dtype=float).reshape(-1, r)
+        out = np.full(len(A), np.inf)
+        if not nodes.ok[0]:
+            return out
+        keep = self._within_bounds(nodes, w, A, 0, 0)
+        cost = nodes.p0[0] + A @ nodes.p1[0] + np.einsum("md,de,me->m", A, nodes.p2[0], A)
+        keep &= cost <= self.bound
+        value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt)
+        total = np.maximum(value, cost) if self.peak else value + cost * dt
+        out[keep] = total[keep]
+        return out
+
+    def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:
+        """About ``count`` accelerations (M, r): a product grid over the enumerated range and the velocity grid.
+
+        Each axis spans the enumerated controls' range intersected with the
+        accelerations that keep the velocity on the grid (torque and effort
+        bounds are left to :meth:`step_values`); (0, r) when that box is empty.
+        """
+        dt, r = self.lattice.dt, len(w)
+        points = self.controls.points
+        lo = np.maximum(points.min(axis=0), (self.w_bounds[0] - w) / dt)
+        hi = np.minimum(points.max(axis=0), (self.w_bounds[1] - w) / dt)
+        if np.any(lo > hi):
+            return np.zeros((0, r))
+        per_axis = max(2, int(round(count ** (1.0 / r))))
+        axes = [np.linspace(a, b, per_axis) for a, b in zip(lo, hi)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, r)
+
+    def admits(self, nodes: Nodes, w: np.ndarray, last: bool) -> np.ndarray:
+        """Which states (M,) — position node m with velocity ``w[m]`` of ``nodes`` — a solve may stand at.
+
+        ``nodes`` is built on M positions and the M velocities ``w`` (M, r);
+        its diagonal is each state: feasible (every node rule, exactly at that
+        state) and, when ``last``, able to take the stopping step a = -w / dt
+        within the control and effort bounds there.
+        """
+        M = len(w)
+        ok = np.asarray(nodes.ok).reshape(M, M)[np.arange(M), np.arange(M)].copy()
+        if last:
+            for m in np.flatnonzero(ok):
+                ok[m] = self._within_bounds(nodes, w[m], (-w[m] / self.lattice.dt)[None, :], m, m)[0]
+        return ok
+
+    def _within_bounds(self, nodes: Nodes, w: np.ndarray, A: np.ndarray, p: int, v: int) -> np.ndarray:
+        """Which accelerations (M, r) keep the control and effort bounds at local node (p, v) (velocity ``w``)."""
+        n_vel = len(nodes.ok) // nodes.B.shape[0]
+        node = p * n_vel + v
+        u = self.controls
+        ok = np.ones(len(A), dtype=bool)
+        U = nodes.c_ind[node] + A @ nodes.B[p].T if u.torque else A
+        ok &= np.all((U >= u.lower - 1e-9) & (U <= u.upper + 1e-9), axis=1)
+        if self.effort.enabled:
+            tau = nodes.tc[node] + A @ nodes.tu[p].T
+            ok &= np.all(np.abs(tau) <= self.effort.limits, axis=1)
+        return ok
+
+    def _landing_values(self, V_next: np.ndarray, X: np.ndarray, W: np.ndarray) -> np.ndarray:
+        """The backward pass's cost-to-go (M,) at landing states (X, W), each (M, r); inf off the grid or infeasible."""
+        lat = self.lattice
+        f = (np.hstack([X, W]) - lat.origins) / lat.steps
+        index = np.floor(f)
+        frac = f - index
+        index = index.astype(np.int64)
+        up = frac > 1.0 - SNAP  # the kernel's snapping (:func:`~jdt_pin.dp.lattice.cell`)
+        index[up] += 1
+        frac[up | (frac < SNAP)] = 0.0
+        top = lat.counts - 1
+        on_grid = np.all((index >= 0) & (index <= top) & ~((frac > 0.0) & (index + 1 > top)), axis=1)
+        flat_values = V_next.reshape(-1)
+        total, weight = np.zeros(len(f)), np.zeros(len(f))
+        for bits in itertools.product((0, 1), repeat=f.shape[1]):
+            b = np.array(bits)
+            corner_weight = np.prod(np.where(b, frac, 1.0 - frac), axis=1)
+            flat = np.minimum(index + b, top).clip(0) @ lat.strides
+            value = flat_values[flat]
+            use = on_grid & (corner_weight > 0.0) & np.isfinite(value)
+            total[use] += corner_weight[use] * value[use]
+            weight[use] += corner_weight[use]
+        out = np.full(len(f), np.inf)
+        good = on_grid & (weight >= FEASIBLE_WEIGHT)
+        out[good] = total[good] / np.where(weight[good] < 1.0 - 1e-12, weight[good], 1.0)
+        return out
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
         """The acceleration (r,) of control ``code`` (the same at every node (i, j) of ``nodes``)."""

@@ -754,7 +754,7 @@ class R1Backend:
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
                     accelerations: np.ndarray) -> np.ndarray:
-        """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) from the actual state (x, w).
+        """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) or (M, 1) from the state (x, w).
 
         The state is local node (0, 0) of ``nodes`` (built with the stage
         cost); inf where the landing is off the grid or infeasible by the DP's
@@ -764,7 +764,7 @@ class R1Backend:
         dt = self.axes.dt
         out = np.full(len(accelerations), np.inf)
         p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
-        for m, a in enumerate(np.asarray(accelerations, dtype=float)):
+        for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
             i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
             j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
             if i >= 0 and j >= 0:

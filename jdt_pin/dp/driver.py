@@ -21,8 +21,8 @@ number r of independent joints:
    state (the interpolated corners lag behind a fast-moving constraint
    boundary, e.g. an obstacle's, and the DP's rule admits half a cell past
    one) — the step takes the best admissible acceleration by the DP's own
-   stage cost plus cost-to-go (r = 1, from the stage values, kept when they
-   fit: :class:`Values`; :func:`_guarded`). The last step brings the
+   stage cost plus cost-to-go (from the stage values, kept when they fit:
+   :class:`Values`; :func:`_guarded`). The last step brings the
    independent velocity exactly to zero;
 4. **evaluate** — the reconstructed motion is re-solved with Pinocchio
    (IK, RNEA, :func:`~jdt_pin.results.evaluate_motion`): τ, τd, P1, P2 and the
@@ -291,7 +291,7 @@ def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend,
     start = time.perf_counter()
     xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
     timings["forward"] = timings.get("forward", 0.0) + time.perf_counter() - start
-    meta = meta.updated(guarded_steps=guarded if lattice.continuous_control else None)
+    meta = meta.updated(guarded_steps=guarded if values is not None and values.kept else None)
     return _evaluated(problem, table, grid, lattice.times, (xs, ws, accels), meta, polish, timings, repairable,
                       basins)
 
@@ -526,7 +526,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             a = backend.clip(nodes, total / weight, w)
             if V_next is not None:
                 interpolated = a
-                a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], x, w, a, k + 1 == N - 1)
+                a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], dt, x, w, a, k + 1 == N - 1)
                 guarded += a is not interpolated
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
@@ -538,7 +538,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
 GUARD_CANDIDATES = 65
 
 
-def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, x, w, a,
+def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, dt: float, x, w, a,
              last: bool) -> np.ndarray:
     """The forward step's acceleration ``a``, or a better one where ``a`` lands where no solve may stand.
 
@@ -554,24 +554,24 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
     cost-to-go among those that land admissibly (the DP's minimiser when
     none does).
     """
-    dt = backend.axes.dt
+    r = len(x)
 
     def admitted(accelerations):
-        A = np.asarray(accelerations, dtype=float).reshape(-1, 1)
+        A = np.asarray(accelerations, dtype=float).reshape(-1, r)
         X, W = x + w * dt + 0.5 * A * dt * dt, w + A * dt
         landing = backend.prepare(build_stage(problem, table.nodes(t_next, X), W, cost=False))
         return backend.admits(landing, W, last)
 
-    if np.isfinite(backend.step_values(nodes, V_next, x, w, a)[0]) and admitted(a)[0]:
+    if np.isfinite(backend.step_values(nodes, V_next, x, w, a[None, :])[0]) and admitted(a)[0]:
         return a
     best = backend.best_acceleration(nodes, V_next, x, w)
-    candidates = np.concatenate([a, backend.accelerations(nodes, w, GUARD_CANDIDATES)]
-                                + ([] if best is None else [best]))
+    candidates = np.vstack([a[None, :], backend.accelerations(nodes, w, GUARD_CANDIDATES).reshape(-1, r)]
+                           + ([] if best is None else [best[None, :]]))
     values = backend.step_values(nodes, V_next, x, w, candidates)
     good = np.isfinite(values) & admitted(candidates)
     if not good.any():
         return a if best is None else best
-    return candidates[good][[int(np.argmin(values[good]))]]
+    return candidates[good][int(np.argmin(values[good]))]
 
 
 def _nearest_code(lattice: StateGrid, codes: np.ndarray, located) -> int | None:

@@ -26,13 +26,13 @@ from ..redundancy.polynomial import NodePolynomial
 from .discretisation import enumerated_counts, table_bounds
 from .table import DynamicsTable
 
-#: The stage values (r = 1) are kept for the forward pass when they take at most this [bytes]
+#: The stage values are kept for the forward pass when they take at most this [bytes]
 #: (:class:`~jdt_pin.dp.driver.Values`); above it the forward pass interpolates the policy alone.
 VALUES_AT_MOST = 256 * 2**20
 
 
 def keeps_values(n_stages: int, nodes_per_stage: int) -> bool:
-    """Whether an r = 1 solve keeps its stage values (float32) for the forward pass: at most :data:`VALUES_AT_MOST`."""
+    """Whether a solve keeps its stage values (float32) for the forward pass: at most :data:`VALUES_AT_MOST`."""
     return 4 * n_stages * nodes_per_stage <= VALUES_AT_MOST
 
 
@@ -128,7 +128,7 @@ def estimate(problem: Problem, grid: Grid, candidates: int = 0) -> Needs:
         "policy": 2 * n_steps * per_stage * passes,
         "stage_arrays": STAGES_ALIVE * per_stage * node_bytes + positions * 8 * width * 4,
     }
-    if not counts and keeps_values(n_steps, per_stage):  # r = 1 keeps the stage values for the forward pass
+    if keeps_values(n_steps, per_stage):  # the stage values, kept for the forward pass's guard
         memory["values"] = 4 * n_steps * per_stage * passes
     return Needs(n_steps + 1, positions, velocities, controls, knots, memory,
                  {"precompute": knots * SECONDS_PER_KNOT, "backward": backward})

@@ -25,8 +25,8 @@ key                  content (SI units)
 ``policy_bytes``     memory of the DP policy [bytes]; ``policy_compressed``: kept
                      zlib-compressed stage by stage (large grids)
 ``guarded_steps``    forward-pass steps whose interpolated acceleration would have
-                     landed where no solve may stand, replaced by the guard (r = 1
-                     DP results; :func:`jdt_pin.dp.driver._guarded`)
+                     landed where no solve may stand, replaced by the guard (DP
+                     results whose stage values were kept; :func:`jdt_pin.dp.driver._guarded`)
 ``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
                      :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
                      the DP's own end's ``status``, ``objective``, ``objective_dp`` (its
