@@ -72,13 +72,14 @@ def fk(lengths, q):
 
 
 #: Problem families: "arms" (3R, wrist independent), "stops" (the same with an elbow stop near the
-#: start, which splits the wrist's motions into corridors), "r2" (4R, the last two joints independent).
-FAMILIES = ("arms", "stops", "r2")
+#: start, which splits the wrist's motions into corridors), "r2" (4R, the last two joints independent),
+#: "r2-stops" (the same 4R arms with an elbow stop).
+FAMILIES = ("arms", "stops", "r2", "r2-stops")
 
 
 def draw_case(rng, family="arms"):
     """(lengths, masses, q0, end point, duration, joint limits or None, independent joints) of one random case."""
-    n = 4 if family == "r2" else 3
+    n = 4 if family.startswith("r2") else 3
     while True:
         lengths = rng.uniform(0.4, 1.0, n) if n == 4 else rng.uniform(0.5, 1.2, n)
         masses = rng.uniform(2.0, 12.0, n)
@@ -93,9 +94,10 @@ def draw_case(rng, family="arms"):
         inner = max(0.0, lengths.max() - (lengths.sum() - lengths.max()))
         if np.all((radius > inner + 0.15 * reach) & (radius < 0.85 * reach)):  # the whole line well inside
             limits = None
-            if family == "stops":  # the elbow may not move more than 0.05-0.4 rad to one side of its start
+            if family.endswith("stops"):  # the elbow may not move more than 0.05-0.4 rad to one side of its start
                 gap = rng.uniform(0.05, 0.4)
-                limits = [None, (q0[1] - gap, math.pi) if rng.random() < 0.5 else (-math.pi, q0[1] + gap), None]
+                limits = [None, (q0[1] - gap, math.pi) if rng.random() < 0.5 else (-math.pi, q0[1] + gap)]
+                limits += [None] * (n - 2)
             independent = [f"joint{i}" for i in range(3, n + 1)] if n == 4 else ["joint3"]
             return lengths, masses, q0, end, float(rng.uniform(0.5, 2.0)), limits, independent
 
@@ -194,7 +196,8 @@ def main(argv=None) -> int:
     parser.add_argument("--objective", default="samples", choices=("samples", "continuous"),
                         help="what the polish and the local optimiser minimise (and the table compares)")
     parser.add_argument("--family", default="arms", choices=FAMILIES,
-                        help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2")
+                        help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2; "
+                             "r2-stops: 4R with an elbow stop")
     parser.add_argument("--no-ipopt", action="store_true", help="leave out the CasADi + IPOPT reference")
     parser.add_argument("--solve-only", action="store_true",
                         help="only the DP + polish (no local starts, no IPOPT): to compare two versions of the solver")

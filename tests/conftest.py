@@ -23,15 +23,16 @@ MASSES = (10.0, 8.0, 5.0)
 
 
 # ------------------------------------------------------------------ helpers
-def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, criterion: str):
+def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, criterion: str, limits=None):
     """A random 4R arm of ``scripts/bench_local.py --family r2`` as a problem (joints 3 and 4 independent).
 
-    Horizontal plane, torque control, no effort limits, free end; ``end`` (2,) [m], ``duration`` [s].
+    Horizontal plane, torque control, no effort limits, free end; ``end`` (2,) [m], ``duration`` [s];
+    ``limits``: optional (lower, upper) [rad] or None per joint (``--family r2-stops``: an elbow stop).
     """
     sys.path.insert(0, str(ROOT / "scripts"))
     from make_planar_arm_urdf import planar_arm_urdf
 
-    (folder / "arm.urdf").write_text(planar_arm_urdf("arm", list(lengths), list(masses)))
+    (folder / "arm.urdf").write_text(planar_arm_urdf("arm", list(lengths), list(masses), limits=limits))
     spec = {
         "name": "r2arm", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},

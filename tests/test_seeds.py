@@ -77,3 +77,31 @@ def test_a_solve_with_several_motions_shows_their_progress(capsys):
     assert result.ok
     err = capsys.readouterr().err
     assert "motions: forward, evaluate, polish (2 DP ends, 1 seed)" in err
+
+
+def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path):
+    """A random 4R arm with an elbow stop (``bench_local.py --family r2-stops`` seed 1, case 1, P1).
+
+    Its start lies next to the inverse kinematics' fold in (q3, q4): the knots around it fail, so the DP
+    has no motion at all. The seeds do not need the lattice: the solve returns the best valid one, and
+    says what the DP found.
+    """
+    lengths = [0.5291309002977842, 0.7835988280399527, 0.8830328998870058, 0.9782025237069826]
+    masses = [3.505248304211775, 6.822123881993365, 10.947158621961735, 6.227169069454373]
+    q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
+    end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
+    limits = [None, (1.293246847261601, 3.141592653589793), None, None]
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance", limits)
+    alone = solve(problem, "auto", candidates=0, seeds=())
+    assert alone.status == "infeasible" and "at t = 0 s (the start)" in alone.meta.reason
+    result = solve(problem, "auto", candidates=0)
+    assert result.ok
+    info = result.meta.candidates
+    assert info["own"]["status"] == "infeasible" and info["own"]["reason"] == alone.meta.reason
+    assert info["own"]["objective"] is None and info["own"]["objective_dp"] is None
+    valid = [row for row in info["seeds"] if row["status"] == "ok"]
+    assert valid and result.objective == pytest.approx(min(row["objective"] for row in valid), rel=1e-12)
+    assert info["chosen_seed"] == min(valid, key=lambda row: row["objective"])["seed"]
+    summary = result.summary()
+    assert "the DP: no motion within the bounds" in summary and f"returned: the seed '{info['chosen_seed']}'" in summary
+    assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info

@@ -213,10 +213,12 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         policy_bytes=int(policies[0].nbytes),
         policy_compressed=policies[0].compressed,
     )
+    dp_reason = None
     if not np.isfinite(predictions[0]):
-        reason = "no motion within the bounds: " + infeasibility_reason(problem, grid, lattice, table, backend, land,
-                                                                         infeasible_stage)
-        return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=reason)), timings)
+        dp_reason = "no motion within the bounds: " + infeasibility_reason(problem, grid, lattice, table, backend,
+                                                                            land, infeasible_stage)
+        if not seed_list:
+            return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=dp_reason)), timings)
 
     # 3.-5. forward, evaluate, polish: each end's motion, then each seed's ---
     results, rows, seed_rows = [], [], []
@@ -246,7 +248,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                                    "status": Status.INFEASIBLE.value, "objective": None}
         if row is not None:
             rows.append(row)
-        if np.isfinite(prediction):
+        if row is None and dp_reason is not None:  # the lattice holds no motion; the seeds may still find one
+            results.append(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=dp_reason)))
+            owners.append(None)
+        elif np.isfinite(prediction):
             record(_motion(problem, table, lattice, backend, grid, policies[c], values[c],
                            meta.updated(objective_dp=prediction), polish, timings,
                            REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins), row)
@@ -268,14 +273,19 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     best = _best(results)
     if n_candidates or seed_list:
         kind, index = owners[best] or (None, None)
-        results[best] = results[best].with_meta(candidates={
+        own = results[0]
+        changes = {"candidates": {
             "count": n_candidates, "ends": rows, "seeds": seed_rows,
-            "own": {"status": results[0].status.value, "objective": float(results[0].objective),
-                    "objective_dp": predictions[0],
-                    "objective_before": float(results[0].meta.polish.objective_before if results[0].meta.polish
-                                              else results[0].objective)},
+            "own": {"status": own.status.value, "objective": float(own.objective) if own.ok or len(own.t) else None,
+                    "objective_dp": predictions[0] if np.isfinite(predictions[0]) else None,
+                    "objective_before": float(own.meta.polish.objective_before if own.meta.polish
+                                              else own.objective) if len(own.t) else None,
+                    "reason": dp_reason},
             "chosen": index if kind == "end" else None,
-            "chosen_seed": seed_rows[index]["seed"] if kind == "seed" else None})
+            "chosen_seed": seed_rows[index]["seed"] if kind == "seed" else None}}
+        if dp_reason is not None and best == 0:  # neither the DP nor a seed has a valid motion
+            changes["reason"] = f"{dp_reason}; and no seed ({', '.join(seed_list)}) gave a valid motion"
+        results[best] = results[best].with_meta(**changes)
     return _finish(results[best], timings)
 
 

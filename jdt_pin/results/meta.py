@@ -30,7 +30,9 @@ key                  content (SI units)
 ``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
                      :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
                      the DP's own end's ``status``, ``objective``, ``objective_dp`` (its
-                     prediction) and ``objective_before`` (its DP motion's, before the polish); ``ends``, each with
+                     prediction), ``objective_before`` (its DP motion's, before the polish) and
+                     ``reason`` (null, or why the DP's lattice holds no motion at all: the seeds
+                     still ran, and the result is the best valid one); ``ends``, each with
                      ``end`` (independent coordinates), ``cost_to_come``, ``objective_dp``,
                      ``status``, ``objective``, ``joined`` (null, or the end of an earlier
                      optimum whose basin its polish reached, where it stopped); ``seeds``,

@@ -165,6 +165,8 @@ class Result:
                 if seeds:
                     lines.append(f"seeds: {len(seeds)} polished ("
                                  + "; ".join(f"{row['seed']} {outcome(row)}" for row in seeds) + ")")
+                if m.candidates.get("own", {}).get("reason"):
+                    lines.append(f"the DP: {m.candidates['own']['reason']}")
                 lines.append(f"returned: {returned_motion(m.candidates)}")
             if m.gravity_share:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
