@@ -228,6 +228,7 @@ def main(argv=None) -> int:
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (
                     own["objective_before"] if own else
                     result.meta.polish.objective_before if result.meta.polish else result.objective)
+                dp = math.nan if dp is None else dp  # the DP's lattice held no motion (a seed may be returned)
                 local, which = (math.inf, "-") if args.solve_only else local_best(problem, grid, args.objective)
                 ipopt = ipopt_best(problem, grid) if use_ipopt else math.inf
                 best = min(local, ipopt)

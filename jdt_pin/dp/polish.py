@@ -506,7 +506,9 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
 
     def corridor(m, x, shift):  # the table's corridors around x; on exact data, widened where exact IK solves
         found = _corridor(table, times, x, x_range, step, shift)
-        return _widened(m.table, times, x, found, x_range, step) if isinstance(m.table, ExactNodes) else found
+        if not isinstance(m.table, ExactNodes):
+            return found
+        return _widened(m.table, times, x, _containing(m.table, times, x, found), x_range, step)
 
     def exact_model(a, warm):  # the model on exact node data, warm-started from configurations ``warm``
         exact = copy.copy(model)
@@ -686,6 +688,23 @@ def _corridor(table: DynamicsTable, times: np.ndarray, x: np.ndarray, x_range: n
             while hi < m - 1 and ok[k, hi + 1]:
                 hi += 1
             out[k, d] = axis[lo], axis[hi]
+    return out
+
+
+def _containing(exact: ExactNodes, times: np.ndarray, x: np.ndarray, corridor: np.ndarray) -> np.ndarray:
+    """``corridor`` (N + 1, r, 2) stretched to hold each sample of ``x`` that exact inverse kinematics solves.
+
+    A sample the knot table calls infeasible (within a stencil's width of a fold, where a polish on
+    exact data may go) gets the table's nearest run as its corridor, which does not hold it: a
+    corridor re-centred on a motion there would move it, and one built at a start there would hold it
+    away from where it stands. Measured on a random 4R arm whose start lies next to the fold
+    (``bench_local.py --family r2-stops`` seed 1, case 1, P1): the seeds' polishes ended at 1102 and
+    1698 against the bound of such a corridor, and at 796 and 741 with it stretched.
+    """
+    solved = exact.points(times, x).ok
+    out = corridor.copy()
+    out[solved, :, 0] = np.minimum(out[solved, :, 0], x[solved])
+    out[solved, :, 1] = np.maximum(out[solved, :, 1], x[solved])
     return out
 
 
