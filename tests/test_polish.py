@@ -197,6 +197,47 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     assert polished.objective < 0.1 * start.objective
 
 
+def test_corridors_on_exact_data_hold_the_samples_that_stand_next_to_the_fold(tmp_path):
+    """A random 4R arm with an elbow stop whose start lies next to the inverse kinematics' fold in (q3, q4).
+
+    (``scripts/bench_local.py --family r2-stops`` seed 1, case 1, P1.) The minimum-norm velocity seed's
+    samples there are solved exactly but lie outside the knot table's feasible region, whose nearest run
+    was their corridor: the polish ended against its bound at 1101.7. With each corridor stretched to
+    hold its (exactly solved) sample, the polish ends below the objective CasADi + IPOPT reaches from the
+    held start on the same samples, 874.557 (``scripts/ipopt_reference.py``, through the bench).
+    """
+    from jdt_pin.dp.exact import ExactNodes
+    from jdt_pin.dp.seeds import seed_motion
+    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
+
+    lengths = [0.5291309002977842, 0.7835988280399527, 0.8830328998870058, 0.9782025237069826]
+    masses = [3.505248304211775, 6.822123881993365, 10.947158621961735, 6.227169069454373]
+    q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
+    end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
+    limits = [None, (1.293246847261601, 3.141592653589793), None, None]
+    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance", limits)
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    x, w, a = seed_motion(problem, times, "min_velocity")
+    start = evaluate_motion(problem, times, x, w, a, problem_meta(problem, "min_velocity"))
+    assert start.ok and not table.feasible(times, x).all()  # it starts where the table has no stencil
+    exact = ExactNodes(problem.redundancy, times, start.q)
+    x_range = np.array(grid.position_bounds(problem.redundancy.independent_joints))
+    step = grid.knot_position_step / 4
+    found = polish_module._corridor(table, times, x, x_range, step, True)
+    outside = np.any((x < found[:, :, 0] - 1e-12) | (x > found[:, :, 1] + 1e-12), axis=1)
+    assert outside.any()  # the table's nearest run does not hold those samples
+    held = polish_module._containing(exact, times, x, found)
+    assert np.all((held[:, :, 0] <= x) & (x <= held[:, :, 1]))
+    np.testing.assert_array_equal(held[~outside], found[~outside])  # the others' corridors are the table's
+    polished = polish_module.polish(problem, start, grid, table)
+    assert polished.ok and polished.meta.polish.accepted, polished.meta.polish.reason
+    assert polished.objective < 874.557
+
+
 def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_path, monkeypatch):
     """The knot table's interpolation error can make a stationary point of its own.
 
