@@ -44,6 +44,19 @@ def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, crite
     return problem_from_dict(spec, base_dir=folder)
 
 
+def fold_start_arm(folder: Path, criterion: str):
+    """A 4R arm with an elbow stop whose start lies next to the inverse kinematics' fold in (q3, q4).
+
+    ``scripts/bench_local.py --family r2-stops`` seed 1, case 1: the knots around its start have no solution.
+    """
+    lengths = [0.5291309002977842, 0.7835988280399527, 0.8830328998870058, 0.9782025237069826]
+    masses = [3.505248304211775, 6.822123881993365, 10.947158621961735, 6.227169069454373]
+    q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
+    end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
+    limits = [None, (1.293246847261601, 3.141592653589793), None, None]
+    return four_link_arm(folder, lengths, masses, q0, end, duration, criterion, limits)
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ROOT, four_link_arm
+from conftest import ROOT, fold_start_arm, four_link_arm
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
@@ -210,12 +210,7 @@ def test_corridors_on_exact_data_hold_the_samples_that_stand_next_to_the_fold(tm
     from jdt_pin.dp.seeds import seed_motion
     from jdt_pin.results.evaluate import evaluate_motion, problem_meta
 
-    lengths = [0.5291309002977842, 0.7835988280399527, 0.8830328998870058, 0.9782025237069826]
-    masses = [3.505248304211775, 6.822123881993365, 10.947158621961735, 6.227169069454373]
-    q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
-    end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
-    limits = [None, (1.293246847261601, 3.141592653589793), None, None]
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance", limits)
+    problem = fold_start_arm(tmp_path, "disturbance")
     grid = problem.grid("auto")
     table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)

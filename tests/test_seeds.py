@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import four_link_arm
+from conftest import fold_start_arm, four_link_arm
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp.seeds import SEEDS, SEEDS_ND, SEEDS_R1, seed_motion, seed_names
@@ -86,12 +86,7 @@ def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path):
     has no motion at all. The seeds do not need the lattice: the solve returns the best valid one, and
     says what the DP found.
     """
-    lengths = [0.5291309002977842, 0.7835988280399527, 0.8830328998870058, 0.9782025237069826]
-    masses = [3.505248304211775, 6.822123881993365, 10.947158621961735, 6.227169069454373]
-    q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
-    end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
-    limits = [None, (1.293246847261601, 3.141592653589793), None, None]
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance", limits)
+    problem = fold_start_arm(tmp_path, "disturbance")
     alone = solve(problem, "auto", candidates=0, seeds=())
     assert alone.status == "infeasible" and "at t = 0 s (the start)" in alone.meta.reason
     result = solve(problem, "auto", candidates=0)

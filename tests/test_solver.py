@@ -414,48 +414,12 @@ def _nd_reference(lattice, controls, nodes, V_next, last):
     return V
 
 
-@pytest.mark.parametrize("last", [False, True])
-def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
-    """Landings between nodes, infeasible corners (the feasible ones' mean above half the weight), torque bounds."""
-    from jdt_pin.dp.backend_nd import Controls, Effort, Lattice, Nodes, backward_stage_nd
-    from jdt_pin.dp.discretisation import product_points
+def _random_nd_stage(rng):
+    """A random r = 2 stage of the enumerating kernel: lattice, controls (torque bounds) and nodes (10 % infeasible).
 
-    r, dt = 2, 0.0937  # no landing weight exactly at the feasible-weight threshold
-    pos_axes = [np.linspace(-0.3, 0.3, 5), np.linspace(0.0, 0.4, 4)]
-    vel_axes = [np.linspace(-1.0, 1.0, 5)] * 2
-    axes = pos_axes + vel_axes
-    counts = np.array([len(a) for a in axes])
-    strides = np.array([int(np.prod(counts[d + 1:])) for d in range(4)])
-    positions, velocities = product_points(pos_axes), product_points(vel_axes)
-    n_pos, n_vel = len(positions), len(velocities)
-    lattice = Lattice(positions, velocities, dt, np.array([a[0] for a in axes]), np.array([a[1] - a[0] for a in axes]),
-                      counts, strides, np.stack(np.unravel_index(np.arange(n_pos), counts[:2]), axis=1))
-    controls = Controls(product_points([np.linspace(-7.1, 7.1, 5)] * 2), np.array([-3.0, -4.0]), np.array([3.0, 4.0]),
-                        True)
-    n = n_pos * n_vel
-    p2 = rng.normal(size=(n, r, r))
-    nodes = Nodes(rng.random(n) > 0.1, rng.random(n) * 5, rng.normal(size=(n, r)), p2 @ p2.transpose(0, 2, 1),
-                  rng.normal(size=(n, r)), rng.normal(size=(n_pos, r, r)) * 0.3, np.zeros((n, 3)),
-                  np.zeros((n_pos, 3, r)))
-    V_next = rng.random((3, n)) * 10  # three value functions in one call (the DP's ends), each its own DP
-    V_next[rng.random((3, n)) < 0.25] = np.inf
-    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last, False, np.inf)
-    assert V.shape == policy.shape == (3, n)
-    for end in range(3):
-        expected = _nd_reference(lattice, controls, nodes, V_next[end], last)
-        assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
-        assert np.array_equal(np.isfinite(V[end]), np.isfinite(expected))
-        np.testing.assert_allclose(V[end][np.isfinite(V[end])], expected[np.isfinite(expected)], rtol=1e-12)
-
-
-def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
-    """The forward pass's guard weighs an off-grid state as the backward pass does (r = 2, numpy against numba).
-
-    At every node of a random stage (infeasible corners, torque bounds) the least of
-    :meth:`NDBackend.step_values` over the enumerated controls is the kernel's value there, inf where the
-    kernel has none, and :meth:`NDBackend.best_acceleration` is a control that reaches it.
+    ``dt`` is chosen so that no landing weight lies exactly at the feasible-weight threshold.
     """
-    from jdt_pin.dp.backend_nd import Controls, Effort, Lattice, NDBackend, Nodes, backward_stage_nd
+    from jdt_pin.dp.backend_nd import Controls, Lattice, Nodes
     from jdt_pin.dp.discretisation import product_points
 
     r, dt = 2, 0.0937
@@ -475,13 +439,47 @@ def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
     nodes = Nodes(rng.random(n) > 0.1, rng.random(n) * 5, rng.normal(size=(n, r)), p2 @ p2.transpose(0, 2, 1),
                   rng.normal(size=(n, r)), rng.normal(size=(n_pos, r, r)) * 0.3, np.zeros((n, 3)),
                   np.zeros((n_pos, 3, r)))
+    return lattice, controls, nodes
+
+
+@pytest.mark.parametrize("last", [False, True])
+def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
+    """Landings between nodes, infeasible corners (the feasible ones' mean above half the weight), torque bounds."""
+    from jdt_pin.dp.backend_nd import Effort, backward_stage_nd
+
+    lattice, controls, nodes = _random_nd_stage(rng)
+    n = len(nodes.ok)
+    V_next = rng.random((3, n)) * 10  # three value functions in one call (the DP's ends), each its own DP
+    V_next[rng.random((3, n)) < 0.25] = np.inf
+    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last, False, np.inf)
+    assert V.shape == policy.shape == (3, n)
+    for end in range(3):
+        expected = _nd_reference(lattice, controls, nodes, V_next[end], last)
+        assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
+        assert np.array_equal(np.isfinite(V[end]), np.isfinite(expected))
+        np.testing.assert_allclose(V[end][np.isfinite(V[end])], expected[np.isfinite(expected)], rtol=1e-12)
+
+
+def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
+    """The forward pass's guard weighs an off-grid state as the backward pass does (r = 2, numpy against numba).
+
+    At every node of a random stage (infeasible corners, torque bounds) the least of
+    :meth:`NDBackend.step_values` over the enumerated controls is the kernel's value there, inf where the
+    kernel has none, and :meth:`NDBackend.best_acceleration` is a control that reaches it.
+    """
+    from jdt_pin.dp.backend_nd import Effort, NDBackend, Nodes, backward_stage_nd
+
+    lattice, controls, nodes = _random_nd_stage(rng)
+    positions, velocities = lattice.positions, lattice.velocities
+    n_pos, n_vel = len(positions), len(velocities)
+    n = n_pos * n_vel
     V_next = rng.random((1, n)) * 10
     V_next[rng.random((1, n)) < 0.25] = np.inf
     V, _, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, False, False, np.inf)
     backend = NDBackend.__new__(NDBackend)  # the kernel's structs, without a problem
     backend.lattice, backend.controls, backend.effort = lattice, controls, Effort(np.ones(3), False)
     backend.peak, backend.bound = False, np.inf
-    backend.w_bounds = (np.array([a[0] for a in vel_axes]), np.array([a[-1] for a in vel_axes]))
+    backend.w_bounds = (velocities.min(axis=0), velocities.max(axis=0))
     found = 0
     for p, v in itertools.product(range(n_pos), range(n_vel)):
         node = p * n_vel + v
