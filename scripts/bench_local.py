@@ -29,9 +29,10 @@ grid's stages): the objective is the left-rectangle ∫P dt of the Pinocchio
 re-evaluation, or with ``--objective continuous`` the integral along the
 continuous motion (3-node Gauss-Legendre per interval, Pinocchio), which
 the polish and the local optimiser then minimise. Prints one row per case and criterion, then the share of rows
-where the DP + polish is within 0.5 % of (or below) the best local optimum. ``--solve-only`` leaves out the
-local starts and IPOPT (the rows then hold the solve's figures alone): for comparing two versions of the
-solver on the same cases.
+where the DP + polish is within 0.5 % of (or below) the best local optimum (a row the solve leaves without a
+valid motion while a local start has one is a loss, +inf %; one that no method solves is left out).
+``--solve-only`` leaves out the local starts and IPOPT (the rows then hold the solve's figures alone): for
+comparing two versions of the solver on the same cases.
 """
 
 from __future__ import annotations
@@ -233,21 +234,24 @@ def main(argv=None) -> int:
                 ipopt = ipopt_best(problem, grid) if use_ipopt else math.inf
                 best = min(local, ipopt)
                 value = measure(problem, result, args.objective) if result.ok else math.nan
-                ratio = value / best - 1 if result.ok and math.isfinite(best) else math.nan
+                # a solve without a valid motion where a local start has one is a loss (inf), not a row left out
+                ratio = (value / best - 1 if result.ok else math.inf) if math.isfinite(best) else math.nan
                 rows.append(ratio)
                 dp_rows.append(best_dp_motion(result) / best - 1 if math.isfinite(best) else math.nan)
                 print(f"| {index} | {case[4]:.2f} | {criterion} | {dp:.6g} | "
                       f"{f'{value:.6g}' if result.ok else result.status} | {returned(result)} | "
                       f"{local:.6g} ({which}) | "
                       f"{f'{ipopt:.6g}' if use_ipopt else '-'} | {ratio:+.3%} | {elapsed:.2f} |", flush=True)
-    valid = [r for r in rows if math.isfinite(r)]
+    valid = [r for r in rows if not math.isnan(r)]
     if not valid:
         return 0
     within = sum(r <= 0.005 for r in valid)
     print(f"\nDP + polish within 0.5 % of the best local optimum (or below it): {within} of {len(valid)} "
-          f"({len(rows) - len(valid)} rows without a comparison); median ratio {statistics.median(valid):+.3%}, "
+          f"({len(rows) - len(valid)} rows without a comparison: no local start solved them either; "
+          f"{sum(math.isinf(r) for r in valid)} where only a local start has a valid motion); "
+          f"median ratio {statistics.median(valid):+.3%}, "
           f"worst {max(valid):+.3%}, best {min(valid):+.3%}")
-    alone = [r for r in dp_rows if math.isfinite(r)]
+    alone = [r for r in dp_rows if not math.isnan(r)]
     if alone != valid:
         print(f"the best DP motion alone (own or other end, polished; the seeds left out): "
               f"{sum(r <= 0.005 for r in alone)} of {len(alone)} within 0.5 %, worst {max(alone):+.3%}")
