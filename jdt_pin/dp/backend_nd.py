@@ -370,7 +370,7 @@ class NDBackend:
         out = np.full(len(A), np.inf)
         if not nodes.ok[0]:
             return out
-        keep = self._within_bounds(nodes, w, A, 0, 0)
+        keep = self._within_bounds(nodes, A, 0, 0)
         cost = nodes.p0[0] + A @ nodes.p1[0] + np.einsum("md,de,me->m", A, nodes.p2[0], A)
         keep &= cost <= self.bound
         value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt)
@@ -407,11 +407,11 @@ class NDBackend:
         ok = np.asarray(nodes.ok).reshape(M, M)[np.arange(M), np.arange(M)].copy()
         if last:
             for m in np.flatnonzero(ok):
-                ok[m] = self._within_bounds(nodes, w[m], (-w[m] / self.lattice.dt)[None, :], m, m)[0]
+                ok[m] = self._within_bounds(nodes, (-w[m] / self.lattice.dt)[None, :], m, m)[0]
         return ok
 
-    def _within_bounds(self, nodes: Nodes, w: np.ndarray, A: np.ndarray, p: int, v: int) -> np.ndarray:
-        """Which accelerations (M, r) keep the control and effort bounds at local node (p, v) (velocity ``w``)."""
+    def _within_bounds(self, nodes: Nodes, A: np.ndarray, p: int, v: int) -> np.ndarray:
+        """Which accelerations (M, r) keep the control and effort bounds at local node (p, v), as the kernel checks."""
         n_vel = len(nodes.ok) // nodes.B.shape[0]
         node = p * n_vel + v
         u = self.controls

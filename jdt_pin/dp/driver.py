@@ -276,7 +276,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         own = results[0]
         changes = {"candidates": {
             "count": n_candidates, "ends": rows, "seeds": seed_rows,
-            "own": {"status": own.status.value, "objective": float(own.objective) if own.ok or len(own.t) else None,
+            "own": {"status": own.status.value, "objective": float(own.objective) if len(own.t) else None,
                     "objective_dp": predictions[0] if np.isfinite(predictions[0]) else None,
                     "objective_before": float(own.meta.polish.objective_before if own.meta.polish
                                               else own.objective) if len(own.t) else None,
