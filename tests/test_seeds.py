@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from conftest import fold_start_arm, four_link_arm
 
+import jdt_pin.dp.table as table_module
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp.seeds import SEEDS, SEEDS_ND, SEEDS_R1, seed_motion, seed_names
 from jdt_pin.results.result import load_result
@@ -79,13 +80,14 @@ def test_a_solve_with_several_motions_shows_their_progress(capsys):
     assert "motions: forward, evaluate, polish (2 DP ends, 1 seed)" in err
 
 
-def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path):
+def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path, monkeypatch):
     """A random 4R arm with an elbow stop (``bench_local.py --family r2-stops`` seed 1, case 1, P1).
 
-    Its start lies next to the inverse kinematics' fold in (q3, q4): the knots around it fail, so the DP
-    has no motion at all. The seeds do not need the lattice: the solve returns the best valid one, and
-    says what the DP found.
+    Its start lies next to the inverse kinematics' fold in (q3, q4): the knots around it fail, so without
+    the knot table's edge band (switched off here) the DP has no motion at all. The seeds do not need
+    the lattice: the solve returns the best valid one, and says what the DP found.
     """
+    monkeypatch.setattr(table_module, "EDGE_KNOTS", -1)
     problem = fold_start_arm(tmp_path, "disturbance")
     alone = solve(problem, "auto", candidates=0, seeds=())
     assert alone.status == "infeasible" and "at t = 0 s (the start)" in alone.meta.reason
@@ -100,3 +102,14 @@ def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path):
     summary = result.summary()
     assert "the DP: no motion within the bounds" in summary and f"returned: the seed '{info['chosen_seed']}'" in summary
     assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info
+
+
+def test_a_start_next_to_the_fold_is_a_node_of_the_dps_lattice(tmp_path):
+    """The same arm (P2) with the knot table's edge band: the start's node is solved exactly.
+
+    The knots around the start fail; without the band (the test above) the lattice holds no motion.
+    """
+    problem = fold_start_arm(tmp_path, "torque")
+    result = solve(problem, "auto", candidates=0, seeds=())
+    assert result.ok and result.meta.polish is not None
+    assert result.meta.polish.objective_before > result.objective  # the DP's motion, polished

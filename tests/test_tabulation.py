@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jdt_pin.dp.table import DynamicsTable
+import jdt_pin.dp.table as table_module
+from jdt_pin.dp.table import EDGE_KNOTS, DynamicsTable
 
 FIELDS = ("v0", "v1", "a0", "a1", "a2", "a_u", "tau0", "tau1", "tau2", "tau_u", "taud0", "taud1", "taud2", "taud_u")
 
@@ -59,6 +60,46 @@ def test_knots_on_the_initial_branch(paper):
     feasible = table.feasible(ts, xs)
     assert 0 < feasible.sum() < len(ts)
     np.testing.assert_array_equal(feasible, table.points(ts, xs).ok)
+
+
+def test_nodes_next_to_the_fold_are_solved_exactly(paper, monkeypatch):
+    """The edge band: nodes no stencil interpolates, within EDGE_KNOTS knot steps of a feasible knot.
+
+    Each is solved exactly (inverse kinematics on the initial branch, then the node polynomials), every
+    interpolated node is left as it was, and the band ends where a direct solve from its last node fails.
+    """
+    task, rmap, q0 = paper
+    args = (rmap, q0, [[-1.5, 1.5]], task.duration, 0.1, 0.05)
+    banded, plain = DynamicsTable(*args), DynamicsTable(*args)
+    x = np.linspace(-1.5, 1.5, 151)[:, None]
+    times = (0.0, 0.37, 0.8, task.duration)
+    nodes = [banded.nodes(t, x) for t in times]
+    monkeypatch.setattr(table_module, "EDGE_KNOTS", -1)  # no band: interpolation alone
+    branch, h, filled = rmap.branch(q0), banded.axes[0].h, 0
+    for t, with_band in zip(times, nodes):
+        without = plain.nodes(t, x)
+        assert np.all(with_band.ok >= without.ok)
+        np.testing.assert_array_equal(with_band.coords[without.ok], without.coords[without.ok])
+        band = np.flatnonzero(with_band.ok & ~without.ok)
+        filled += len(band)
+        for i in band:
+            sol = rmap.solve(x[i], t, rmap.robot.configuration(with_band.coords[i]), tolerance=1e-12)
+            assert sol.ok and rmap.branch(sol.q) == branch
+            np.testing.assert_allclose(with_band.coords[i], rmap.robot.coordinates(sol.q), atol=1e-8)
+            exact = rmap.dynamics_polynomial(sol.q, t)
+            for name in FIELDS:
+                ref = getattr(exact, name)
+                np.testing.assert_allclose(getattr(with_band.poly, name)[i], ref, rtol=1e-7,
+                                           atol=1e-7 * max(1.0, float(np.max(np.abs(ref)))))
+        knots = banded.axes[0].knots[np.argwhere(banded.at_time(t)[1])[:, 0]]
+        for i in np.flatnonzero(np.diff(with_band.ok.astype(int)) != 0):  # each edge of the feasible runs
+            inner, outer = (i, i + 1) if with_band.ok[i] else (i + 1, i)
+            if np.min(np.abs(knots - x[outer, 0])) > EDGE_KNOTS * h or not 0 < outer < len(x) - 1:
+                continue  # beyond the band's reach, or the range's end
+            sol = rmap.solve(x[outer], t, rmap.robot.configuration(with_band.coords[inner]), branch=branch,
+                             max_jump=banded.max_jump, tolerance=1e-9)
+            assert not sol.ok
+    assert filled > 0  # the band holds nodes the stencils lose
 
 
 @pytest.mark.parametrize("r", [1, 2])

@@ -18,6 +18,14 @@ Knots are solved in order of distance from the initial configuration, each
 warm-started from a solved neighbour, so the IK branch is the initial one;
 knots that sweep cannot reach (its path crosses an infeasible knot) are then
 reached from any solved neighbour or from the previous time knot.
+
+A stencil reaches up to two knots past its node, so next to a fold of the
+inverse kinematics (where knots stop having a solution) the interpolated
+region ends up to a knot step short of the solutions. The DP's nodes there —
+the *edge band*, within :data:`EDGE_KNOTS` knot steps of a feasible knot —
+are solved exactly instead (:meth:`DynamicsTable.nodes`): inverse kinematics
+walked from the nearest known solution on the initial branch, then the exact
+node polynomials. A start that lies next to the fold is then a DP node.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from scipy.spatial import cKDTree
 
 from ..redundancy.map import RedundancyMap
 from ..redundancy.polynomial import NodePolynomial
@@ -39,6 +48,14 @@ KNOT_TOLERANCE = 1e-9
 
 #: Points interpolated at once by :meth:`DynamicsTable.points` (its memory grows as 4^(r+1) per point).
 POINTS_CHUNK = 4096
+
+#: A node that no stencil interpolates (a knot of each failed) but that lies within this many knot steps
+#: (max norm) of a feasible knot is solved exactly by :meth:`DynamicsTable.nodes` (the edge band).
+EDGE_KNOTS = 2
+#: The exact solve of an edge node walks from its nearest feasible knot in steps of at most this many knot steps.
+EDGE_STEP = 0.5
+#: Edge nodes :meth:`DynamicsTable.nodes` remembers (solved or not) before it forgets them all.
+EDGE_MEMO = 50_000
 
 
 class NodeData(NamedTuple):
@@ -172,6 +189,10 @@ class DynamicsTable:
         # per axis 0: centred, 1: shifted left, 2: right; combinations with fewer shifts first
         self._space_combos = sorted(np.ndindex(*([3] * self.r)), key=lambda c: sum(k > 0 for k in c))
         self.iterations = 0
+        self.max_jump = max(0.3, 10 * max(a.h for a in self.axes))
+        self.branch = rmap.branch(np.asarray(q0, dtype=float))
+        self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> data row, or None (no solution)
+        self.edge_solves = 0
         self._fill(np.asarray(q0, dtype=float), progress)
 
     @property
@@ -197,8 +218,7 @@ class DynamicsTable:
         total = len(t_order) * len(order)
         done = 0
         seed_q = q0
-        max_jump = max(0.3, 10 * max(a.h for a in self.axes))
-        branch = rmap.branch(q0)
+        max_jump, branch = self.max_jump, self.branch
         model = rmap.robot.model
         previous: dict[tuple, np.ndarray] = {}  # the solutions at the previous time knot
         for tk in t_order:
@@ -402,12 +422,87 @@ class DynamicsTable:
         """Interpolated :class:`NodeData` at independent coordinates ``x`` (n, r), time ``t``.
 
         ``at_time`` may pass a precomputed :meth:`at_time` result for ``t``.
+        Nodes of the edge band (see the module docstring) are solved exactly,
+        each once per table.
         """
         data, ok = at_time if at_time is not None else self.at_time(t)
         x = np.atleast_2d(np.asarray(x, dtype=float))
         space, w, good = self._in_space(x, lambda index, rows: ok[index])
         out = np.einsum("sn,snf->nf", w, data[space])
+        if not good.all() and ok.any():
+            self._fill_edges(float(t), x, out, good, data, ok)
         return self._unpack(out, good)
+
+    def _fill_edges(self, t: float, x: np.ndarray, out: np.ndarray, good: np.ndarray, data: np.ndarray,
+                    ok: np.ndarray) -> None:
+        """Solve the edge band's nodes among ``x`` exactly: their rows of ``out`` and ``good`` filled in place.
+
+        ``data``, ``ok``: :meth:`at_time`'s knot data and feasibility at ``t``. Nodes are solved in order
+        of distance from the feasible knots, each walked (steps of at most :data:`EDGE_STEP` knot steps)
+        from the nearest configuration known: an interpolated node of this call, a node solved before it,
+        or a feasible knot. A step that fails, jumps or leaves the initial branch ends the walk.
+        """
+        h = np.array([a.h for a in self.axes])
+        inside = np.all([(x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
+                         for d, a in enumerate(self.axes)], axis=0)
+        if len(self._edges) > EDGE_MEMO:
+            self._edges.clear()
+        keys = {int(i): (t, x[i].tobytes()) for i in np.flatnonzero(~good & inside)}
+        known = [i for i, key in keys.items() if key in self._edges]
+        pending = np.array([i for i in keys if keys[i] not in self._edges], dtype=int)
+        filled = [i for i in known if self._edges[keys[i]] is not None]
+        if len(pending):
+            knots = np.argwhere(ok)  # (K, r) spatial indices of the feasible knots at t
+            knot_x = np.column_stack([a.knots[knots[:, d]] for d, a in enumerate(self.axes)])
+            distance, nearest = cKDTree(knot_x / h).query(x[pending] / h, p=np.inf)
+            for i in pending[distance > EDGE_KNOTS]:
+                self._edges[keys[i]] = None
+            near = distance <= EDGE_KNOTS
+            order = np.argsort(distance[near], kind="stable")
+            pending, nearest = pending[near][order], nearest[near][order]
+            interpolated = np.flatnonzero(good)
+            tree = cKDTree(x[interpolated] / h) if len(interpolated) else None
+            solved_x, solved_q, solved_rows = [], [], []
+            for i, j in zip(pending, nearest):  # the candidates' warm starts: (x, coordinates or q)
+                starts = [(knot_x[j], data[tuple(knots[j])][:self.nv], False)]
+                if tree is not None:
+                    k = interpolated[tree.query(x[i] / h, p=np.inf)[1]]
+                    starts.append((x[k], out[k, :self.nv], False))
+                if solved_x:
+                    k = int(np.argmin(np.max(np.abs(np.array(solved_x) - x[i]) / h, axis=1)))
+                    starts.append((solved_x[k], solved_q[k], True))
+                x_from, warm, is_q = min(starts, key=lambda s: float(np.max(np.abs(s[0] - x[i]) / h)))
+                q = self._walk(x_from, x[i], t, warm if is_q else self.rmap.robot.configuration(warm))
+                if q is None:
+                    self._edges[keys[i]] = None
+                    continue
+                solved_x.append(x[i])
+                solved_q.append(q)
+                solved_rows.append(i)
+            if solved_q:
+                for i, f in zip(solved_rows, self._features(np.array(solved_q), t)):
+                    self._edges[keys[i]] = f
+                filled += solved_rows
+        if filled:
+            out[filled] = np.array([self._edges[keys[i]] for i in filled])
+            good[filled] = True
+
+    def _walk(self, x_from: np.ndarray, x_to: np.ndarray, t: float, warm: np.ndarray) -> np.ndarray | None:
+        """Inverse kinematics at ``x_to`` (r,), time ``t``, walked from ``warm`` (near a solution at ``x_from``).
+
+        Returns the configuration, or None where a step fails.
+        """
+        h = min(a.h for a in self.axes)
+        steps = max(1, math.ceil(float(np.max(np.abs(x_to - x_from))) / (EDGE_STEP * h) - 1e-9))
+        q = warm
+        for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+            sol = self.rmap.solve(x_from + s * (x_to - x_from), t, q, max_jump=self.max_jump, branch=self.branch,
+                                  tolerance=KNOT_TOLERANCE)
+            self.edge_solves += 1
+            if not sol.ok:
+                return None
+            q = sol.q
+        return q
 
     def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
         """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r).
