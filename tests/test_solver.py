@@ -194,6 +194,50 @@ def test_the_partial_cell_rule_is_the_same_in_both_kernels():
     assert K._partial_cell(V, 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(K._landing_value(V, 0, gx, 0, gw))
 
 
+def test_the_guards_relaxed_rule_takes_any_feasible_corner_in_both_backends(rng):
+    """The forward guard's last resort (``min_weight``): a landing whose feasible corners weigh less than half.
+
+    Infeasible by the DP's rule, the feasible corners' weighted mean by the relaxed one, inf with none; the
+    r = 2 backend against a brute-force loop over the 16 corners of random landings.
+    """
+    from jdt_pin.dp.backend_nd import NDBackend
+    from jdt_pin.dp.driver import RELAXED_WEIGHT
+
+    V = np.array([[1.0, np.inf], [3.0, 5.0]])
+    assert K._landing_value(V, 0, 0.0, 0, 0.6, RELAXED_WEIGHT) == pytest.approx(1.0)  # only corner (0, 0) is left
+    assert K._landing_value(V, 0, 0.5, 0, 0.8, RELAXED_WEIGHT) == pytest.approx((0.5 * 0.2 * 1 + 0.5 * 0.2 * 3
+                                                                                 + 0.5 * 0.8 * 5) / 0.6)
+    assert K._landing_value(np.full((2, 2), np.inf), 0, 0.3, 0, 0.3, RELAXED_WEIGHT) == np.inf
+    lattice, _, _ = _random_nd_stage(rng)
+    backend = NDBackend.__new__(NDBackend)
+    backend.lattice = lattice
+    n_pos, n_vel = len(lattice.positions), len(lattice.velocities)
+    V_next = rng.random((n_pos, n_vel)) * 10
+    V_next[rng.random((n_pos, n_vel)) < 0.6] = np.inf
+    lo, hi = lattice.origins, lattice.origins + lattice.steps * (lattice.counts - 1)
+    states = rng.uniform(lo, hi, (400, 4))
+    dp_rule = backend._landing_values(V_next, states[:, :2], states[:, 2:])
+    relaxed = backend._landing_values(V_next, states[:, :2], states[:, 2:], RELAXED_WEIGHT)
+    values = V_next.reshape(-1)
+    below_half = 0
+    for state, by_rule, by_relaxed in zip(states, dp_rule, relaxed):
+        f = (state - lattice.origins) / lattice.steps
+        index = np.minimum(np.floor(f).astype(int), lattice.counts - 2)
+        frac = f - index
+        total = weight = 0.0
+        for bits in itertools.product((0, 1), repeat=4):
+            corner = index + np.array(bits)
+            w = np.prod(np.where(bits, frac, 1.0 - frac))
+            v = values[corner @ lattice.strides]
+            if np.isfinite(v) and w > 0.0:
+                total, weight = total + w * v, weight + w
+        expected = total / weight if weight > 0.0 else np.inf
+        assert by_relaxed == pytest.approx(expected, rel=1e-12)
+        assert by_rule == (pytest.approx(expected, rel=1e-12) if weight >= 0.5 else np.inf)
+        below_half += 0.0 < weight < 0.5
+    assert below_half > 0  # landings the relaxed rule alone admits
+
+
 # --------------------------------------------------------------- full solves
 @pytest.fixture(scope="module")
 def coarse_result(coarse_results):

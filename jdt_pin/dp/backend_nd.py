@@ -355,14 +355,14 @@ class NDBackend:
         return self.controls.points[best].copy() if np.isfinite(values[best]) else None
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = FEASIBLE_WEIGHT) -> np.ndarray:
         """Stage cost P dt (peak: max with) plus the cost-to-go of each acceleration (M, r) from the state (x, w).
 
         The state is local node 0 of ``nodes`` (built with the stage cost); the
         cost-to-go is the backward pass's: multilinear over the landing cell's
         feasible corners of ``V_next`` (n_pos, n_vel), infeasible below
-        :data:`FEASIBLE_WEIGHT`. inf where the node is infeasible, a bound at
-        the state is broken (control, effort, ``peak_bound``) or the landing is
+        :data:`FEASIBLE_WEIGHT` (``min_weight``: a relaxed rule). inf where the node is infeasible, a
+        bound at the state is broken (control, effort, ``peak_bound``) or the landing is
         off the grid or infeasible.
         """
         dt, r = self.lattice.dt, len(w)
@@ -373,7 +373,7 @@ class NDBackend:
         keep = self._within_bounds(nodes, A, 0, 0)
         cost = nodes.p0[0] + A @ nodes.p1[0] + np.einsum("md,de,me->m", A, nodes.p2[0], A)
         keep &= cost <= self.bound
-        value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt)
+        value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt, min_weight)
         total = np.maximum(value, cost) if self.peak else value + cost * dt
         out[keep] = total[keep]
         return out
@@ -423,8 +423,12 @@ class NDBackend:
             ok &= np.all(np.abs(tau) <= self.effort.limits, axis=1)
         return ok
 
-    def _landing_values(self, V_next: np.ndarray, X: np.ndarray, W: np.ndarray) -> np.ndarray:
-        """The backward pass's cost-to-go (M,) at landing states (X, W), each (M, r); inf off the grid or infeasible."""
+    def _landing_values(self, V_next: np.ndarray, X: np.ndarray, W: np.ndarray,
+                        min_weight: float = FEASIBLE_WEIGHT) -> np.ndarray:
+        """The backward pass's cost-to-go (M,) at landing states (X, W), each (M, r); inf off the grid or infeasible.
+
+        Infeasible where the feasible corners carry less than ``min_weight`` of the weight (or none).
+        """
         lat = self.lattice
         f = (np.hstack([X, W]) - lat.origins) / lat.steps
         index = np.floor(f)
@@ -446,7 +450,7 @@ class NDBackend:
             total[use] += corner_weight[use] * value[use]
             weight[use] += corner_weight[use]
         out = np.full(len(f), np.inf)
-        good = on_grid & (weight >= FEASIBLE_WEIGHT)
+        good = on_grid & (weight >= min_weight) & (weight > 0.0)
         out[good] = total[good] / np.where(weight[good] < 1.0 - 1e-12, weight[good], 1.0)
         return out
 

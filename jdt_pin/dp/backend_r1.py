@@ -74,12 +74,12 @@ class Nodes(NamedTuple):
 
 
 @njit(cache=True)
-def _landing_value(V, i, fx, j, fw):
+def _landing_value(V, i, fx, j, fw, min_weight=0.5):
     """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
 
     Bilinear when every corner of non-zero weight is feasible; otherwise the
     feasible corners' weighted mean, finite only when they carry at least
-    half the weight (:func:`_partial_cell`).
+    ``min_weight`` of the weight (the DP's rule: half, :func:`_partial_cell`).
     """
     total = 0.0
     weight = 0.0
@@ -100,7 +100,7 @@ def _landing_value(V, i, fx, j, fw):
                 weight += ww
     if not missing:
         return total
-    if weight < 0.5:
+    if weight < min_weight or weight == 0.0:
         return np.inf
     return total / weight
 
@@ -753,12 +753,12 @@ class R1Backend:
         return np.array([alpha + beta * best])
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = 0.5) -> np.ndarray:
         """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) or (M, 1) from the state (x, w).
 
         The state is local node (0, 0) of ``nodes`` (built with the stage
         cost); inf where the landing is off the grid or infeasible by the DP's
-        rule (:func:`_landing_value`).
+        rule (:func:`_landing_value`; ``min_weight`` below its half: a relaxed rule).
         """
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
         dt = self.axes.dt
@@ -768,7 +768,7 @@ class R1Backend:
             i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
             j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
             if i >= 0 and j >= 0:
-                out[m] = _landing_value(V_next, i, fx, j, fw) + (p0 + p1 * a + p2 * a * a) * dt
+                out[m] = _landing_value(V_next, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
         return out
 
     def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:

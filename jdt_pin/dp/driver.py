@@ -546,6 +546,12 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
 
 #: Accelerations the forward pass's guard tries where the interpolated one lands where it may not.
 GUARD_CANDIDATES = 65
+#: The guard's last resort: where no candidate lands admissibly with a value by the DP's rule (the
+#: feasible corners carrying half the weight), the landing value from any feasible corner of more than
+#: this weight. Where the DP rides the edge of the inverse kinematics' fold, its rule admits landings
+#: past the fold; measured on a random 4R arm (``bench_local.py --family r2`` seed 1, case 6, P2): two of
+#: four DP motions went from failing inverse kinematics to valid (4071 and 4474).
+RELAXED_WEIGHT = 1e-9
 
 
 def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, dt: float, x, w, a,
@@ -561,8 +567,9 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
     past a boundary. Otherwise the step takes, of the DP's own minimiser at
     the actual state and :data:`GUARD_CANDIDATES` accelerations spread over
     the bounds there, the one of least stage cost plus interpolated
-    cost-to-go among those that land admissibly (the DP's minimiser when
-    none does).
+    cost-to-go among those that land admissibly; where none has a value by
+    the DP's rule, by :data:`RELAXED_WEIGHT`'s (the DP's minimiser when none
+    lands admissibly).
     """
     r = len(x)
 
@@ -578,7 +585,11 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
     candidates = np.vstack([a[None, :], backend.accelerations(nodes, w, GUARD_CANDIDATES).reshape(-1, r)]
                            + ([] if best is None else [best[None, :]]))
     values = backend.step_values(nodes, V_next, x, w, candidates)
-    good = np.isfinite(values) & admitted(candidates)
+    landable = admitted(candidates)
+    good = np.isfinite(values) & landable
+    if not good.any():  # the DP's rule leaves no admissible landing: any feasible corner's value decides
+        values = backend.step_values(nodes, V_next, x, w, candidates, min_weight=RELAXED_WEIGHT)
+        good = np.isfinite(values) & landable
     if not good.any():
         return a if best is None else best
     return candidates[good][int(np.argmin(values[good]))]
