@@ -23,8 +23,9 @@ MASSES = (10.0, 8.0, 5.0)
 
 
 # ------------------------------------------------------------------ helpers
-def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, criterion: str, limits=None):
-    """A random 4R arm of ``scripts/bench_local.py --family r2`` as a problem (joints 3 and 4 independent).
+def planar_arm_problem(folder: Path, lengths, masses, q0, end, duration: float, criterion: str, limits=None,
+                       independent=("joint3", "joint4")):
+    """A random planar arm of ``scripts/bench_local.py`` as a problem (default: a 4R arm of ``--family r2``).
 
     Horizontal plane, torque control, no effort limits, free end; ``end`` (2,) [m], ``duration`` [s];
     ``limits``: optional (lower, upper) [rad] or None per joint (``--family r2-stops``: an elbow stop).
@@ -37,7 +38,7 @@ def four_link_arm(folder: Path, lengths, masses, q0, end, duration: float, crite
         "name": "r2arm", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
         "task": {"kind": "planar", "waypoints": ["initial", list(end)], "duration": duration, "scaling": "quintic"},
-        "redundancy": {"independent_joints": ["joint3", "joint4"]},
+        "redundancy": {"independent_joints": list(independent)},
         "optimisation": {"criterion": criterion, "control": "torque", "effort_limits": False,
                          "terminal_position": "free"},
     }
@@ -54,7 +55,17 @@ def fold_start_arm(folder: Path, criterion: str):
     q0 = [0.5623580414487663, 1.61222779687529, 1.173448134974703, 0.915110922758819]
     end, duration = [-1.5317924022392804, -1.1296156772332608], 1.7469122519966918
     limits = [None, (1.293246847261601, 3.141592653589793), None, None]
-    return four_link_arm(folder, lengths, masses, q0, end, duration, criterion, limits)
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, limits)
+
+
+def stop_bound_arm(folder: Path, criterion: str):
+    """A 3R arm whose optimum presses against an elbow stop (``bench_local.py --family stops`` seed 8, case 0)."""
+    lengths = [0.6357051842330175, 1.0696793691085147, 0.7960889317009584]
+    masses = [4.559205051582261, 7.909028517654116, 8.042722960584559]
+    q0 = [0.9227361978659552, -2.0404414848073436, -0.9794228865064883]
+    end, duration = [-0.05708469214788964, -1.031420617653815], 1.0899660651294862
+    limits = [None, (-2.153985362884299, 3.141592653589793), None]
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, limits, independent=("joint3",))
 
 
 def planar3_spec(**grid):

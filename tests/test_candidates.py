@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import four_link_arm
+from conftest import planar_arm_problem
 from test_solver import _inside, _planar4_lattice, _r2_node_cost
 
 from jdt_pin import ArgumentError, load_problem, solve
@@ -100,7 +100,7 @@ def test_a_solve_polishes_other_ends_and_returns_the_best(tmp_path):
             solve(problem, candidates=bad)
 
 
-def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
+def test_another_end_beats_the_dps_own_on_a_random_planar_arm_problem(tmp_path):
     """On a random 4R arm the DP's own end polishes into a worse basin than another end.
 
     The arm is ``scripts/bench_local.py --family r2`` seed 1, case 1, P1: the end restricted to the
@@ -110,7 +110,7 @@ def test_another_end_beats_the_dps_own_on_a_random_four_link_arm(tmp_path):
     masses = [9.252939380762388, 8.538660110683944, 6.312267487774061, 10.673205056421992]
     q0 = [0.8302294288394978, -1.0152305030922035, 0.12227401107167579, -0.8503687216786904]
     end, duration = [1.5165207039860336, 0.47787901832681434], 0.609785108586449
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance")
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "disturbance")
     own = solve(problem, "auto", candidates=0, seeds=())
     more = solve(problem, "auto", candidates=2, seeds=())
     assert own.ok and more.ok
@@ -130,7 +130,7 @@ def test_the_polish_reaches_the_grids_position_bound_beyond_the_last_node(tmp_pa
     masses = [5.811375324040435, 8.756780879691183, 4.039073800978377, 5.533507781465587]
     q0 = [0.27214618940453184, -1.1697718921860085, -1.0569281778467992, 1.304318738135012]
     end, duration = [0.896557429179166, -0.5586717724561209], 1.917343865253631
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque")
     grid = problem.grid("auto")
     last_node = discretise(problem, grid).position_axes[1][-1]
     upper = grid.position_bounds(["joint4"])[0][1]

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ROOT, fold_start_arm, four_link_arm
+from conftest import ROOT, fold_start_arm, planar_arm_problem, stop_bound_arm
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
@@ -182,7 +182,7 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     masses = [5.036840529445848, 3.743839025083002, 6.8520396241603025, 5.762973001513523]
     q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
     end, duration = [1.9579871331542322, 0.8730413417613074], 1.4966015617272992
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque")
     grid = problem.grid("auto")
     table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
                           grid.knot_position_step, grid.knot_dt)
@@ -195,6 +195,20 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     assert info.accepted, info.reason
     assert info.optimizer["restored"] >= 1 and polished.ok
     assert polished.objective < 0.1 * start.objective
+
+
+def test_an_optimum_that_breaks_a_stop_on_exact_data_is_finished_on_exact_data(tmp_path):
+    """A 3R arm whose optimum presses against an elbow stop (``bench_local.py --family stops`` seed 8, case 0, P1).
+
+    The table phase's optimum meets the stop on the knot table's interpolated coordinates and breaks it
+    on exact node data (the evaluator's), by less than the interpolation error. Without the exact phase
+    the polish was rejected and the DP's 919.88 returned; the best local start reaches 120.118.
+    """
+    problem = stop_bound_arm(tmp_path, "disturbance")
+    result = solve(problem, "auto")
+    assert result.ok and result.meta.polish.accepted
+    assert result.meta.polish.optimizer["exact_rounds"] >= 1
+    assert result.objective < 120.2
 
 
 def test_corridors_on_exact_data_hold_the_samples_that_stand_next_to_the_fold(tmp_path):
@@ -245,7 +259,7 @@ def test_a_table_optimum_the_exact_model_rejects_is_finished_on_exact_data(tmp_p
     masses = [11.716899756197547, 9.74664134923732, 9.911339481728053, 9.5926850053958]
     q0 = [0.6093918834035592, -1.641334279804746, 0.0009980060632386323, -1.1841653361984914]
     end, duration = [0.2252815639274564, -0.7482689890830023], 1.2590973837940593
-    problem, dp, table = _arm_dp(four_link_arm(tmp_path, lengths, masses, q0, end, duration, "disturbance"))
+    problem, dp, table = _arm_dp(planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "disturbance"))
     finished = polish_module.polish(problem, dp, "auto", table)
     report = finished.meta.polish.optimizer
     assert finished.ok and finished.meta.polish.accepted, finished.meta.polish.reason
@@ -287,7 +301,7 @@ def test_the_exact_phase_is_not_held_back_by_the_tables_corridors(tmp_path, monk
     masses = [2.709503107444076, 2.7443855639465857, 2.6909021073258215, 2.8991876663737166]
     q0 = [2.0987679208127856, -1.3320549859294226, -1.0399647585614857, 0.06998501687186742]
     end, duration = [0.5856708081667903, 1.4261088234667498], 1.1515968308367956
-    problem, dp, table = _arm_dp(four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque"))
+    problem, dp, table = _arm_dp(planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque"))
     widened = polish_module.polish(problem, dp, "auto", table)
     assert widened.ok and widened.meta.polish.accepted, widened.meta.polish.reason
     assert widened.meta.polish.optimizer["exact_rounds"] is not None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import fold_start_arm, four_link_arm
+from conftest import fold_start_arm, planar_arm_problem
 
 import jdt_pin.dp.table as table_module
 from jdt_pin import ArgumentError, load_problem, solve
@@ -58,7 +58,7 @@ def test_a_seed_wins_where_the_dps_lattice_misses_the_basin(tmp_path):
     masses = [5.036840529445848, 3.743839025083002, 6.8520396241603025, 5.762973001513523]
     q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
     end, duration = [1.9579871331542322, 0.8730413417613074], 1.4966015617272992
-    problem = four_link_arm(tmp_path, lengths, masses, q0, end, duration, "torque")
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque")
     result = solve(problem, "auto", candidates=0, seeds=("local_disturbance",))
     assert result.ok
     info = result.meta.candidates

@@ -561,16 +561,20 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
         run = restored(model, a0, in_corridors(model, a0, False), False)
         J0 = run.J_start
+        broken = False  # a constraint the table's model meets that exact node data break
         if run.joined is None:  # a run that joined an optimum found before stops there
             exact = exact_model(run.a, _configurations(problem, model, run.a))
-            J_exact = exact.evaluate(run.a, derivatives=False)[0]
+            J_exact, G_exact, *_ = exact.evaluate(run.a, derivatives=False)
+            broken = bool(np.any(G_exact < 0.0))
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
-        if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT):
-            # the knot table's interpolation error moves the optimum: finish on exact node data
+        if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
+                                                    or broken):
+            # the knot table's interpolation error moves the optimum (or puts it past a bound): finish on
+            # exact node data
             finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
-            if finish.ok.all() and finish.J < J_exact:
+            if finish.ok.all() and (finish.J < J_exact or broken and _within(exact, finish.a)):
                 run = _chained(run, finish)
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible

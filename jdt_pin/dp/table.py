@@ -52,7 +52,7 @@ POINTS_CHUNK = 4096
 #: A node that no stencil interpolates (a knot of each failed) but that lies within this many knot steps
 #: (max norm) of a feasible knot is solved exactly by :meth:`DynamicsTable.nodes` (the edge band).
 EDGE_KNOTS = 2
-#: The exact solve of an edge node walks from its nearest feasible knot in steps of at most this many knot steps.
+#: The exact solve of an edge node walks from the nearest known solution in steps of at most this many knot steps.
 EDGE_STEP = 0.5
 #: Edge nodes :meth:`DynamicsTable.nodes` remembers (solved or not) before it forgets them all.
 EDGE_MEMO = 50_000
