@@ -18,7 +18,6 @@ from jdt_pin.analysis.refine import refine
 from jdt_pin.dp import polish as polish_module
 from jdt_pin.dp.discretisation import table_bounds
 from jdt_pin.dp.table import DynamicsTable
-from jdt_pin.problem import auto as auto_module
 from jdt_pin.problem.file import problem_from_dict
 
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -198,15 +197,13 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     assert polished.objective < 0.1 * start.objective
 
 
-def test_an_optimum_that_breaks_a_stop_on_exact_data_is_finished_on_exact_data(tmp_path, monkeypatch):
+def test_an_optimum_that_breaks_a_stop_on_exact_data_is_finished_on_exact_data(tmp_path):
     """A 3R arm whose optimum presses against an elbow stop (``bench_local.py --family stops`` seed 8, case 0, P1).
 
-    On the ``auto`` grid of 120 position steps (before it had 240), the table phase's optimum meets the
-    stop on the knot table's interpolated coordinates and breaks it on exact node data (the evaluator's),
-    by less than the interpolation error. Without the exact phase the polish was rejected and the DP's
-    919.88 returned; the best local start reaches 120.118.
+    The table phase's optimum meets the stop on the knot table's interpolated coordinates and breaks it
+    on exact node data (the evaluator's), by less than the interpolation error. Without the exact phase
+    the polish was rejected and the DP's 919.88 returned; the best local start reaches 120.118.
     """
-    monkeypatch.setattr(auto_module, "POSITION_NODES", 120)
     problem = stop_bound_arm(tmp_path, "disturbance")
     result = solve(problem, "auto")
     assert result.ok and result.meta.polish.accepted

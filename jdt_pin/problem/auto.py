@@ -37,11 +37,7 @@ import numpy as np
 from .grid import Grid, JointGrid, Range
 
 STAGES = 100
-#: r = 1 position steps across the range. 120 left the DP in a basin 1.6 % above a local optimum on one of 12
-#: random 3R arms (``bench_local.py --cases 6 --seed 8``, case 5 P2: its prediction 7.9 % above its own
-#: motion); 240 finds it, leaves the other 47 rows of seeds 1 and 8 (arms and stops) as they were, and costs
-#: about 0.4 s a solve (docs/benchmarks.md).
-POSITION_NODES = 240
+POSITION_NODES = 120
 VELOCITY_NODES = 80
 SPEED_FACTOR = 2.0
 #: r >= 2: stages, and (position, velocity, control) steps per axis (velocity: see the module docstring).
