@@ -555,17 +555,22 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                 run, a_from = again, a_safe
         return run
 
+    def motion(a, meta):  # the evaluator's result for accelerations a (the last step's velocity set to 0)
+        x, w = model.states(a)
+        w[N] = 0.0
+        return evaluate_motion(problem, times, x, w, np.vstack([a, np.zeros((1, r))]), meta)
+
     exact_rounds, model_error, exact_kkt, restores = None, None, None, [0]
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
         run = restored(model, a0, in_corridors(model, a0, False), False)
         J0 = run.J_start
-        broken = False  # a constraint the table's model meets that exact node data break
+        broken = False  # a constraint the table's model meets that the evaluator finds broken
         if run.joined is None:  # a run that joined an optimum found before stops there
             exact = exact_model(run.a, _configurations(problem, model, run.a))
-            J_exact, G_exact, *_ = exact.evaluate(run.a, derivatives=False)
-            broken = bool(np.any(G_exact < 0.0))
+            J_exact = exact.evaluate(run.a, derivatives=False)[0]
+            broken = motion(run.a, result.meta).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
         if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
@@ -583,9 +588,6 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         run = restored(exact, a0, in_corridors(exact, a0, True), True)
         J0, exact_rounds = run.J_start, run.rounds
     a, J, ok = run.a, run.J, run.ok
-    x, w = model.states(a)
-    w[N] = 0.0
-    accels = np.vstack([a, np.zeros((1, r))])
     optimizer = {"objective": objective, "success": run.success, "message": run.message,
                  "iterations": run.iterations, "rounds": run.rounds, "working_rows": run.working_rows,
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
@@ -596,7 +598,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
     # evaluation can flag points the node data do not solve that are not the motion's own (the exact
     # phase's difference stencils at +-h reach past the edge of the feasible region)
-    polished = evaluate_motion(problem, times, x, w, accels, meta)
+    polished = motion(a, meta)
     if not ok.all():
         optimizer["points_outside"] = int((~ok).sum())
     if not polished.ok:
