@@ -162,11 +162,5 @@ class ExactNodes:
         steps = math.ceil(distance / CONTINUATION_STEP)
         if sol.ok or steps < 2 or steps > CONTINUATION_STEPS:
             return sol
-        q = warm
-        for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
-            sol = rmap.solve(start + s * (x - start), t, q, max_jump=self.max_jump, branch=self.branch,
-                             tolerance=TOLERANCE)
-            if not sol.ok:
-                return sol
-            q = sol.q
-        return sol
+        return rmap.walk((t, start), (t, x), warm, steps, max_jump=self.max_jump, branch=self.branch,
+                         tolerance=TOLERANCE)

@@ -555,10 +555,17 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                 run, a_from = again, a_safe
         return run
 
-    def motion(a, meta):  # the evaluator's result for accelerations a (the last step's velocity set to 0)
-        x, w = model.states(a)
-        w[N] = 0.0
-        return evaluate_motion(problem, times, x, w, np.vstack([a, np.zeros((1, r))]), meta)
+    meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
+    evaluated = {}  # the last motion evaluated: accelerations' bytes -> result
+
+    def motion(a):  # the evaluator's result for accelerations a (the last step's velocity set to 0)
+        key = a.tobytes()
+        if key not in evaluated:
+            x, w = model.states(a)
+            w[N] = 0.0
+            evaluated.clear()
+            evaluated[key] = evaluate_motion(problem, times, x, w, np.vstack([a, np.zeros((1, r))]), meta)
+        return evaluated[key]
 
     exact_rounds, model_error, exact_kkt, restores = None, None, None, [0]
     if table.feasible(times, model.states(a0)[0], shift=False).all():
@@ -570,7 +577,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         if run.joined is None:  # a run that joined an optimum found before stops there
             exact = exact_model(run.a, _configurations(problem, model, run.a))
             J_exact = exact.evaluate(run.a, derivatives=False)[0]
-            broken = motion(run.a, result.meta).status == Status.CONSTRAINT_VIOLATION
+            broken = motion(run.a).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
         if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
@@ -594,11 +601,10 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                  "model_error": model_error, "exact_kkt_residual": exact_kkt, "exact_rounds": exact_rounds,
                  "restored": restores[0], "joined": run.joined}
     reason = ""
-    meta = result.meta.updated(preset=f"{result.meta.preset}+polished", continuous=None, torque_jumps=None)
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
     # evaluation can flag points the node data do not solve that are not the motion's own (the exact
     # phase's difference stencils at +-h reach past the edge of the feasible region)
-    polished = motion(a, meta)
+    polished = motion(a)  # evaluated once: the check above may have done it
     if not ok.all():
         optimizer["points_outside"] = int((~ok).sum())
     if not polished.ok:

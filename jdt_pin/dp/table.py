@@ -192,7 +192,6 @@ class DynamicsTable:
         self.max_jump = max(0.3, 10 * max(a.h for a in self.axes))
         self.branch = rmap.branch(np.asarray(q0, dtype=float))
         self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> data row, or None (no solution)
-        self.edge_solves = 0
         self._fill(np.asarray(q0, dtype=float), progress)
 
     @property
@@ -494,15 +493,9 @@ class DynamicsTable:
         """
         h = min(a.h for a in self.axes)
         steps = max(1, math.ceil(float(np.max(np.abs(x_to - x_from))) / (EDGE_STEP * h) - 1e-9))
-        q = warm
-        for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
-            sol = self.rmap.solve(x_from + s * (x_to - x_from), t, q, max_jump=self.max_jump, branch=self.branch,
-                                  tolerance=KNOT_TOLERANCE)
-            self.edge_solves += 1
-            if not sol.ok:
-                return None
-            q = sol.q
-        return q
+        sol = self.rmap.walk((t, x_from), (t, x_to), warm, steps, max_jump=self.max_jump, branch=self.branch,
+                             tolerance=KNOT_TOLERANCE)
+        return sol.q if sol.ok else None
 
     def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
         """Interpolated :class:`NodeData` at n points, each with its own time: ``ts`` (n,), ``x`` (n, r).

@@ -294,17 +294,29 @@ class RedundancyMap:
 
     def _continue(self, start, end, guess, max_jump, branch) -> IKSolution | None:
         """The solution at ``end`` = (t, q_ind) reached from ``guess`` (solved at ``start``) in substeps, or None."""
-        (t0, x0), (t1, x1) = start, end
         for substeps in TRACE_SUBSTEPS:
-            q = guess
-            for s in np.linspace(0.0, 1.0, substeps + 1)[1:]:
-                sol = self.solve(x0 + s * (x1 - x0), t0 + s * (t1 - t0), q, max_jump=max_jump, branch=branch)
-                if not sol.ok:
-                    break
-                q = sol.q
-            else:
+            sol = self.walk(start, end, guess, substeps, max_jump=max_jump, branch=branch)
+            if sol.ok:
                 return sol
         return None
+
+    def walk(self, start, end, guess: np.ndarray, steps: int, max_jump: float | None = None,
+             branch: float | None = None, tolerance: float | None = None) -> IKSolution:
+        """:meth:`solve` at ``end`` = (t [s], q_ind), approached from ``guess`` (solved at ``start``) in equal steps.
+
+        Each of the ``steps`` solves along the segment (t, q_ind) from ``start`` to ``end`` is warm-started
+        from the one before, with :meth:`solve`'s checks; the first that fails is returned, else the last.
+        """
+        (t0, x0), (t1, x1) = start, end
+        x0, x1 = np.asarray(x0, dtype=float), np.asarray(x1, dtype=float)
+        q = guess
+        for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+            sol = self.solve(x0 + s * (x1 - x0), t0 + s * (t1 - t0), q, max_jump=max_jump, branch=branch,
+                             tolerance=tolerance)
+            if not sol.ok:
+                return sol
+            q = sol.q
+        return sol
 
     # ------------------------------------------------------- rate maps
     def _split_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
