@@ -17,8 +17,10 @@ from jdt_pin.analysis.check import boundary_speed, check_problem
 from jdt_pin.analysis.refine import refine
 from jdt_pin.dp import polish as polish_module
 from jdt_pin.dp.discretisation import table_bounds
+from jdt_pin.dp.seeds import seed_motion
 from jdt_pin.dp.table import DynamicsTable
 from jdt_pin.problem.file import problem_from_dict
+from jdt_pin.results.evaluate import evaluate_motion, problem_meta
 
 sys.path.insert(0, str(ROOT / "scripts"))
 from make_planar_arm_urdf import planar_arm_urdf  # noqa: E402
@@ -84,22 +86,34 @@ def test_the_continuous_polish_lowers_the_continuous_integral(coarse_problem):
     assert continuous.meta.polish.optimizer["kkt_residual"] < KKT
     integral = {name: continuous_integrals(coarse_problem, r).objective
                 for name, r in (("dp", dp), ("samples", on_samples), ("continuous", continuous))}
-    assert integral["continuous"] < integral["samples"] < integral["dp"]
-    assert on_samples.objective < continuous.objective  # each wins on its own objective
+    # each wins on its own objective (the DP's motion is within 0.01 % of the samples' optimum on this grid, so
+    # the samples polish need not lower the continuous integral)
+    assert integral["continuous"] < min(integral["samples"], integral["dp"])
+    assert on_samples.objective < continuous.objective
     with pytest.raises(ArgumentError, match="polish"):
         solve(coarse_problem, "test", polish="trapezoid")
 
 
 def test_polish_never_ends_above_its_start_and_meets_the_first_order_conditions(coarse_problem):
+    """From the DP's motion (within 0.01 % of the optimum on this grid) and from the held joint (far from it)."""
+    grid = coarse_problem.grid("test")
+    N, dt = grid.stages(coarse_problem.task.duration)
+    times = dt * np.arange(N + 1)
+    table = DynamicsTable(coarse_problem.redundancy, coarse_problem.q0, table_bounds(coarse_problem, grid),
+                          coarse_problem.task.duration, grid.knot_position_step, grid.knot_dt)
     for criterion in ("disturbance", "torque"):
         problem = coarse_problem.with_criterion(criterion)
+        held = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
+        from_held = polish_module.polish(problem, held, grid, table)
+        assert from_held.meta.polish.accepted and from_held.objective < 0.99 * held.objective
+        assert from_held.meta.polish.optimizer["kkt_residual"] < KKT
         dp = solve(problem, "test", polish=False)
         polished = solve(problem, "test")
         po = polished.meta.polish
         assert po.accepted, po.reason
         assert po.objective_before == pytest.approx(dp.objective, rel=1e-12)
         assert polished.objective <= dp.objective
-        assert polished.objective < dp.objective * (1 - 1e-4)  # the DP's grid leaves something to gain
+        assert from_held.objective == pytest.approx(polished.objective, rel=1e-5)  # the same optimum
         assert po.optimizer["kkt_residual"] < KKT
         assert po.optimizer["success"], po.optimizer["message"]
         # the model (knot table) and the evaluator (Pinocchio) agree on the polished motion
@@ -175,9 +189,6 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     the evaluator rejected it (inverse kinematics fails at t = 1.35 s): the start came back
     unpolished (9767.7). Now the last backtracked point goes on to the exact phase: 525.05.
     """
-    from jdt_pin.dp.seeds import seed_motion
-    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
-
     lengths = [0.8671482208767473, 0.566709047217165, 0.9476099738314662, 0.7090931821537538]
     masses = [5.036840529445848, 3.743839025083002, 6.8520396241603025, 5.762973001513523]
     q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
@@ -221,8 +232,6 @@ def test_corridors_on_exact_data_hold_the_samples_that_stand_next_to_the_fold(tm
     held start on the same samples, 874.557 (``scripts/ipopt_reference.py``, through the bench).
     """
     from jdt_pin.dp.exact import ExactNodes
-    from jdt_pin.dp.seeds import seed_motion
-    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
 
     problem = fold_start_arm(tmp_path, "disturbance")
     grid = problem.grid("auto")

@@ -113,6 +113,18 @@ def _random_stage(rng, n_x, n_w, infeasible):
     return x, w, V_next, K.Nodes(ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind)
 
 
+def _random_edges(rng, n_x, partial):
+    """Position edges (n_x, 2): every cell open, or (``partial``) a fifth of them cut at one end."""
+    E = np.tile([0.0, 1.0], (n_x, 1))
+    if partial:
+        cut = rng.random(n_x) < 0.2
+        f = rng.uniform(0.05, 0.95, n_x)
+        low = rng.random(n_x) < 0.5
+        E[cut & low, 1] = f[cut & low]
+        E[cut & ~low, 0] = f[cut & ~low]
+    return E
+
+
 def test_row_minima_give_the_least_value_of_any_range_of_rows():
     rng = np.random.default_rng(3)
     V = rng.uniform(0, 100, (37, 5))
@@ -123,12 +135,19 @@ def test_row_minima_give_the_least_value_of_any_range_of_rows():
             assert K._rows_low(table, first, last) == V[first:last + 1].min()
 
 
-@pytest.mark.parametrize("infeasible", [False, True])
-def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible):
-    """best_control with the rows' minima as bound against the same search with no bound (every piece evaluated)."""
+@pytest.mark.parametrize("infeasible, smooth", [(False, False), (True, False), (False, True)])
+def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible, smooth):
+    """best_control with the rows' minima as bound against the same search with no bound (every piece evaluated).
+
+    On a rough V_next (noise of 50 between nodes) and a smooth one (a quadratic bowl, as a cost-to-go is), where
+    the curvature corrections' dips (:func:`cell_lows`) are small and the bound tighter.
+    """
     rng = np.random.default_rng(11)
     x, w, V_next, nodes = _random_stage(rng, 37, 23, infeasible)
-    table, unbounded = K.row_minima(V_next), np.full((6, len(x)), -np.inf)
+    if smooth:
+        V_next = 30 * (x[:, None] - 0.2) ** 2 + 8 * (w[None, :] + 0.5) ** 2 + rng.uniform(0, 0.5, V_next.shape)
+    C, E = K.curvatures(V_next), _random_edges(rng, len(x), infeasible)
+    table, unbounded = K.row_minima(K.cell_lows(V_next, C)), np.full((6, len(x)), -np.inf)
     dt, (u_lo, u_hi) = 0.05, (-10.0, 10.0)
     dx, dw = x[1] - x[0], w[1] - w[0]
     fewer = evaluated = 0
@@ -136,7 +155,7 @@ def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible):
         for j in range(len(w)):
             b = nodes.b_ind[i]
             args = (x[i], w[j], dt, nodes.a_lo[i, j], nodes.a_hi[i, j], -nodes.c_ind[i, j] / b, 1.0 / b, u_lo, u_hi,
-                    x[0], dx, len(x), w[0], dw, len(w), V_next)
+                    x[0], dx, len(x), w[0], dw, len(w), V_next, C, E)
             cost = (nodes.p0[i, j], nodes.p1[i, j], nodes.p2[i, j])
             value, u, pieces = K.best_control(*args, table, *cost)
             full, u_full, all_pieces = K.best_control(*args, unbounded, *cost)
@@ -146,7 +165,7 @@ def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible):
                 evaluated += 1
                 fewer += pieces < all_pieces
     assert evaluated > 100
-    assert fewer > 0.1 * evaluated  # and the bound does cut pieces off (a rough V_next here: a loose bound)
+    assert fewer > (0.2 if smooth else 0.05) * evaluated  # and the bound does cut pieces off (measured: 28 %, 7 %)
 
 
 @pytest.mark.parametrize("infeasible", [False, True])
@@ -156,12 +175,13 @@ def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible):
     for torque in (True, False):
         for trial in range(3):
             x, w, V_next, nodes = _random_stage(rng, 37, 23, infeasible)
+            E = _random_edges(rng, len(x), infeasible)
             lower, upper = (-10.0, 10.0) if torque else (-60.0, 60.0)
             axes = K.Axes(x, w, 0.02 + 0.01 * trial)
             fine = K.Controls(lower, (upper - lower) / 2000, 2001, torque)
             exact = K.Controls(lower, (upper - lower) / (K.CODES - 1), K.CODES, torque)
-            V_fast, code, pieces = K.backward_stage(axes, exact, nodes, V_next, False, np.ones(len(x), bool))
-            V_ref, _ = K.backward_stage_reference(axes, fine, nodes, V_next, False, np.ones(len(x), bool))
+            V_fast, code, pieces = K.backward_stage(axes, exact, nodes, V_next, E, False, np.ones(len(x), bool))
+            V_ref, _ = K.backward_stage_reference(axes, fine, nodes, V_next, E, False, np.ones(len(x), bool))
             assert pieces > 0
             ref = np.isfinite(V_ref)
             assert np.all(np.isfinite(V_fast[ref]))  # whatever the enumeration reaches, the exact kernel does
@@ -184,14 +204,83 @@ def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible):
                 assert lower - 1e-9 <= u <= upper + 1e-9
 
 
+def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
+    """A cost-to-go quadratic in position and velocity (cross term included) is interpolated exactly off the nodes.
+
+    Inside the lattice, where each cell's curvatures come from four nodes in line (the bowl's minimum lies outside
+    it: no limiter acts); in the first and last cells (no correction along that axis) the interpolation of this
+    convex bowl stays above it, and on the nodes it is the nodes' value.
+    """
+    x, w = np.linspace(-1.0, 1.0, 9), np.linspace(-2.0, 2.0, 11)
+
+    def bowl(xv, wv):
+        return 3 * (xv - 4) ** 2 + (xv - 4) * (wv - 6) + 5 * (wv - 6) ** 2 + 7
+
+    V = bowl(x[:, None], w[None, :])
+    C, E = K.curvatures(V), np.tile([0.0, 1.0], (len(x), 1))
+    dx, dw = x[1] - x[0], w[1] - w[0]
+    for _ in range(300):
+        i, j = int(rng.integers(1, len(x) - 3)), int(rng.integers(1, len(w) - 3))
+        fx, fw = rng.random(2)
+        value = K._landing_value(V, C, E, i, fx, j, fw)
+        assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=1e-12, abs=1e-12)
+    for i, j in [(0, 4), (4, 0), (len(x) - 2, 3), (2, len(w) - 2)]:
+        fx, fw = rng.uniform(0.1, 0.9, 2)
+        assert K._landing_value(V, C, E, i, fx, j, fw) > bowl(x[i] + fx * dx, w[j] + fw * dw)
+        assert K._landing_value(V, C, E, i, 0.0, j, 0.0) == V[i, j]
+    # second differences of opposite signs at a cell's nodes (an inflection inside it): no correction, bilinear
+    inflected = (w[None, :] - 0.2) ** 3 + 0 * x[:, None]
+    assert np.all(K.curvatures(inflected)[1, :, 5] == 0.0)
+    assert np.all(K.curvatures(inflected)[1, :, 6] > 0.0) and np.all(K.curvatures(inflected)[1, :, 4] < 0.0)
+
+
+def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
+    """The limiter: along each axis the interpolated value stays between the two nodes of its cell.
+
+    A valley whose floor lies between two nodes (and a rough cost-to-go) would otherwise be interpolated below
+    both, a dip a minimiser exploits stage after stage.
+    """
+    x, w = np.linspace(-1.0, 1.0, 9), np.linspace(-2.0, 2.0, 11)
+    E = np.tile([0.0, 1.0], (len(x), 1))
+    valley = 40 * (w[None, :] - 0.2) ** 2 + 0 * x[:, None]  # its floor inside the cell of nodes 5 and 6 (0, 0.4)
+    rough = rng.uniform(0, 100, (len(x), len(w)))
+    for V in (valley, rough):
+        C = K.curvatures(V)
+        for _ in range(500):  # on a position node's row: the correction along velocity alone
+            row, j, fw = int(rng.integers(0, len(x))), int(rng.integers(0, len(w) - 1)), rng.random()
+            cell, fx = (row, 0.0) if row < len(x) - 1 else (row - 1, 1.0)
+            value = K._landing_value(V, C, E, cell, fx, j, fw)
+            assert min(V[row, j], V[row, j + 1]) - 1e-9 <= value <= max(V[row, j], V[row, j + 1]) + 1e-9
+    assert K._landing_value(valley, K.curvatures(valley), E, 3, 0.0, 5, 0.5) >= valley[3, 5:7].min()
+
+
+def test_the_cubic_minimum_is_the_least_value_on_its_interval(rng):
+    """_cubic_minimum against 20001 samples of random cubics (including nearly quadratic and linear ones)."""
+    s = np.linspace(0.0, 1.0, 20001)
+    for trial in range(300):
+        e = rng.normal(size=4) * np.array([1.0, 3.0, 3.0, [3.0, 1e-6, 0.0][trial % 3]])
+        length = rng.uniform(0.1, 3.0)
+        value, at = K._cubic_minimum(*e, length)
+        grid = s * length
+        sampled = e[0] + (e[1] + (e[2] + e[3] * grid) * grid) * grid
+        assert 0.0 <= at <= length
+        assert value == pytest.approx(e[0] + (e[1] + (e[2] + e[3] * at) * at) * at, abs=1e-12)
+        assert value <= sampled.min() + 1e-12
+
+
+def _plain_landing(V, *args):
+    """_landing_value on a 2 x 2 ``V`` without curvature corrections and with its one cell open."""
+    return K._landing_value(V, np.zeros((2, 2, 2)), np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
+
+
 def test_the_partial_cell_rule_is_the_same_in_both_kernels():
     """A landing point whose cell has infeasible corners: feasible iff the feasible corners weigh >= 1/2."""
     V = np.array([[1.0, np.inf], [3.0, 5.0]])
-    assert K._landing_value(V, 0, 0.5, 0, 0.4) == pytest.approx((0.5 * 0.6 * 1 + 0.5 * 0.6 * 3 + 0.5 * 0.4 * 5) / 0.8)
-    assert K._landing_value(V, 0, 0.0, 0, 0.6) == np.inf  # the infeasible corner weighs 0.6
-    assert K._landing_value(V, 0, 0.0, 0, 0.0) == 1.0  # on a feasible node
+    assert _plain_landing(V, 0, 0.5, 0, 0.4) == pytest.approx((0.5 * 0.6 * 1 + 0.5 * 0.6 * 3 + 0.5 * 0.4 * 5) / 0.8)
+    assert _plain_landing(V, 0, 0.0, 0, 0.6) == np.inf  # the infeasible corner weighs 0.6
+    assert _plain_landing(V, 0, 0.0, 0, 0.0) == 1.0  # on a feasible node
     gx, gw = 0.3, 0.45
-    assert K._partial_cell(V, 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(K._landing_value(V, 0, gx, 0, gw))
+    assert K._partial_cell(V, 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(_plain_landing(V, 0, gx, 0, gw))
 
 
 def test_the_guards_relaxed_rule_takes_any_feasible_corner_in_both_backends(rng):
@@ -204,10 +293,10 @@ def test_the_guards_relaxed_rule_takes_any_feasible_corner_in_both_backends(rng)
     from jdt_pin.dp.driver import RELAXED_WEIGHT
 
     V = np.array([[1.0, np.inf], [3.0, 5.0]])
-    assert K._landing_value(V, 0, 0.0, 0, 0.6, RELAXED_WEIGHT) == pytest.approx(1.0)  # only corner (0, 0) is left
-    assert K._landing_value(V, 0, 0.5, 0, 0.8, RELAXED_WEIGHT) == pytest.approx((0.5 * 0.2 * 1 + 0.5 * 0.2 * 3
+    assert _plain_landing(V, 0, 0.0, 0, 0.6, RELAXED_WEIGHT) == pytest.approx(1.0)  # only corner (0, 0) is left
+    assert _plain_landing(V, 0, 0.5, 0, 0.8, RELAXED_WEIGHT) == pytest.approx((0.5 * 0.2 * 1 + 0.5 * 0.2 * 3
                                                                                  + 0.5 * 0.8 * 5) / 0.6)
-    assert K._landing_value(np.full((2, 2), np.inf), 0, 0.3, 0, 0.3, RELAXED_WEIGHT) == np.inf
+    assert _plain_landing(np.full((2, 2), np.inf), 0, 0.3, 0, 0.3, RELAXED_WEIGHT) == np.inf
     lattice, _, _ = _random_nd_stage(rng)
     backend = NDBackend.__new__(NDBackend)
     backend.lattice = lattice

@@ -121,3 +121,45 @@ def test_speed_feasibility_of_the_nodes_equals_direct_evaluation(r):
     ok = _speed_ok(W, x_ok, v0, np.ascontiguousarray(v1), v_limit)
     np.testing.assert_array_equal(ok, expected)
     assert 0.1 < expected.mean() < 0.95  # both kinds of rows and nodes occur
+
+
+def test_position_edges_place_each_boundary_within_a_bisection_step():
+    """position_edges places each boundary between a feasible and an infeasible position node to a bisection step.
+
+    Where a cell's two nodes differ in feasibility (an elbow stop, the reach of the inverse kinematics) the rules
+    hold at the boundary and fail 2^-EDGE_BISECTIONS of a cell further out; cells with both nodes feasible are
+    open, with neither empty. The configuration-only nodes it queries agree with the full ones.
+    """
+    from jdt_pin import load_problem
+    from jdt_pin.dp.discretisation import discretise, table_bounds
+    from jdt_pin.dp.stage import EDGE_BISECTIONS, position_edges, position_ok
+
+    problem = load_problem("planar3_stop")
+    grid = problem.grid("default")
+    lattice = discretise(problem, grid)
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt, clearance=problem.clearance)
+    x = lattice.positions[:, 0]
+    dx, step = x[1] - x[0], 0.5 ** EDGE_BISECTIONS
+    cut = 0
+    for t in lattice.times[::10]:
+        full, bare = table.nodes(t, x[:, None]), table.nodes(t, x[:, None], dynamics=False)
+        assert bare.poly is None
+        np.testing.assert_array_equal(full.ok, bare.ok)
+        np.testing.assert_allclose(bare.coords[full.ok], full.coords[full.ok], atol=1e-12)
+        ok = position_ok(problem, full)
+        edges = position_edges(problem, table, t, lattice.positions)
+        for i in range(len(x) - 1):
+            lo, hi = edges[i]
+            if ok[i] and ok[i + 1]:
+                assert (lo, hi) == (0.0, 1.0)
+            elif not ok[i] and not ok[i + 1]:
+                assert lo > hi
+            else:
+                cut += 1
+                f, outside = (hi, hi + step) if ok[i] else (lo, lo - step)
+                assert 0.0 <= f <= 1.0 and (lo == 0.0 if ok[i] else hi == 1.0)
+                at = table.nodes(t, np.array([[x[i] + f * dx], [x[i] + outside * dx]]), dynamics=False)
+                assert position_ok(problem, at).tolist() == [True, False]
+        assert edges[-1, 0] > edges[-1, 1]  # the last row is no cell
+    assert cut >= 10  # boundaries at most of these stages

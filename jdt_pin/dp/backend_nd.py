@@ -319,12 +319,16 @@ class NDBackend:
                      np.ascontiguousarray(tc[..., ind]).reshape(n, r), B, tc.reshape(n, -1),
                      np.ascontiguousarray(poly.tau_u))
 
-    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
+    #: The kernels take no :func:`~jdt_pin.dp.stage.position_edges` (the landing rule is the weights' alone);
+    #: ``edges`` arguments are accepted and left unused.
+    uses_edges = False
+
+    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray, edges=None):
         """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage."""
         (V,), (policy,), evaluated = self.backward_ends(nodes, [V_next], last, [land])
         return V, policy, evaluated
 
-    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list):
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges=None):
         """:meth:`backward` for E DPs that differ only in their ends, in one kernel call.
 
         ``V_next``: E next-stage values (n_pos, n_vel); ``lands``: each one's rest positions (n_pos,) at T.
@@ -343,7 +347,7 @@ class NDBackend:
         return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
                 evaluated * len(V_next))
 
-    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray):
+    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, edges=None):
         """The DP's own minimiser at local node 0 of ``nodes``, the actual state (x, w): its acceleration (r,).
 
         The backward pass's minimisation (every enumerated control, stage cost
@@ -355,7 +359,7 @@ class NDBackend:
         return self.controls.points[best].copy() if np.isfinite(values[best]) else None
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray, min_weight: float = FEASIBLE_WEIGHT) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = FEASIBLE_WEIGHT, edges=None) -> np.ndarray:
         """Stage cost P dt (peak: max with) plus the cost-to-go of each acceleration (M, r) from the state (x, w).
 
         The state is local node 0 of ``nodes`` (built with the stage cost); the

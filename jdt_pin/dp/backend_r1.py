@@ -74,12 +74,86 @@ class Nodes(NamedTuple):
 
 
 @njit(cache=True)
-def _landing_value(V, i, fx, j, fw, min_weight=0.5):
+def _limited(v0, v1, v2, v3):
+    """The curvature of the cell between v1 and v2 of four values in a row, limited (0 where one is inf).
+
+    The minmod of the second differences at v1 and v2 (0 where their signs
+    differ), and at most 2 |v2 - v1| in size: the quadratic through v1 and v2
+    then has no extremum inside the cell, so the interpolated value stays
+    between them (a minimiser cannot exploit a dip that a non-smooth cost-to-go
+    does not have; a quadratic one is still interpolated exactly where its
+    extremum lies outside the cell).
+    """
+    if v0 < np.inf and v1 < np.inf and v2 < np.inf and v3 < np.inf:
+        d1 = v2 - 2.0 * v1 + v0
+        d2 = v3 - 2.0 * v2 + v1
+        bound = 2.0 * abs(v2 - v1)
+        if d1 > 0.0 and d2 > 0.0:
+            return min(min(d1, d2), bound)
+        if d1 < 0.0 and d2 < 0.0:
+            return max(max(d1, d2), -bound)
+    return 0.0
+
+
+@njit(cache=True)
+def curvatures(V):
+    """The cost-to-go's curvature in each cell along each axis (2, n_x, n_w), in value units per cell².
+
+    ``[0, i, j]``: along the position axis, in the cell between position
+    nodes i and i + 1 on velocity column j; ``[1, i, j]``: along the velocity
+    axis, between velocity nodes j and j + 1 on position row i. Each is the
+    limited second difference of ``V`` at the cell's two nodes (:func:`_limited`):
+    0 where they differ in sign, where one of the four nodes in line is
+    infeasible, in the first and last cell of a line, and in the unused last
+    entry. See :func:`_landing_value`.
+    """
+    n_x, n_w = V.shape
+    C = np.zeros((2, n_x, n_w))
+    for i in range(n_x):
+        for j in range(1, n_w - 2):
+            C[1, i, j] = _limited(V[i, j - 1], V[i, j], V[i, j + 1], V[i, j + 2])
+    for i in range(1, n_x - 2):
+        for j in range(n_w):
+            C[0, i, j] = _limited(V[i - 1, j], V[i, j], V[i + 1, j], V[i + 2, j])
+    return C
+
+
+@njit(cache=True)
+def cell_lows(V, C):
+    """A lower bound of the cost-to-go in each cell (n_x, n_w) (entry [i, j]: the cell of nodes i, j to i+1, j+1).
+
+    The least corner value less the largest dips of the curvature
+    corrections (:func:`_landing_value`: at most C / 8 along an axis of
+    curvature C > 0); inf where every corner is infeasible, and on the last
+    row and column. Its :func:`row_minima` bound the branch and bound of
+    :func:`best_control`.
+    """
+    n_x, n_w = V.shape
+    L = np.full((n_x, n_w), np.inf)
+    for i in range(n_x - 1):
+        for j in range(n_w - 1):
+            low = min(min(V[i, j], V[i + 1, j]), min(V[i, j + 1], V[i + 1, j + 1]))
+            if low < np.inf:
+                dip = max(max(C[0, i, j], C[0, i, j + 1]), 0.0) + max(max(C[1, i, j], C[1, i + 1, j]), 0.0)
+                L[i, j] = low - 0.125 * dip
+    return L
+
+
+@njit(cache=True)
+def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
     """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
 
-    Bilinear when every corner of non-zero weight is feasible; otherwise the
-    feasible corners' weighted mean, finite only when they carry at least
-    ``min_weight`` of the weight (the DP's rule: half, :func:`_partial_cell`).
+    With every corner of non-zero weight feasible: bilinear, less the
+    curvature corrections ½ Cx fx (1 - fx) and ½ Cw fw (1 - fw), with the
+    cell's curvatures ``C`` (:func:`curvatures`) each linear in the other
+    fraction — a quadratic through the nodes along each axis, exact for a
+    cost-to-go quadratic in position or velocity (near the end of the
+    motion the curvature in velocity grows like 1 / (T - t), and bilinear
+    interpolation would overestimate by C / 8 per step). Otherwise the
+    feasible corners' weighted mean (no correction), finite only when they
+    carry at least ``min_weight`` of the weight (the DP's rule: half,
+    :func:`_partial_cell`) and fx lies where the position rules hold in the
+    cell's row, ``E[i]`` = [lo, hi] (:func:`jdt_pin.dp.stage.position_edges`).
     """
     total = 0.0
     weight = 0.0
@@ -99,8 +173,14 @@ def _landing_value(V, i, fx, j, fw, min_weight=0.5):
                 total += ww * v
                 weight += ww
     if not missing:
+        if fx > 0.0:
+            cx = (1.0 - fw) * C[0, i, j] + (fw * C[0, i, j + 1] if fw > 0.0 else 0.0)
+            total -= 0.5 * cx * fx * (1.0 - fx)
+        if fw > 0.0:
+            cw = (1.0 - fx) * C[1, i, j] + (fx * C[1, i + 1, j] if fx > 0.0 else 0.0)
+            total -= 0.5 * cw * fw * (1.0 - fw)
         return total
-    if weight < min_weight or weight == 0.0:
+    if weight < min_weight or weight == 0.0 or fx < E[i, 0] - SNAP or fx > E[i, 1] + SNAP:
         return np.inf
     return total / weight
 
@@ -217,6 +297,38 @@ def _quadratic_minimum(q0, q1, q2, t0, t1):
     if v0 <= v1:
         return v0, t0
     return v1, t1
+
+
+@njit(cache=True)
+def _cubic_minimum(e0, e1, e2, e3, length):
+    """Minimum (value, argument) of e0 + e1 s + e2 s^2 + e3 s^3 on [0, ``length``]."""
+    best, best_s = e0, 0.0
+    end = e0 + (e1 + (e2 + e3 * length) * length) * length
+    if end < best:
+        best, best_s = end, length
+    # stationary points: 3 e3 s^2 + 2 e2 s + e1 = 0 (stable roots; e3 may vanish)
+    roots = np.empty(2)
+    count = 0
+    if e3 == 0.0:
+        if e2 != 0.0:
+            roots[0] = -e1 / (2.0 * e2)
+            count = 1
+    else:
+        disc = e2 * e2 - 3.0 * e3 * e1
+        if disc >= 0.0:
+            q = -(e2 + math.copysign(math.sqrt(disc), e2))
+            roots[0] = q / (3.0 * e3)
+            count = 1
+            if q != 0.0:
+                roots[1] = e1 / q
+                count = 2
+    for m in range(count):
+        s = roots[m]
+        if 0.0 < s < length:
+            value = e0 + (e1 + (e2 + e3 * s) * s) * s
+            if value < best:
+                best, best_s = value, s
+    return best, best_s
 
 
 @njit(cache=True)
@@ -396,19 +508,21 @@ def _rows_low(table, first, last):
 
 
 @njit(cache=True)
-def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
+def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, C, E,
                  row_low, P0, P1, P2):
     """Exact minimum over the real-valued control u in [u_lo, u_hi] of one node: (value, u, pieces).
 
     The acceleration is a = alpha + beta u (beta != 0), bounded to
     [a_lo, a_hi]; the landing state moves along a line in u, cut into pieces
     at every position and velocity grid line it crosses. On a piece the
-    landing cell is fixed, so stage cost plus bilinear cost-to-go is a
-    quadratic in u, minimised exactly. Landing outside the grid is excluded;
+    landing cell is fixed, so stage cost plus the interpolated cost-to-go
+    (:func:`_landing_value`: bilinear, less the curvature corrections of
+    ``C``, :func:`curvatures`) is a cubic in u (a quadratic where the cell's curvature is
+    the same on both rows), minimised exactly. Landing outside the grid is excluded;
     a cell with infeasible corners is handled by :func:`_partial_cell`
     (sampled). Value inf (u nan) when no control is feasible.
 
-    ``row_low``: a :func:`row_minima` table of ``V_next``. It makes the
+    ``row_low``: a :func:`row_minima` table of :func:`cell_lows` of ``V_next``. It makes the
     search a branch and bound: the value at the stage cost's own minimiser
     is a first upper bound; the control interval is cut to where the stage
     cost alone, plus the least cost-to-go of the rows the landing can
@@ -447,7 +561,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     fx, fw = fx0 + fx1 * best_u, fw0 + fw1 * best_u
     xi = min(max(math.floor(fx), 0), n_x - 2)
     wj = min(max(math.floor(fw), 0), n_w - 2)
-    best = _landing_value(V_next, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
+    best = _landing_value(V_next, C, E, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
     if curved and best < np.inf:
         reach = _reach(best - low - s_free, s2)
         t0, t1 = max(t0, u_free - reach), min(t1, u_free + reach)
@@ -480,12 +594,28 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             q2 = cross * fx1 * fw1 + s2
             q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + s1_
             q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + s0_
-            value, u = _quadratic_minimum(q0, q1, q2, a, b)
+            cx0, cx1, cw0, cw1 = C[0, xi, wj], C[0, xi, wj + 1], C[1, xi, wj], C[1, xi + 1, wj]
+            if cx0 == 0.0 and cx1 == 0.0 and cw0 == 0.0 and cw1 == 0.0:
+                value, u = _quadratic_minimum(q0, q1, q2, a, b)
+            else:  # in s = u - a, less ½ c(s) g(s) (1 - g(s)) per axis, c linear in the other axis' fraction
+                gxa, gwa = gx0 + fx1 * a, gw0 + fw1 * a
+                e0, e1, e2 = q0 + (q1 + q2 * a) * a, q1 + 2.0 * q2 * a, q2
+                ca, cs = cx0 + (cx1 - cx0) * gwa, (cx1 - cx0) * fw1
+                h0, h1, h2 = gxa * (1.0 - gxa), fx1 * (1.0 - 2.0 * gxa), -fx1 * fx1
+                e0, e1, e2, e3 = e0 - 0.5 * ca * h0, e1 - 0.5 * (ca * h1 + cs * h0), e2 - 0.5 * (ca * h2 + cs * h1), \
+                    -0.5 * cs * h2
+                ca, cs = cw0 + (cw1 - cw0) * gxa, (cw1 - cw0) * fx1
+                h0, h1, h2 = gwa * (1.0 - gwa), fw1 * (1.0 - 2.0 * gwa), -fw1 * fw1
+                value, s = _cubic_minimum(e0 - 0.5 * ca * h0, e1 - 0.5 * (ca * h1 + cs * h0),
+                                          e2 - 0.5 * (ca * h2 + cs * h1), e3 - 0.5 * cs * h2, b - a)
+                u = a + s
             if value < best:
                 best = value
                 best_u = u
         elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
-            value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0_, s1_, s2)
+            lo, hi = _interval(xi + E[xi, 0], xi + E[xi, 1], fx0, fx1)  # where the position rules hold
+            value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, max(a, lo), min(b, hi), s0_, s1_, s2) \
+                if max(a, lo) <= min(b, hi) else (np.inf, np.nan)
             if value < best:
                 best = value
                 best_u = u
@@ -515,7 +645,7 @@ def _lattice_constants(axes, controls):
 
 
 @njit(cache=True, nogil=True)
-def _backward_rows(axes, controls, nodes, V_next, row_low, last, land_ok, first, stride, V, policy, counts):
+def _backward_rows(axes, controls, nodes, V_next, C, E, row_low, last, land_ok, first, stride, V, policy, counts):
     """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, policy, counts)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
@@ -543,7 +673,7 @@ def _backward_rows(axes, controls, nodes, V_next, row_low, last, land_ok, first,
             else:
                 alpha, beta = 0.0, 1.0
             value, u, pieces = best_control(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi,
-                                            x_min, dx, n_x, w_min, dw, n_w, V_next, row_low, p0[i, j], p1[i, j],
+                                            x_min, dx, n_x, w_min, dw, n_w, V_next, C, E, row_low, p0[i, j], p1[i, j],
                                             p2[i, j])
             counts[i] += pieces
             if value < np.inf:
@@ -559,7 +689,7 @@ def _threads() -> int:
     return max(1, numba.get_num_threads())
 
 
-def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | None = None):
+def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads: int | None = None):
     """One backward step: values, policy codes (n_x, n_w) of stage k, and the pieces evaluated.
 
     The control is real-valued in [lower, lower + (count - 1) step] of
@@ -579,15 +709,16 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | 
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     counts = np.zeros(n_x, dtype=np.int64)
     threads = min(threads or _threads(), n_x)
-    row_low = row_minima(V_next)
+    C = curvatures(V_next)
+    row_low = row_minima(cell_lows(V_next, C))
     if threads == 1:
-        _backward_rows(axes, controls, nodes, V_next, row_low, last, land_ok, 0, 1, V, policy, counts)
+        _backward_rows(axes, controls, nodes, V_next, C, edges, row_low, last, land_ok, 0, 1, V, policy, counts)
     else:
         if not _POOL:
             _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
         try:
-            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, row_low, last, land_ok, t, threads,
-                                    V, policy, counts) for t in range(threads)]
+            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, C, edges, row_low, last, land_ok,
+                                    t, threads, V, policy, counts) for t in range(threads)]
             for job in jobs:
                 job.result()
         except BaseException:
@@ -600,12 +731,13 @@ def backward_stage(axes, controls, nodes, V_next, last, land_ok, threads: int | 
 
 
 @njit(cache=True)
-def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
+def backward_stage_reference(axes, controls, nodes, V_next, edges, last, land_ok):
     """:func:`backward_stage` by plain enumeration of every control (the reference for tests)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
     n_x, n_w, dx, dw, x_min, w_min, w_max, u_hi = _lattice_constants(axes, controls)
+    C = curvatures(V_next)
     V = np.full((n_x, n_w), np.inf)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     for i in range(n_x):
@@ -634,7 +766,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, last, land_ok):
                 wj, fw = cell(w + a * dt, w_min, dw, n_w)
                 if wj < 0:
                     continue
-                value = _landing_value(V_next, xi, fx, wj, fw)
+                value = _landing_value(V_next, C, edges, xi, fx, wj, fw)
                 if value == np.inf:
                     continue
                 value += (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
@@ -690,6 +822,7 @@ class R1Backend:
         self.independent = int(problem.redundancy.independent_index[0])
         self.peak_bound = problem.peak_bound
         self._unbounded_arrays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._open: np.ndarray | None = None
 
     def _unbounded(self, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
         """Acceleration bounds -inf, inf of ``shape``, allocated once (the kernels only read them).
@@ -716,25 +849,41 @@ class R1Backend:
         return Nodes(ok, a_lo, a_hi, np.ascontiguousarray(stage.p0), np.ascontiguousarray(stage.p1[..., 0]),
                      np.ascontiguousarray(stage.p2[..., 0, 0]), c_ind, np.ascontiguousarray(tau_u[:, ind]))
 
-    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray):
-        """Values (n_x, n_w), policy codes (n_x, n_w) and transitions covered of one stage."""
-        return backward_stage(self.axes, self.controls, nodes, V_next, last, land)
+    #: The kernels take each stage's :func:`~jdt_pin.dp.stage.position_edges` (the ``edges`` arguments).
+    uses_edges = True
 
-    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list):
+    def _edges(self, edges: np.ndarray | None) -> np.ndarray:
+        """``edges``, or every cell open ([0, 1]) when None."""
+        if edges is None:
+            if self._open is None:
+                self._open = np.tile([0.0, 1.0], (len(self.axes.x), 1))
+            return self._open
+        return edges
+
+    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray,
+                 edges: np.ndarray | None = None):
+        """Values (n_x, n_w), policy codes (n_x, n_w) and transitions covered of one stage.
+
+        ``edges``: the next stage's :func:`~jdt_pin.dp.stage.position_edges` (None: every cell open).
+        """
+        return backward_stage(self.axes, self.controls, nodes, V_next, self._edges(edges), last, land)
+
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges: np.ndarray | None = None):
         """:meth:`backward` for E DPs that differ only in their ends: E values, E policies, the pieces in all.
 
         (One kernel call per end: the real-valued control's branch and bound is per value function.)
         """
-        steps = [self.backward(nodes, values, last, land) for values, land in zip(V_next, lands)]
+        steps = [self.backward(nodes, values, last, land, edges) for values, land in zip(V_next, lands)]
         return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps)
 
-    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray):
+    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
+                          edges: np.ndarray | None = None):
         """The DP's own minimiser at local node (0, 0) of ``nodes``, the actual state (x, w): its acceleration (1,).
 
         The same exact minimisation as the backward pass (:func:`best_control`:
         stage cost plus the interpolated cost-to-go ``V_next`` of the next
-        stage, with its landing rule), at a state off the grid; None where no
-        control is feasible there.
+        stage, with its landing rule and ``edges``), at a state off the grid;
+        None where no control is feasible there.
         """
         axes, u = self.axes, self.controls
         b = nodes.b_ind[0]
@@ -745,30 +894,34 @@ class R1Backend:
         else:
             alpha, beta = 0.0, 1.0
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
+        C = curvatures(V_next)
         value, best, _ = best_control(float(x[0]), float(w[0]), axes.dt, nodes.a_lo[0, 0], nodes.a_hi[0, 0], alpha,
-                                      beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
-                                      row_minima(V_next), nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0])
+                                      beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, C,
+                                      self._edges(edges), row_minima(cell_lows(V_next, C)), nodes.p0[0, 0],
+                                      nodes.p1[0, 0], nodes.p2[0, 0])
         if not value < np.inf:
             return None
         return np.array([alpha + beta * best])
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray, min_weight: float = 0.5) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = 0.5, edges: np.ndarray | None = None) -> np.ndarray:
         """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) or (M, 1) from the state (x, w).
 
         The state is local node (0, 0) of ``nodes`` (built with the stage
         cost); inf where the landing is off the grid or infeasible by the DP's
-        rule (:func:`_landing_value`; ``min_weight`` below its half: a relaxed rule).
+        rule (:func:`_landing_value` with the next stage's ``edges``;
+        ``min_weight`` below its half: a relaxed rule).
         """
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
         dt = self.axes.dt
         out = np.full(len(accelerations), np.inf)
         p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
+        C, E = curvatures(V_next), self._edges(edges)
         for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
             i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
             j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
             if i >= 0 and j >= 0:
-                out[m] = _landing_value(V_next, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
+                out[m] = _landing_value(V_next, C, E, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
         return out
 
     def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:

@@ -81,7 +81,7 @@ from .polish import OBJECTIVES, REPAIRABLE
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
 from .seeds import seed_motion, seeds_to_polish
-from .stage import build_stage
+from .stage import build_stage, position_edges, position_ok
 from .table import DynamicsTable
 
 #: Policies larger than this [bytes] are kept compressed, stage by stage (:class:`Policy`).
@@ -180,12 +180,18 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     keep_values = hasattr(backend, "best_acceleration")
     values = [Values(N, lattice.shape) if keep_values else None for _ in lands]
     V_next = [np.zeros(lattice.shape) for _ in lands]
+    # each stage's position edges (r = 1: where the position rules hold in each cell), for the landings on it
+    edges: list = [None] * (N + 1)
     bar = progress_bar(progress, N, "backward pass" if len(lands) == 1 else f"backward pass ({len(lands)} ends)")
     infeasible_stage = None
     transitions = 0
     for k in range(N - 1, -1, -1):
-        nodes = backend.prepare(build_stage(problem, table.nodes(times[k], positions), velocities))
-        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands)
+        data = table.nodes(times[k], positions)
+        nodes = backend.prepare(build_stage(problem, data, velocities))
+        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands, edges[k + 1])
+        if backend.uses_edges:
+            edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data))
+        del data
         for c in range(len(lands)):
             policies[c].store(k, codes[c])
             if values[c] is not None:
@@ -252,7 +258,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             results.append(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=dp_reason)))
             owners.append(None)
         elif np.isfinite(prediction):
-            record(_motion(problem, table, lattice, backend, grid, policies[c], values[c],
+            record(_motion(problem, table, lattice, backend, grid, policies[c], values[c], edges,
                            meta.updated(objective_dp=prediction), polish, timings,
                            REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins), row)
             owners.append(None if row is None else ("end", len(rows) - 1))
@@ -296,10 +302,14 @@ CANDIDATE_REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION)
 
 
 def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend, grid: Grid, policy: Policy,
-            values: Values | None, meta, polish, timings: dict, repairable=REPAIRABLE, basins=()) -> Result:
-    """One end's result: its forward pass, then :func:`_evaluated` (evaluation, and polish when asked)."""
+            values: Values | None, edges: list, meta, polish, timings: dict, repairable=REPAIRABLE,
+            basins=()) -> Result:
+    """One end's result: its forward pass, then :func:`_evaluated` (evaluation, and polish when asked).
+
+    ``edges``: each stage's position edges (r = 1; None entries otherwise), as in the backward pass.
+    """
     start = time.perf_counter()
-    xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values)
+    xs, ws, accels, guarded = _forward(problem, table, lattice, policy, backend, values, edges)
     timings["forward"] = timings.get("forward", 0.0) + time.perf_counter() - start
     meta = meta.updated(guarded_steps=guarded if values is not None and values.kept else None)
     return _evaluated(problem, table, grid, lattice.times, (xs, ws, accels), meta, polish, timings, repairable,
@@ -479,11 +489,12 @@ class Values:
 
 
 def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend,
-             values: Values | None = None):
+             values: Values | None = None, edges: list | None = None):
     """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state; and how many steps were guarded.
 
     Each step interpolates the policy's accelerations at the cell's corners; where the stage values are
-    kept (``values``), :func:`_guarded` replaces one that would land where no solve may stand.
+    kept (``values``), :func:`_guarded` replaces one that would land where no solve may stand (with the
+    landing stage's position ``edges`` of the backward pass, r = 1).
     """
     N, dt, r = lattice.n_steps, lattice.dt, lattice.r
     times = lattice.times
@@ -536,7 +547,8 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             a = backend.clip(nodes, total / weight, w)
             if V_next is not None:
                 interpolated = a
-                a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], dt, x, w, a, k + 1 == N - 1)
+                a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], dt, x, w, a, k + 1 == N - 1,
+                             None if edges is None else edges[k + 1])
                 guarded += a is not interpolated
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
@@ -555,7 +567,7 @@ RELAXED_WEIGHT = 1e-9
 
 
 def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, dt: float, x, w, a,
-             last: bool) -> np.ndarray:
+             last: bool, edges: np.ndarray | None = None) -> np.ndarray:
     """The forward step's acceleration ``a``, or a better one where ``a`` lands where no solve may stand.
 
     ``a`` is kept when its landing (x', w') at ``t_next`` is feasible by the
@@ -579,16 +591,16 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
         landing = backend.prepare(build_stage(problem, table.nodes(t_next, X), W, cost=False))
         return backend.admits(landing, W, last)
 
-    if np.isfinite(backend.step_values(nodes, V_next, x, w, a[None, :])[0]) and admitted(a)[0]:
+    if np.isfinite(backend.step_values(nodes, V_next, x, w, a[None, :], edges=edges)[0]) and admitted(a)[0]:
         return a
-    best = backend.best_acceleration(nodes, V_next, x, w)
+    best = backend.best_acceleration(nodes, V_next, x, w, edges)
     candidates = np.vstack([a[None, :], backend.accelerations(nodes, w, GUARD_CANDIDATES).reshape(-1, r)]
                            + ([] if best is None else [best[None, :]]))
-    values = backend.step_values(nodes, V_next, x, w, candidates)
+    values = backend.step_values(nodes, V_next, x, w, candidates, edges=edges)
     landable = admitted(candidates)
     good = np.isfinite(values) & landable
     if not good.any():  # the DP's rule leaves no admissible landing: any feasible corner's value decides
-        values = backend.step_values(nodes, V_next, x, w, candidates, min_weight=RELAXED_WEIGHT)
+        values = backend.step_values(nodes, V_next, x, w, candidates, min_weight=RELAXED_WEIGHT, edges=edges)
         good = np.isfinite(values) & landable
     if not good.any():
         return a if best is None else best

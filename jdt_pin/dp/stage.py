@@ -16,7 +16,7 @@ import numpy as np
 
 from ..problem.problem import Problem
 from ..redundancy.polynomial import NodePolynomial
-from .table import NodeData
+from .table import DynamicsTable, NodeData
 
 
 class StageArrays(NamedTuple):
@@ -65,6 +65,46 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     if nodes.slack is not None:  # the clearance margins
         ok &= np.all(nodes.slack >= 0.0, axis=1)
     return ok
+
+
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-6 of a cell.
+EDGE_BISECTIONS = 6
+
+
+def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
+                   x_ok: np.ndarray | None = None) -> np.ndarray:
+    """Where the position rules hold in each cell of a line of positions (r = 1): fractions (n_pos, 2) [lo, hi].
+
+    Row i is the cell from ``positions[i]`` to ``positions[i + 1]`` (n_pos, 1),
+    regularly spaced, at time ``t`` [s]: [0, 1] where both nodes meet the rules
+    of :func:`position_ok` (IK on the initial branch, joint position limits,
+    clearance), [0, f] or [f, 1] where one does, f the boundary between them
+    located by :data:`EDGE_BISECTIONS` bisections of the same rules on the
+    knot table; [1, 0] (empty) where neither does, and on the last row. The
+    r = 1 DP lands in a cell with infeasible corners only inside [lo, hi]: the
+    boundary of a joint stop or of the inverse kinematics' reach is then met
+    as it is, not half a cell past it (:mod:`jdt_pin.dp.backend_r1`).
+    ``x_ok``: :func:`position_ok` at ``positions`` when already known.
+    """
+    x = np.asarray(positions, dtype=float).reshape(-1)
+    at_time = table.at_time(t)
+    if x_ok is None:
+        x_ok = position_ok(problem, table.nodes(t, x[:, None], at_time, dynamics=False))
+    edges = np.tile([1.0, 0.0], (len(x), 1))
+    a, b = x_ok[:-1], x_ok[1:]
+    edges[:-1][a & b] = (0.0, 1.0)
+    rows = np.flatnonzero(a != b)
+    if len(rows):
+        good = np.where(a[rows], 0.0, 1.0)  # the feasible node's fraction, and a point known to fail
+        bad = 1.0 - good
+        for _ in range(EDGE_BISECTIONS):
+            mid = 0.5 * (good + bad)
+            ok = position_ok(problem, table.nodes(t, (x[rows] + mid * (x[rows + 1] - x[rows]))[:, None], at_time,
+                                                  dynamics=False))
+            good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
+        edges[rows] = np.where(a[rows, None], np.column_stack([np.zeros(len(rows)), good]),
+                               np.column_stack([good, np.ones(len(rows))]))
+    return edges
 
 
 def _speed_ok(W, x_ok, v0, v1, v_limit):

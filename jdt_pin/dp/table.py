@@ -191,7 +191,8 @@ class DynamicsTable:
         self.iterations = 0
         self.max_jump = max(0.3, 10 * max(a.h for a in self.axes))
         self.branch = rmap.branch(np.asarray(q0, dtype=float))
-        self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> data row, or None (no solution)
+        self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> configuration, or None (no solution)
+        self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
         self._fill(np.asarray(q0, dtype=float), progress)
 
     @property
@@ -417,39 +418,59 @@ class DynamicsTable:
                 break
         return data, ok
 
-    def nodes(self, t: float, x: np.ndarray, at_time=None) -> NodeData:
+    def nodes(self, t: float, x: np.ndarray, at_time=None, dynamics: bool = True) -> NodeData:
         """Interpolated :class:`NodeData` at independent coordinates ``x`` (n, r), time ``t``.
 
         ``at_time`` may pass a precomputed :meth:`at_time` result for ``t``.
         Nodes of the edge band (see the module docstring) are solved exactly,
-        each once per table.
+        each once per table. Without ``dynamics`` the band's nodes get their
+        configuration alone (coordinates and clearance slack, no dynamics), and
+        ``poly`` is None: for feasibility queries (:func:`~jdt_pin.dp.stage.position_edges`).
         """
         data, ok = at_time if at_time is not None else self.at_time(t)
         x = np.atleast_2d(np.asarray(x, dtype=float))
         space, w, good = self._in_space(x, lambda index, rows: ok[index])
         out = np.einsum("sn,snf->nf", w, data[space])
         if not good.all() and ok.any():
-            self._fill_edges(float(t), x, out, good, data, ok)
-        return self._unpack(out, good)
+            t = float(t)
+            solved = self._band(t, x, out, good, data, ok)
+            if solved:
+                rows = np.array([i for i, _ in solved])
+                if dynamics:
+                    keys = [(t, x[i].tobytes()) for i in rows]
+                    missing = [m for m, key in enumerate(keys) if key not in self._edge_data]
+                    if missing:
+                        for m, f in zip(missing, self._features(np.array([solved[m][1] for m in missing]), t)):
+                            self._edge_data[keys[m]] = f
+                    out[rows] = np.array([self._edge_data[key] for key in keys])
+                else:
+                    qs = np.array([q for _, q in solved])
+                    out[rows, :self.nv] = self.rmap.robot.coordinates(qs)
+                    if self.clearance is not None:
+                        out[rows, out.shape[1] - self.pairs:] = self.clearance.slack(qs)
+                good[rows] = True
+        node_data = self._unpack(out, good)
+        return node_data if dynamics else node_data._replace(poly=None)
 
-    def _fill_edges(self, t: float, x: np.ndarray, out: np.ndarray, good: np.ndarray, data: np.ndarray,
-                    ok: np.ndarray) -> None:
-        """Solve the edge band's nodes among ``x`` exactly: their rows of ``out`` and ``good`` filled in place.
+    def _band(self, t: float, x: np.ndarray, out: np.ndarray, good: np.ndarray, data: np.ndarray,
+              ok: np.ndarray) -> list:
+        """The edge band's nodes among ``x`` solved exactly: (row, configuration) of each one that solves.
 
-        ``data``, ``ok``: :meth:`at_time`'s knot data and feasibility at ``t``. Nodes are solved in order
-        of distance from the feasible knots, each walked (steps of at most :data:`EDGE_STEP` knot steps)
-        from the nearest configuration known: an interpolated node of this call, a node solved before it,
-        or a feasible knot. A step that fails, jumps or leaves the initial branch ends the walk.
+        ``out``, ``good``: the interpolated data and feasibility of ``x`` (read only); ``data``, ``ok``:
+        :meth:`at_time`'s knot data and feasibility at ``t``. Nodes are solved in order of distance from
+        the feasible knots, each walked (steps of at most :data:`EDGE_STEP` knot steps) from the nearest
+        configuration known: an interpolated node of this call, a node solved before it, or a feasible
+        knot. A step that fails, jumps or leaves the initial branch ends the walk. Each node is solved
+        once per table (memo of :data:`EDGE_MEMO` nodes).
         """
         h = np.array([a.h for a in self.axes])
         inside = np.all([(x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
                          for d, a in enumerate(self.axes)], axis=0)
         if len(self._edges) > EDGE_MEMO:
             self._edges.clear()
+            self._edge_data.clear()
         keys = {int(i): (t, x[i].tobytes()) for i in np.flatnonzero(~good & inside)}
-        known = [i for i, key in keys.items() if key in self._edges]
         pending = np.array([i for i in keys if keys[i] not in self._edges], dtype=int)
-        filled = [i for i in known if self._edges[keys[i]] is not None]
         if len(pending):
             knots = np.argwhere(ok)  # (K, r) spatial indices of the feasible knots at t
             knot_x = np.column_stack([a.knots[knots[:, d]] for d, a in enumerate(self.axes)])
@@ -461,7 +482,7 @@ class DynamicsTable:
             pending, nearest = pending[near][order], nearest[near][order]
             interpolated = np.flatnonzero(good)
             tree = cKDTree(x[interpolated] / h) if len(interpolated) else None
-            solved_x, solved_q, solved_rows = [], [], []
+            solved_x, solved_q = [], []
             for i, j in zip(pending, nearest):  # the candidates' warm starts: (x, coordinates or q)
                 starts = [(knot_x[j], data[tuple(knots[j])][:self.nv], False)]
                 if tree is not None:
@@ -472,19 +493,11 @@ class DynamicsTable:
                     starts.append((solved_x[k], solved_q[k], True))
                 x_from, warm, is_q = min(starts, key=lambda s: float(np.max(np.abs(s[0] - x[i]) / h)))
                 q = self._walk(x_from, x[i], t, warm if is_q else self.rmap.robot.configuration(warm))
-                if q is None:
-                    self._edges[keys[i]] = None
-                    continue
-                solved_x.append(x[i])
-                solved_q.append(q)
-                solved_rows.append(i)
-            if solved_q:
-                for i, f in zip(solved_rows, self._features(np.array(solved_q), t)):
-                    self._edges[keys[i]] = f
-                filled += solved_rows
-        if filled:
-            out[filled] = np.array([self._edges[keys[i]] for i in filled])
-            good[filled] = True
+                self._edges[keys[i]] = q
+                if q is not None:
+                    solved_x.append(x[i])
+                    solved_q.append(q)
+        return [(i, self._edges[key]) for i, key in keys.items() if self._edges[key] is not None]
 
     def _walk(self, x_from: np.ndarray, x_to: np.ndarray, t: float, warm: np.ndarray) -> np.ndarray | None:
         """Inverse kinematics at ``x_to`` (r,), time ``t``, walked from ``warm`` (near a solution at ``x_from``).
