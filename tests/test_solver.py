@@ -254,20 +254,6 @@ def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
     assert K._landing_value(valley, K.curvatures(valley), E, 3, 0.0, 5, 0.5) >= valley[3, 5:7].min()
 
 
-def test_the_cubic_minimum_is_the_least_value_on_its_interval(rng):
-    """_cubic_minimum against 20001 samples of random cubics (including nearly quadratic and linear ones)."""
-    s = np.linspace(0.0, 1.0, 20001)
-    for trial in range(300):
-        e = rng.normal(size=4) * np.array([1.0, 3.0, 3.0, [3.0, 1e-6, 0.0][trial % 3]])
-        length = rng.uniform(0.1, 3.0)
-        value, at = K._cubic_minimum(*e, length)
-        grid = s * length
-        sampled = e[0] + (e[1] + (e[2] + e[3] * grid) * grid) * grid
-        assert 0.0 <= at <= length
-        assert value == pytest.approx(e[0] + (e[1] + (e[2] + e[3] * at) * at) * at, abs=1e-12)
-        assert value <= sampled.min() + 1e-12
-
-
 def _plain_landing(V, *args):
     """_landing_value on a 2 x 2 ``V`` without curvature corrections and with its one cell open."""
     return K._landing_value(V, np.zeros((2, 2, 2)), np.array([[0.0, 1.0], [1.0, 0.0]]), *args)

@@ -96,25 +96,46 @@ def _limited(v0, v1, v2, v3):
 
 
 @njit(cache=True)
+def _minmod(a, b):
+    """The one of ``a``, ``b`` smaller in size when they share a sign, else 0."""
+    if a > 0.0 and b > 0.0:
+        return min(a, b)
+    if a < 0.0 and b < 0.0:
+        return max(a, b)
+    return 0.0
+
+
+@njit(cache=True)
 def curvatures(V):
     """The cost-to-go's curvature in each cell along each axis (2, n_x, n_w), in value units per cell².
 
-    ``[0, i, j]``: along the position axis, in the cell between position
-    nodes i and i + 1 on velocity column j; ``[1, i, j]``: along the velocity
-    axis, between velocity nodes j and j + 1 on position row i. Each is the
-    limited second difference of ``V`` at the cell's two nodes (:func:`_limited`):
-    0 where they differ in sign, where one of the four nodes in line is
-    infeasible, in the first and last cell of a line, and in the unused last
-    entry. See :func:`_landing_value`.
+    ``[0, i, j]`` along the position axis, ``[1, i, j]`` along the velocity
+    axis, for the cell of nodes (i, j) to (i + 1, j + 1). On each line of
+    nodes the curvature of a cell is the limited second difference of ``V``
+    at its two nodes (:func:`_limited`: 0 where they differ in sign, where
+    one of the four nodes in line is infeasible, in the first and last cell
+    of a line); the cell's is the minmod of its two lines' (the two velocity
+    columns for position, the two position rows for velocity), so that it is
+    one constant per cell and axis. The last row and column repeat the last
+    cells'. See :func:`_landing_value`.
     """
     n_x, n_w = V.shape
-    C = np.zeros((2, n_x, n_w))
+    lines = np.zeros((2, n_x, n_w))  # each line's cell curvature: [0] column j, cell i; [1] row i, cell j
     for i in range(n_x):
         for j in range(1, n_w - 2):
-            C[1, i, j] = _limited(V[i, j - 1], V[i, j], V[i, j + 1], V[i, j + 2])
+            lines[1, i, j] = _limited(V[i, j - 1], V[i, j], V[i, j + 1], V[i, j + 2])
     for i in range(1, n_x - 2):
         for j in range(n_w):
-            C[0, i, j] = _limited(V[i - 1, j], V[i, j], V[i + 1, j], V[i + 2, j])
+            lines[0, i, j] = _limited(V[i - 1, j], V[i, j], V[i + 1, j], V[i + 2, j])
+    C = np.zeros((2, n_x, n_w))
+    for i in range(n_x - 1):
+        for j in range(n_w - 1):
+            C[0, i, j] = _minmod(lines[0, i, j], lines[0, i, j + 1])
+            C[1, i, j] = _minmod(lines[1, i, j], lines[1, i + 1, j])
+    if n_x > 1:  # a landing on the last node line belongs to the last cell
+        C[:, n_x - 1, :] = C[:, n_x - 2, :]
+    if n_w > 1:
+        C[:, :, n_w - 1] = C[:, :, n_w - 2]
     return C
 
 
@@ -134,8 +155,7 @@ def cell_lows(V, C):
         for j in range(n_w - 1):
             low = min(min(V[i, j], V[i + 1, j]), min(V[i, j + 1], V[i + 1, j + 1]))
             if low < np.inf:
-                dip = max(max(C[0, i, j], C[0, i, j + 1]), 0.0) + max(max(C[1, i, j], C[1, i + 1, j]), 0.0)
-                L[i, j] = low - 0.125 * dip
+                L[i, j] = low - 0.125 * (max(C[0, i, j], 0.0) + max(C[1, i, j], 0.0))
     return L
 
 
@@ -145,11 +165,12 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
 
     With every corner of non-zero weight feasible: bilinear, less the
     curvature corrections ½ Cx fx (1 - fx) and ½ Cw fw (1 - fw), with the
-    cell's curvatures ``C`` (:func:`curvatures`) each linear in the other
-    fraction — a quadratic through the nodes along each axis, exact for a
-    cost-to-go quadratic in position or velocity (near the end of the
-    motion the curvature in velocity grows like 1 / (T - t), and bilinear
-    interpolation would overestimate by C / 8 per step). Otherwise the
+    cell's curvatures ``C`` (:func:`curvatures`; on a grid line, the larger
+    of the two cells' that meet there) — a quadratic through the nodes along
+    each axis, exact for a cost-to-go quadratic in position and velocity
+    (near the end of the motion the curvature in velocity grows like
+    1 / (T - t), and bilinear interpolation would overestimate by up to C / 8
+    per step). Otherwise the
     feasible corners' weighted mean (no correction), finite only when they
     carry at least ``min_weight`` of the weight (the DP's rule: half,
     :func:`_partial_cell`) and fx lies where the position rules hold in the
@@ -173,13 +194,13 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
                 total += ww * v
                 weight += ww
     if not missing:
-        if fx > 0.0:
-            cx = (1.0 - fw) * C[0, i, j] + (fw * C[0, i, j + 1] if fw > 0.0 else 0.0)
-            total -= 0.5 * cx * fx * (1.0 - fx)
-        if fw > 0.0:
-            cw = (1.0 - fx) * C[1, i, j] + (fx * C[1, i + 1, j] if fx > 0.0 else 0.0)
-            total -= 0.5 * cw * fw * (1.0 - fw)
-        return total
+        cx, cw = C[0, i, j], C[1, i, j]
+        # on a grid line the cells on either side meet: the lesser value, as the pieces of best_control give
+        if fw == 0.0 and j > 0:
+            cx = max(cx, C[0, i, j - 1])
+        if fx == 0.0 and i > 0:
+            cw = max(cw, C[1, i - 1, j])
+        return total - 0.5 * (cx * fx * (1.0 - fx) + cw * fw * (1.0 - fw))
     if weight < min_weight or weight == 0.0 or fx < E[i, 0] - SNAP or fx > E[i, 1] + SNAP:
         return np.inf
     return total / weight
@@ -297,38 +318,6 @@ def _quadratic_minimum(q0, q1, q2, t0, t1):
     if v0 <= v1:
         return v0, t0
     return v1, t1
-
-
-@njit(cache=True)
-def _cubic_minimum(e0, e1, e2, e3, length):
-    """Minimum (value, argument) of e0 + e1 s + e2 s^2 + e3 s^3 on [0, ``length``]."""
-    best, best_s = e0, 0.0
-    end = e0 + (e1 + (e2 + e3 * length) * length) * length
-    if end < best:
-        best, best_s = end, length
-    # stationary points: 3 e3 s^2 + 2 e2 s + e1 = 0 (stable roots; e3 may vanish)
-    roots = np.empty(2)
-    count = 0
-    if e3 == 0.0:
-        if e2 != 0.0:
-            roots[0] = -e1 / (2.0 * e2)
-            count = 1
-    else:
-        disc = e2 * e2 - 3.0 * e3 * e1
-        if disc >= 0.0:
-            q = -(e2 + math.copysign(math.sqrt(disc), e2))
-            roots[0] = q / (3.0 * e3)
-            count = 1
-            if q != 0.0:
-                roots[1] = e1 / q
-                count = 2
-    for m in range(count):
-        s = roots[m]
-        if 0.0 < s < length:
-            value = e0 + (e1 + (e2 + e3 * s) * s) * s
-            if value < best:
-                best, best_s = value, s
-    return best, best_s
 
 
 @njit(cache=True)
@@ -517,8 +506,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     at every position and velocity grid line it crosses. On a piece the
     landing cell is fixed, so stage cost plus the interpolated cost-to-go
     (:func:`_landing_value`: bilinear, less the curvature corrections of
-    ``C``, :func:`curvatures`) is a cubic in u (a quadratic where the cell's curvature is
-    the same on both rows), minimised exactly. Landing outside the grid is excluded;
+    ``C``, :func:`curvatures`) is a quadratic in u, minimised exactly. Landing outside the grid is excluded;
     a cell with infeasible corners is handled by :func:`_partial_cell`
     (sampled). Value inf (u nan) when no control is feasible.
 
@@ -594,21 +582,12 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             q2 = cross * fx1 * fw1 + s2
             q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + s1_
             q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + s0_
-            cx0, cx1, cw0, cw1 = C[0, xi, wj], C[0, xi, wj + 1], C[1, xi, wj], C[1, xi + 1, wj]
-            if cx0 == 0.0 and cx1 == 0.0 and cw0 == 0.0 and cw1 == 0.0:
-                value, u = _quadratic_minimum(q0, q1, q2, a, b)
-            else:  # in s = u - a, less ½ c(s) g(s) (1 - g(s)) per axis, c linear in the other axis' fraction
-                gxa, gwa = gx0 + fx1 * a, gw0 + fw1 * a
-                e0, e1, e2 = q0 + (q1 + q2 * a) * a, q1 + 2.0 * q2 * a, q2
-                ca, cs = cx0 + (cx1 - cx0) * gwa, (cx1 - cx0) * fw1
-                h0, h1, h2 = gxa * (1.0 - gxa), fx1 * (1.0 - 2.0 * gxa), -fx1 * fx1
-                e0, e1, e2, e3 = e0 - 0.5 * ca * h0, e1 - 0.5 * (ca * h1 + cs * h0), e2 - 0.5 * (ca * h2 + cs * h1), \
-                    -0.5 * cs * h2
-                ca, cs = cw0 + (cw1 - cw0) * gxa, (cw1 - cw0) * fx1
-                h0, h1, h2 = gwa * (1.0 - gwa), fw1 * (1.0 - 2.0 * gwa), -fw1 * fw1
-                value, s = _cubic_minimum(e0 - 0.5 * ca * h0, e1 - 0.5 * (ca * h1 + cs * h0),
-                                          e2 - 0.5 * (ca * h2 + cs * h1), e3 - 0.5 * cs * h2, b - a)
-                u = a + s
+            # less the curvature corrections ½ c g (1 - g) per axis, g = g0 + f1 u the cell's fraction
+            cx, cw = C[0, xi, wj], C[1, xi, wj]
+            q2 += 0.5 * (cx * fx1 * fx1 + cw * fw1 * fw1)
+            q1 -= 0.5 * (cx * fx1 * (1.0 - 2.0 * gx0) + cw * fw1 * (1.0 - 2.0 * gw0))
+            q0 -= 0.5 * (cx * gx0 * (1.0 - gx0) + cw * gw0 * (1.0 - gw0))
+            value, u = _quadratic_minimum(q0, q1, q2, a, b)
             if value < best:
                 best = value
                 best_u = u

@@ -67,8 +67,8 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-6 of a cell.
-EDGE_BISECTIONS = 6
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-5 of a cell.
+EDGE_BISECTIONS = 5
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
@@ -97,10 +97,12 @@ def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: 
     if len(rows):
         good = np.where(a[rows], 0.0, 1.0)  # the feasible node's fraction, and a point known to fail
         bad = 1.0 - good
+        span = x[rows + 1] - x[rows]
         for _ in range(EDGE_BISECTIONS):
             mid = 0.5 * (good + bad)
-            ok = position_ok(problem, table.nodes(t, (x[rows] + mid * (x[rows + 1] - x[rows]))[:, None], at_time,
-                                                  dynamics=False))
+            # the feasible ends ride along: where the knot table solves them exactly, they warm-start the midpoints
+            points = np.concatenate([x[rows] + good * span, x[rows] + mid * span])[:, None]
+            ok = position_ok(problem, table.nodes(t, points, at_time, dynamics=False))[len(rows):]
             good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
         edges[rows] = np.where(a[rows, None], np.column_stack([np.zeros(len(rows)), good]),
                                np.column_stack([good, np.ones(len(rows))]))

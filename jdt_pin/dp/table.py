@@ -193,6 +193,7 @@ class DynamicsTable:
         self.branch = rmap.branch(np.asarray(q0, dtype=float))
         self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> configuration, or None (no solution)
         self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
+        self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
         self._fill(np.asarray(q0, dtype=float), progress)
 
     @property
@@ -459,9 +460,9 @@ class DynamicsTable:
         ``out``, ``good``: the interpolated data and feasibility of ``x`` (read only); ``data``, ``ok``:
         :meth:`at_time`'s knot data and feasibility at ``t``. Nodes are solved in order of distance from
         the feasible knots, each walked (steps of at most :data:`EDGE_STEP` knot steps) from the nearest
-        configuration known: an interpolated node of this call, a node solved before it, or a feasible
-        knot. A step that fails, jumps or leaves the initial branch ends the walk. Each node is solved
-        once per table (memo of :data:`EDGE_MEMO` nodes).
+        configuration known: an interpolated node of this call, a band node of this call solved before (in
+        this call or an earlier one), or a feasible knot. A step that fails, jumps or leaves the initial
+        branch ends the walk. Each node is solved once per table (memo of :data:`EDGE_MEMO` nodes).
         """
         h = np.array([a.h for a in self.axes])
         inside = np.all([(x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
@@ -472,9 +473,8 @@ class DynamicsTable:
         keys = {int(i): (t, x[i].tobytes()) for i in np.flatnonzero(~good & inside)}
         pending = np.array([i for i in keys if keys[i] not in self._edges], dtype=int)
         if len(pending):
-            knots = np.argwhere(ok)  # (K, r) spatial indices of the feasible knots at t
-            knot_x = np.column_stack([a.knots[knots[:, d]] for d, a in enumerate(self.axes)])
-            distance, nearest = cKDTree(knot_x / h).query(x[pending] / h, p=np.inf)
+            knots, knot_x, knot_tree = self._feasible_knots(t, ok, h)
+            distance, nearest = knot_tree.query(x[pending] / h, p=np.inf)
             for i in pending[distance > EDGE_KNOTS]:
                 self._edges[keys[i]] = None
             near = distance <= EDGE_KNOTS
@@ -482,7 +482,9 @@ class DynamicsTable:
             pending, nearest = pending[near][order], nearest[near][order]
             interpolated = np.flatnonzero(good)
             tree = cKDTree(x[interpolated] / h) if len(interpolated) else None
-            solved_x, solved_q = [], []
+            # band nodes of this call solved before are warm starts too
+            known = [i for i, key in keys.items() if self._edges.get(key) is not None]
+            solved_x, solved_q = [x[i] for i in known], [self._edges[keys[i]] for i in known]
             for i, j in zip(pending, nearest):  # the candidates' warm starts: (x, coordinates or q)
                 starts = [(knot_x[j], data[tuple(knots[j])][:self.nv], False)]
                 if tree is not None:
@@ -498,6 +500,17 @@ class DynamicsTable:
                     solved_x.append(x[i])
                     solved_q.append(q)
         return [(i, self._edges[key]) for i, key in keys.items() if self._edges[key] is not None]
+
+    def _feasible_knots(self, t: float, ok: np.ndarray, h: np.ndarray):
+        """The feasible knots at ``t``: spatial indices (K, r), coordinates (K, r) and their k-d tree (in knot steps).
+
+        Kept for the last time asked (a stage's nodes and its position edges ask at one time in turn).
+        """
+        if self._knots_at is None or self._knots_at[0] != t:
+            knots = np.argwhere(ok)
+            knot_x = np.column_stack([a.knots[knots[:, d]] for d, a in enumerate(self.axes)])
+            self._knots_at = (t, knots, knot_x, cKDTree(knot_x / h))
+        return self._knots_at[1:]
 
     def _walk(self, x_from: np.ndarray, x_to: np.ndarray, t: float, warm: np.ndarray) -> np.ndarray | None:
         """Inverse kinematics at ``x_to`` (r,), time ``t``, walked from ``warm`` (near a solution at ``x_from``).
