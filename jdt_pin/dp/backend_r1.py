@@ -9,9 +9,13 @@ constant, so
 and the stage cost is P(x, w, a, t_k) dt with P quadratic in a:
 P = p0 + p1 a + p2 a^2 (exact for the built-in criteria). The cost-to-go at
 the off-grid landing state is the bilinear interpolation of the next stage's
-node values; a landing cell with an infeasible corner (of non-zero weight) is
-infeasible. The last step's acceleration is the one that brings w exactly to
-zero, a = -w / dt, checked against every bound.
+node values less a curvature correction per axis (:func:`_landing_value`,
+:func:`curvatures`), so that on each piece of the control the value stays a
+quadratic; a landing cell with infeasible corners takes the feasible corners'
+weighted mean, feasible where they weigh at least half and the landing lies
+where the position rules hold (:func:`~jdt_pin.dp.stage.position_edges`). The
+last step's acceleration is the one that brings w exactly to zero,
+a = -w / dt, checked against every bound.
 
 The kernels take three small structs: :class:`Axes` (the state grid),
 :class:`Controls` (the control grid) and :class:`Nodes` (one stage's node
