@@ -174,11 +174,11 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
     each axis, exact for a cost-to-go quadratic in position and velocity
     (near the end of the motion the curvature in velocity grows like
     1 / (T - t), and bilinear interpolation would overestimate by up to C / 8
-    per step). Otherwise the
-    feasible corners' weighted mean (no correction), finite only when they
-    carry at least ``min_weight`` of the weight (the DP's rule: half,
-    :func:`_partial_cell`) and fx lies where the position rules hold in the
-    cell's row, ``E[i]`` = [lo, hi] (:func:`jdt_pin.dp.stage.position_edges`).
+    per step). Otherwise the feasible corners' weighted mean (no correction),
+    finite only when they carry at least ``min_weight`` of the weight (the
+    DP's rule: half, :func:`_partial_cell`) and fx lies where the position
+    rules hold in the cell's row, ``E[i]`` = [lo, hi]
+    (:func:`jdt_pin.dp.stage.position_edges`).
     """
     total = 0.0
     weight = 0.0
@@ -510,12 +510,14 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     at every position and velocity grid line it crosses. On a piece the
     landing cell is fixed, so stage cost plus the interpolated cost-to-go
     (:func:`_landing_value`: bilinear, less the curvature corrections of
-    ``C``, :func:`curvatures`) is a quadratic in u, minimised exactly. Landing outside the grid is excluded;
-    a cell with infeasible corners is handled by :func:`_partial_cell`
-    (sampled). Value inf (u nan) when no control is feasible.
+    ``C``, :func:`curvatures`) is a quadratic in u, minimised exactly.
+    Landing outside the grid is excluded; a cell with infeasible corners is
+    handled by :func:`_partial_cell` (sampled), on the part of the piece where
+    the position rules hold (``E``, :func:`~jdt_pin.dp.stage.position_edges`).
+    Value inf (u nan) when no control is feasible.
 
-    ``row_low``: a :func:`row_minima` table of :func:`cell_lows` of ``V_next``. It makes the
-    search a branch and bound: the value at the stage cost's own minimiser
+    ``row_low``: a :func:`row_minima` table of :func:`cell_lows` of
+    ``V_next``. It makes the search a branch and bound: the value at the stage cost's own minimiser
     is a first upper bound; the control interval is cut to where the stage
     cost alone, plus the least cost-to-go of the rows the landing can
     reach, is below it; and right of the stage cost's minimiser the sweep
