@@ -67,8 +67,8 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-5 of a cell.
-EDGE_BISECTIONS = 5
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-3 of a cell.
+EDGE_BISECTIONS = 3
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
