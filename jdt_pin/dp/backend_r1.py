@@ -132,14 +132,13 @@ def curvatures(V):
         for j in range(n_w):
             lines[0, i, j] = _limited(V[i - 1, j], V[i, j], V[i + 1, j], V[i + 2, j])
     C = np.zeros((2, n_x, n_w))
-    for i in range(n_x - 1):
-        for j in range(n_w - 1):
-            C[0, i, j] = _minmod(lines[0, i, j], lines[0, i, j + 1])
-            C[1, i, j] = _minmod(lines[1, i, j], lines[1, i + 1, j])
-    if n_x > 1:  # a landing on the last node line belongs to the last cell
-        C[:, n_x - 1, :] = C[:, n_x - 2, :]
-    if n_w > 1:
-        C[:, :, n_w - 1] = C[:, :, n_w - 2]
+    for i in range(n_x):
+        for j in range(n_w):
+            # a landing on the last node line belongs to the last cell
+            ci, cj = min(i, max(n_x - 2, 0)), min(j, max(n_w - 2, 0))
+            if ci + 1 < n_x and cj + 1 < n_w:
+                C[0, i, j] = _minmod(lines[0, ci, cj], lines[0, ci, cj + 1])
+                C[1, i, j] = _minmod(lines[1, ci, cj], lines[1, ci + 1, cj])
     return C
 
 
