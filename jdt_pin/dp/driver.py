@@ -180,7 +180,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     keep_values = hasattr(backend, "best_acceleration")
     values = [Values(N, lattice.shape) if keep_values else None for _ in lands]
     V_next = [np.zeros(lattice.shape) for _ in lands]
-    # each stage's position edges (r = 1: where the position rules hold in each cell), for the landings on it
+    # each stage's position edges (r = 1: where the position rules hold in each cell), for the landings on it;
+    # kept for the forward pass in float16 (multiples of 2^-EDGE_BISECTIONS: exact), as float64 for the kernel
     edges: list = [None] * (N + 1)
     bar = progress_bar(progress, N, "backward pass" if len(lands) == 1 else f"backward pass ({len(lands)} ends)")
     infeasible_stage = None
@@ -188,9 +189,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     for k in range(N - 1, -1, -1):
         data = table.nodes(times[k], positions)
         nodes = backend.prepare(build_stage(problem, data, velocities))
-        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands, edges[k + 1])
+        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands, _edges_at(edges, k + 1))
         if backend.uses_edges:
-            edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data))
+            edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data)).astype(
+                np.float16)
         del data
         for c in range(len(lands)):
             policies[c].store(k, codes[c])
@@ -488,6 +490,11 @@ class Values:
         return None if V is None else V.astype(float)
 
 
+def _edges_at(edges: list, k: int) -> np.ndarray | None:
+    """Stage ``k``'s position edges as the kernels take them (float64), or None."""
+    return None if edges[k] is None else edges[k].astype(float)
+
+
 def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy: Policy, backend,
              values: Values | None = None, edges: list | None = None):
     """Reconstruct (x_k, w_k, a_k), each (N + 1, r), from the initial state; and how many steps were guarded.
@@ -548,7 +555,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             if V_next is not None:
                 interpolated = a
                 a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], dt, x, w, a, k + 1 == N - 1,
-                             None if edges is None else edges[k + 1])
+                             None if edges is None else _edges_at(edges, k + 1))
                 guarded += a is not interpolated
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt

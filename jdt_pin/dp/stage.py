@@ -67,7 +67,8 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-3 of a cell.
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-3 of a cell (at most 10: the
+#: driver keeps the edges in float16, exact for multiples of 2^-10).
 EDGE_BISECTIONS = 3
 
 
