@@ -208,8 +208,8 @@ def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
     """A cost-to-go quadratic in position and velocity (cross term included) is interpolated exactly off the nodes.
 
     Inside the lattice, where each cell's curvatures come from four nodes in line (the bowl's minimum lies outside
-    it: no limiter acts); in the first and last cells (no correction along that axis) the interpolation of this
-    convex bowl stays above it, and on the nodes it is the nodes' value.
+    it: no limiter acts; exact to the curvatures' float32 rounding); in the first and last cells (no correction
+    along that axis) the interpolation of this convex bowl stays above it, and on the nodes it is the nodes' value.
     """
     x, w = np.linspace(-1.0, 1.0, 9), np.linspace(-2.0, 2.0, 11)
 
@@ -223,15 +223,16 @@ def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
         i, j = int(rng.integers(1, len(x) - 3)), int(rng.integers(1, len(w) - 3))
         fx, fw = rng.random(2)
         value = K._landing_value(V, C, E, i, fx, j, fw)
-        assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=1e-12, abs=1e-12)
+        # the curvatures are stored in float32: the correction (at most C / 4) is exact to 2^-24 of it
+        assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=0, abs=1e-7 * float(np.abs(C).max()))
     for i, j in [(0, 4), (4, 0), (len(x) - 2, 3), (2, len(w) - 2)]:
         fx, fw = rng.uniform(0.1, 0.9, 2)
         assert K._landing_value(V, C, E, i, fx, j, fw) > bowl(x[i] + fx * dx, w[j] + fw * dw)
         assert K._landing_value(V, C, E, i, 0.0, j, 0.0) == V[i, j]
     # second differences of opposite signs at a cell's nodes (an inflection inside it): no correction, bilinear
     inflected = (w[None, :] - 0.2) ** 3 + 0 * x[:, None]
-    assert np.all(K.curvatures(inflected)[1, :, 5] == 0.0)
-    assert np.all(K.curvatures(inflected)[1, :, 6] > 0.0) and np.all(K.curvatures(inflected)[1, :, 4] < 0.0)
+    assert np.all(K.curvatures(inflected)[:, 5, 1] == 0.0)
+    assert np.all(K.curvatures(inflected)[:, 6, 1] > 0.0) and np.all(K.curvatures(inflected)[:, 4, 1] < 0.0)
 
 
 def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
@@ -256,7 +257,7 @@ def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
 
 def _plain_landing(V, *args):
     """_landing_value on a 2 x 2 ``V`` without curvature corrections and with its one cell open."""
-    return K._landing_value(V, np.zeros((2, 2, 2)), np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
+    return K._landing_value(V, np.zeros((2, 2, 2), dtype=np.float32), np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
 
 
 def test_the_partial_cell_rule_is_the_same_in_both_kernels():

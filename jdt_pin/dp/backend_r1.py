@@ -111,10 +111,12 @@ def _minmod(a, b):
 
 @njit(cache=True)
 def curvatures(V):
-    """The cost-to-go's curvature in each cell along each axis (2, n_x, n_w), in value units per cell².
+    """The cost-to-go's curvature in each cell along each axis (n_x, n_w, 2), in value units per cell² (float32).
 
-    ``[0, i, j]`` along the position axis, ``[1, i, j]`` along the velocity
-    axis, for the cell of nodes (i, j) to (i + 1, j + 1). On each line of
+    ``[i, j, 0]`` along the position axis, ``[i, j, 1]`` along the velocity
+    axis, for the cell of nodes (i, j) to (i + 1, j + 1): both in one cache
+    line, and in single precision (a correction; the kernel reads them once
+    per piece). On each line of
     nodes the curvature of a cell is the limited second difference of ``V``
     at its two nodes (:func:`_limited`: 0 where they differ in sign, where
     one of the four nodes in line is infeasible, in the first and last cell
@@ -131,14 +133,14 @@ def curvatures(V):
     for i in range(1, n_x - 2):
         for j in range(n_w):
             lines[0, i, j] = _limited(V[i - 1, j], V[i, j], V[i + 1, j], V[i + 2, j])
-    C = np.zeros((2, n_x, n_w))
+    C = np.zeros((n_x, n_w, 2), dtype=np.float32)
     for i in range(n_x):
         for j in range(n_w):
             # a landing on the last node line belongs to the last cell
             ci, cj = min(i, max(n_x - 2, 0)), min(j, max(n_w - 2, 0))
             if ci + 1 < n_x and cj + 1 < n_w:
-                C[0, i, j] = _minmod(lines[0, ci, cj], lines[0, ci, cj + 1])
-                C[1, i, j] = _minmod(lines[1, ci, cj], lines[1, ci + 1, cj])
+                C[i, j, 0] = _minmod(lines[0, ci, cj], lines[0, ci, cj + 1])
+                C[i, j, 1] = _minmod(lines[1, ci, cj], lines[1, ci + 1, cj])
     return C
 
 
@@ -158,7 +160,7 @@ def cell_lows(V, C):
         for j in range(n_w - 1):
             low = min(min(V[i, j], V[i + 1, j]), min(V[i, j + 1], V[i + 1, j + 1]))
             if low < np.inf:
-                L[i, j] = low - 0.125 * (max(C[0, i, j], 0.0) + max(C[1, i, j], 0.0))
+                L[i, j] = low - 0.125 * (max(C[i, j, 0], 0.0) + max(C[i, j, 1], 0.0))
     return L
 
 
@@ -197,12 +199,12 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
                 total += ww * v
                 weight += ww
     if not missing:
-        cx, cw = C[0, i, j], C[1, i, j]
+        cx, cw = C[i, j, 0], C[i, j, 1]
         # on a grid line the cells on either side meet: the lesser value, as the pieces of best_control give
         if fw == 0.0 and j > 0:
-            cx = max(cx, C[0, i, j - 1])
+            cx = max(cx, C[i, j - 1, 0])
         if fx == 0.0 and i > 0:
-            cw = max(cw, C[1, i - 1, j])
+            cw = max(cw, C[i - 1, j, 1])
         return total - 0.5 * (cx * fx * (1.0 - fx) + cw * fw * (1.0 - fw))
     if weight < min_weight or weight == 0.0 or fx < E[i, 0] - SNAP or fx > E[i, 1] + SNAP:
         return np.inf
@@ -588,7 +590,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             q1 = (v10 - v00) * fx1 + (v01 - v00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0) + s1_
             q0 = v00 + (v10 - v00) * gx0 + (v01 - v00) * gw0 + cross * gx0 * gw0 + s0_
             # less the curvature corrections ½ c g (1 - g) per axis, g = g0 + f1 u the cell's fraction
-            cx, cw = C[0, xi, wj], C[1, xi, wj]
+            cx, cw = C[xi, wj, 0], C[xi, wj, 1]
             q2 += 0.5 * (cx * fx1 * fx1 + cw * fw1 * fw1)
             q1 -= 0.5 * (cx * fx1 * (1.0 - 2.0 * gx0) + cw * fw1 * (1.0 - 2.0 * gw0))
             q0 -= 0.5 * (cx * gx0 * (1.0 - gx0) + cw * gw0 * (1.0 - gw0))
