@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ROOT, fold_start_arm, planar_arm_problem, stop_bound_arm
+from conftest import ROOT, coarse_problem_from, fold_start_arm, planar_arm_problem, stop_bound_arm
 
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.analysis.check import boundary_speed, check_problem
@@ -118,6 +118,32 @@ def test_polish_never_ends_above_its_start_and_meets_the_first_order_conditions(
         assert po.optimizer["success"], po.optimizer["message"]
         # the model (knot table) and the evaluator (Pinocchio) agree on the polished motion
         assert po.optimizer["objective_model"] == pytest.approx(polished.objective, rel=1e-4)
+
+
+def test_no_motion_that_leaves_the_grids_control_range_is_taken(coarse_problem):
+    """The grid's control range bounds the DP, the polish and the seeds, though the evaluator does not know it.
+
+    Cut to ±0.3 N·m, the range leaves the DP no motion; holding the wrist needs about 4.5 N·m. The held
+    seed is valid for the evaluator, but the solve flags it and returns no motion, and a polish from it
+    takes no motion outside the range (before: the held seed came back as the solve's result).
+    """
+    narrow = coarse_problem_from(control=(-0.3, 0.3), du=0.01)
+    grid = narrow.grid("test")
+    N, dt = grid.stages(narrow.task.duration)
+    times = dt * np.arange(N + 1)
+    held = evaluate_motion(narrow, times, *seed_motion(narrow, times, "held"), problem_meta(narrow, "held"))
+    assert held.ok  # for the evaluator
+    why = polish_module.control_violation(narrow, grid, held)
+    assert "'joint3'" in why and "N·m, outside the grid's control range [-0.3, 0.3]" in why
+    assert polish_module.control_violation(coarse_problem, coarse_problem.grid("test"), held) == ""  # ±10 N·m
+    table = DynamicsTable(narrow.redundancy, narrow.q0, table_bounds(narrow, grid), narrow.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    polished = polish_module.polish(narrow, held, grid, table)
+    assert not polished.meta.polish.accepted or polish_module.control_violation(narrow, grid, polished) == ""
+    result = solve(narrow, "test", seeds=("held",))
+    assert result.status == "infeasible" and "no seed (held) gave a valid motion" in result.meta.reason
+    (seed,) = result.meta.candidates["seeds"]
+    assert seed["status"] == "constraint_violation"
 
 
 def test_the_evaluator_decides_when_the_runs_data_flag_points_outside(coarse_problem, monkeypatch):

@@ -77,7 +77,7 @@ from .candidates import candidate_count, candidate_ends, near
 from .diagnose import infeasibility_reason
 from .discretisation import StateGrid, discretise, table_bounds
 from .lattice import STOP
-from .polish import OBJECTIVES, REPAIRABLE
+from .polish import OBJECTIVES, REPAIRABLE, control_violation
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
 from .seeds import seed_motion, seeds_to_polish
@@ -322,13 +322,18 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
                repairable, basins) -> Result:
     """The result of an independent motion (x, w, a) at ``times``: evaluated, then polished (when asked).
 
-    The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``.
+    The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``. A motion that
+    leaves the grid's control range (:func:`~jdt_pin.dp.polish.control_violation`) has status
+    ``constraint_violation``.
 
     ``basins``: the (independent positions, objective) of the optima earlier polishes converged to (the polish
     stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
     """
     start = time.perf_counter()
     result = evaluate_motion(problem, times, *motion, meta)
+    violation = control_violation(problem, grid, result) if result.ok else ""
+    if violation:  # the grid's control range, which the evaluator does not know (a seed can leave it)
+        result = result.with_meta(status=Status.CONSTRAINT_VIOLATION, reason=violation)
     timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - start
     if polish and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()

@@ -90,6 +90,10 @@ NEAR = 0.5
 ROUND_ITERATIONS, MAX_ROUNDS = 40, 12
 #: Margin kept inside every bound, as a fraction of the row's scale (covers the knot table's interpolation error).
 MARGIN = 2e-5
+#: How far a motion's control may lie outside the grid's control range, as a fraction of the range's width
+#: (:func:`control_violation`): the knot table's torque model, which the polish's rows and the DP's bounds use,
+#: differs from Pinocchio's by about 0.1 % of the torque.
+CONTROL_TOLERANCE = 1e-3
 #: Scale [m] of a clearance row (distance minus margin of one pair).
 CLEARANCE_SCALE = 0.1
 #: Slack (scaled) below which a row counts as active in the KKT check.
@@ -612,6 +616,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
         else:
             reason = f"the polished motion is not valid ({polished.status}: {polished.reason})"
+    elif control_violation(problem, grid, polished):  # a bound the evaluator does not check: the grid's
+        reason = f"the polished motion breaks a bound: {control_violation(problem, grid, polished)}"
     elif result.ok and objective == "samples" and polished.objective > result.objective:
         reason = f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}"
     elif result.ok and objective == "continuous" and J > J0:
@@ -625,6 +631,33 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     if reason:
         return result.with_meta(polish=info, timings=timings)
     return polished.with_meta(polish=info, timings=timings, status=Status.OK)
+
+
+def control_violation(problem: Problem, grid: Grid, result: Result) -> str:
+    """Why ``result`` breaks the grid's control range (k < N), or "" when it keeps it.
+
+    The control is the independent joints' torque (torque control, evaluated with Pinocchio) or their
+    acceleration, bounded by the grid's control range of each independent joint, as the DP and the polish
+    bound it (and a CasADi + IPOPT transcription would); up to :data:`CONTROL_TOLERANCE` of the range's width
+    outside counts as inside. The evaluator does not know the grid, so a motion from elsewhere (a seed, a
+    local start) can be valid there and still leave the range.
+    """
+    if len(result.t) < 2:
+        return ""
+    rmap = problem.redundancy
+    ind = np.asarray(rmap.independent_index)
+    u = result.tau[:-1, ind] if problem.control_type == "torque" else result.qdd[:-1, ind]
+    for d, name in enumerate(rmap.independent_joints):
+        bounds = grid.joints[name].control
+        slack = CONTROL_TOLERANCE * (bounds.upper - bounds.lower)
+        outside = np.maximum(bounds.lower - u[:, d], u[:, d] - bounds.upper)
+        k = int(np.argmax(outside))
+        if outside[k] > slack:
+            linear = problem.robot.joint_kinds[problem.robot.joint_names.index(name)] == "prismatic"
+            unit = ("N" if linear else "N·m") if problem.control_type == "torque" else ("m/s²" if linear else "rad/s²")
+            return (f"the {problem.control_type} of {name!r} at t = {result.t[k]:.4g} s is {u[k, d]:.4g} {unit}, "
+                    f"outside the grid's control range [{bounds.lower:g}, {bounds.upper:g}]")
+    return ""
 
 
 def _chained(first: _Run, then: _Run) -> _Run:
