@@ -567,9 +567,9 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     kw, sw, nw = _crossings(fw0, fw1, t0, t1)
     a = t0
     xi = wj = -1
+    ux = (kx - fx0) / fx1 if nx > 0 else np.inf  # the next crossings; each recomputed only once passed
+    uw = (kw - fw0) / fw1 if nw > 0 else np.inf
     while True:
-        ux = (kx - fx0) / fx1 if nx > 0 else np.inf
-        uw = (kw - fw0) / fw1 if nw > 0 else np.inf
         b = max(a, min(ux, uw, t1))
         if curved and a >= u_free and s0_ + (s1_ + s2 * a) * a + low >= best:
             break  # the stage cost only grows from here: no later piece is better
@@ -611,10 +611,12 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
             kx += sx
             nx -= 1
             xi = min(max(xi + sx, 0), n_x - 2)
+            ux = (kx - fx0) / fx1 if nx > 0 else np.inf
         if uw <= b:
             kw += sw
             nw -= 1
             wj = min(max(wj + sw, 0), n_w - 2)
+            uw = (kw - fw0) / fw1 if nw > 0 else np.inf
         a = b
     return best, best_u, pieces
 
