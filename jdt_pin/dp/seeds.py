@@ -20,7 +20,8 @@ says which won, so a seed's win is never mistaken for the DP's):
   (the DP's discretisation), so that the start is a motion of the same
   discretised problem. A scheme that diverges gives no seed.
 
-A seed is polished only where its motion is valid as it stands (status ok):
+A seed is polished only where its motion is valid as it stands (status ok,
+which includes the grid's control range: :func:`jdt_pin.dp.polish.control_violation`):
 repairing a start that breaks a constraint can take the polish tens of
 seconds (the price of a start in the wrong place), and a seed is meant to
 cost little.
