@@ -609,6 +609,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     # evaluation can flag points the node data do not solve that are not the motion's own (the exact
     # phase's difference stencils at +-h reach past the edge of the feasible region)
     polished = motion(a)  # evaluated once: the check above may have done it
+    violation = control_violation(problem, grid, polished) if polished.ok else ""  # a bound the evaluator lacks
     if not ok.all():
         optimizer["points_outside"] = int((~ok).sum())
     if not polished.ok:
@@ -616,8 +617,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             reason = "the polished motion leaves the knot table's feasible region (inverse kinematics)"
         else:
             reason = f"the polished motion is not valid ({polished.status}: {polished.reason})"
-    elif control_violation(problem, grid, polished):  # a bound the evaluator does not check: the grid's
-        reason = f"the polished motion breaks a bound: {control_violation(problem, grid, polished)}"
+    elif violation:
+        reason = f"the polished motion breaks a bound: {violation}"
     elif result.ok and objective == "samples" and polished.objective > result.objective:
         reason = f"the polished objective {polished.objective:.6g} is above the DP's {result.objective:.6g}"
     elif result.ok and objective == "continuous" and J > J0:
