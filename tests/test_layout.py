@@ -3,16 +3,11 @@
 from __future__ import annotations
 
 import ast
-import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 from conftest import ROOT
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 PACKAGE = ROOT / "jdt_pin"
 #: The pipeline, bottom to top: a module may import only from its own layer or those below.

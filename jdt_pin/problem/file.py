@@ -76,7 +76,7 @@ unchanged.
 from __future__ import annotations
 
 import math
-import sys
+import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -93,10 +93,6 @@ from .problem import Problem, build_problem
 from .schema import validate
 from .shipped import problem_path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 def load_problem(path: str | Path) -> Problem:
     """Read and validate a problem file, or a shipped problem by name; every error names the offending key.

@@ -45,7 +45,7 @@ import hashlib
 import itertools
 import json
 import math
-import sys
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,11 +56,6 @@ from ..problem.criteria import BUILTIN_CRITERIA
 from ..problem.file import problem_from_dict
 from ..problem.schema import validate
 from ..problem.shipped import problem_path
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 TOP_KEYS = ("name", "problem", "preset", "combine", "vary", "job")
 VARY_KEYS = ("criterion", "duration", "payload", "independent_joints", "start", "end_point")
