@@ -35,6 +35,7 @@ from jdt_pin import Grid, load_problem, solve
 from jdt_pin.analysis.motion import continuous_integrals
 from jdt_pin.problem.grid import JointGrid, Range
 from jdt_pin.results.result import returned_motion
+from jdt_pin.version import library_versions
 
 
 def warm_up(problem) -> None:
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
     d = m.discretisation
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"{numba.get_num_threads()} numba threads")
+          f"{numba.get_num_threads()} numba threads; {library_versions()}")
     print(f"problem {m.problem}  preset {args.preset}  criterion {problem.criterion.name}  control {m.control_type}")
     print(f"status: {result.status} {m.reason}")
     print(f"nodes: {d.nodes:.4g} ({d.n_steps + 1} stages x {d.n_positions} positions x {d.n_velocities} velocities)")

@@ -61,6 +61,7 @@ from jdt_pin.dp.table import DynamicsTable  # noqa: E402
 from jdt_pin.problem.file import problem_from_dict  # noqa: E402
 from jdt_pin.problem.grid import JointGrid, Range  # noqa: E402
 from jdt_pin.results.evaluate import evaluate_motion, problem_meta  # noqa: E402
+from jdt_pin.version import library_versions  # noqa: E402
 
 MOVES = (0.0, -1.0, -0.5, 0.5, 1.0)  # [rad] wrist travel of the local starts (0: held)
 BASELINES = ("min_velocity", "local_disturbance")  # local schemes whose wrist motion is a start too
@@ -208,6 +209,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     use_ipopt = not args.no_ipopt and not args.solve_only and args.objective == "samples"
     rows, dp_rows = [], []  # dp_rows: the same ratio for the best DP motion (own or other end) alone
+    print(f"{library_versions()}\n")
     print("| case | T [s] | criterion | DP | DP + polish | returned | best local (start) | IPOPT (held start) | "
           "(DP + polish) / best - 1 | solve [s] |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
