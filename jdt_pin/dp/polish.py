@@ -654,7 +654,7 @@ def control_violation(problem: Problem, grid: Grid, result: Result) -> str:
         outside = np.maximum(bounds.lower - u[:, d], u[:, d] - bounds.upper)
         k = int(np.argmax(outside))
         if outside[k] > slack:
-            linear = problem.robot.joint_kinds[problem.robot.joint_names.index(name)] == "prismatic"
+            linear = problem.robot.joint_kinds[problem.robot.joint_index(name)] == "prismatic"
             unit = ("N" if linear else "N·m") if problem.control_type == "torque" else ("m/s²" if linear else "rad/s²")
             return (f"the {problem.control_type} of {name!r} at t = {result.t[k]:.4g} s is {u[k, d]:.4g} {unit}, "
                     f"outside the grid's control range [{bounds.lower:g}, {bounds.upper:g}]")
