@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import fold_start_arm, planar_arm_problem
 
 import jdt_pin.dp.table as table_module
 from jdt_pin import ArgumentError, load_problem, solve
-from jdt_pin.dp.seeds import SEEDS, SEEDS_ND, SEEDS_R1, seed_motion, seed_names
+from jdt_pin.dp.polish import control_violation
+from jdt_pin.dp.seeds import FALLBACK, SEEDS, SEEDS_ND, SEEDS_R1, fallback_seeds, seed_motion, seed_names
+from jdt_pin.problem.grid import JointGrid, Range
 from jdt_pin.results.result import load_result
 from jdt_pin.schemes.local import run_baseline
 
@@ -102,6 +106,46 @@ def test_seeds_still_run_where_the_dps_lattice_holds_no_motion(tmp_path, monkeyp
     summary = result.summary()
     assert "the DP: no motion within the bounds" in summary and f"returned: the seed '{info['chosen_seed']}'" in summary
     assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info
+
+
+def fast_wrist_arm(folder):
+    """A 3R arm with an elbow stop on a short task (``bench_local.py --family stops --seed 12``, case 3, P2).
+
+    Its grid is the planar3 ``default`` preset scaled to the task's 0.61 s (wrist speeds ±5.2 rad/s,
+    torques ±10 N·m). Within ±10 N·m the wrist must swing at up to 8.4 rad/s: no motion of the
+    lattice joins the start to rest, though a motion within every bound exists (IPOPT: 6697.49).
+    """
+    lengths = [0.5633716848750745, 0.6376673971882125, 0.539171490963197]
+    masses = [2.1023416820437397, 3.2400543214387296, 11.213472356634988]
+    q0 = [1.2285491139859577, 1.129051472455574, -1.381569779032071]
+    end, duration = [-0.9226971943631417, 0.913688218512941], 0.6106219974979152
+    problem = planar_arm_problem(folder, lengths, masses, q0, end, duration, "torque",
+                                 [None, (0.9025817414476904, 3.141592653589793), None], independent=("joint3",))
+    base = load_problem("planar3").grid("default")
+    factor = 1.01 / duration
+    g = base.joints["joint3"]
+    joint = JointGrid(g.position, Range(g.velocity.lower * factor, g.velocity.upper * factor,
+                                        g.velocity.step * factor), g.control)
+    return problem, replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
+
+
+def test_where_the_lattice_holds_no_motion_the_held_joint_is_polished_from_where_it_stands(tmp_path):
+    """The lattice's velocity range is a discretisation, not a bound: a motion beyond it is found by the polish.
+
+    The held wrist needs 45 N·m (outside the grid's ±10 N·m), so as a seed it would not be polished; where
+    the DP has no motion and no constraint empties a stage, it is the start left, repaired by the polish.
+    """
+    problem, grid = fast_wrist_arm(tmp_path)
+    assert fallback_seeds(problem, None, True) == FALLBACK == ("held",)
+    assert fallback_seeds(problem, "none", True) == () and fallback_seeds(problem, None, False) == ()
+    alone = solve(problem, grid, seeds="none")
+    assert alone.status == "infeasible" and "no motion joins the start to rest" in alone.meta.reason
+    result = solve(problem, grid)
+    assert result.ok and result.meta.candidates["chosen_seed"] == "held"
+    assert result.meta.candidates["own"]["reason"] == alone.meta.reason
+    assert control_violation(problem, grid, result) == ""
+    assert np.abs(result.qd[:, 2]).max() > grid.joints["joint3"].velocity.upper  # off the lattice
+    assert result.meta.polish.accepted and result.objective < 1.01 * 6697.49  # IPOPT, same discretisation
 
 
 def test_a_start_next_to_the_fold_is_a_node_of_the_dps_lattice(tmp_path):

@@ -20,6 +20,10 @@ from .discretisation import StateGrid
 from .stage import build_stage
 from .table import DynamicsTable
 
+#: How the reason opens when every stage keeps feasible nodes: then the velocity and control ranges (or the
+#: lattice's resolution), not a constraint, left the DP without a motion, and a motion off the lattice may exist.
+NO_JOIN = "every stage has feasible nodes, but no motion joins the start to rest"
+
 
 def infeasibility_reason(problem: Problem, grid: Grid, lattice: StateGrid, table: DynamicsTable, backend,
                          land: np.ndarray, emptied_stage: int | None) -> str:
@@ -97,5 +101,5 @@ def infeasibility_reason(problem: Problem, grid: Grid, lattice: StateGrid, table
     ranges = "; ".join(
         f"{n}: velocity [{grid.joints[n].velocity.lower:g}, {grid.joints[n].velocity.upper:g}], control "
         f"[{grid.joints[n].control.lower:g}, {grid.joints[n].control.upper:g}]" for n in rmap.independent_joints)
-    return (f"every stage has feasible nodes, but no motion joins the start to rest at T = {T:g} s within the "
+    return (f"{NO_JOIN} at T = {T:g} s within the "
             f"velocity and control ranges ({ranges}){when}: widen them, lengthen the task, or relax the limits")

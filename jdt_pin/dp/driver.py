@@ -74,13 +74,13 @@ from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
 from .candidates import candidate_count, candidate_ends, near
-from .diagnose import infeasibility_reason
+from .diagnose import NO_JOIN, infeasibility_reason
 from .discretisation import StateGrid, discretise, table_bounds
 from .lattice import STOP
 from .polish import OBJECTIVES, REPAIRABLE, control_violation
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
-from .seeds import seed_motion, seeds_to_polish
+from .seeds import fallback_seeds, seed_motion, seeds_to_polish
 from .stage import build_stage, position_edges, position_ok
 from .table import DynamicsTable
 
@@ -222,9 +222,12 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         policy_compressed=policies[0].compressed,
     )
     dp_reason = None
+    seed_statuses = (Status.OK,)  # a seed is a cheap start: polished only where it is valid as it stands
     if not np.isfinite(predictions[0]):
-        dp_reason = "no motion within the bounds: " + infeasibility_reason(problem, grid, lattice, table, backend,
-                                                                            land, infeasible_stage)
+        cause = infeasibility_reason(problem, grid, lattice, table, backend, land, infeasible_stage)
+        dp_reason = "no motion within the bounds: " + cause
+        if cause.startswith(NO_JOIN):  # no constraint empties a stage: the seeds are the only starts left,
+            seed_list, seed_statuses = fallback_seeds(problem, seeds, polish), CANDIDATE_REPAIRABLE  # from any motion
         if not seed_list:
             return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=dp_reason)), timings)
 
@@ -274,7 +277,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         seed_rows.append(row)
         if motion is not None:  # not a DP motion: no DP prediction
             record(_evaluated(problem, table, grid, times, motion, meta.updated(objective_dp=None), polish, timings,
-                              (Status.OK,), basins), row)
+                              seed_statuses, basins), row)
             owners.append(("seed", len(seed_rows) - 1))
         bar.update(1)
     bar.close()
