@@ -188,7 +188,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="also polish these motions that need no global search and keep the best: a "
                             "comma-separated list of held, min_velocity, local_disturbance, local_torque, or none "
                             "[default: held,min_velocity,local_disturbance for two or more independent joints, "
-                            "none for one]")
+                            "none for one; where the DP's lattice holds no motion though every stage has feasible "
+                            "nodes, held for one, polished even from a motion that breaks a constraint]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",
@@ -494,7 +495,8 @@ def _cmd_solve(args) -> int:
     polish = False if args.no_polish else args.polish_objective
     if args.no_polish and args.seeds is not None and seed_names(problem, args.seeds):  # named by its flag
         raise ArgumentError("--seeds are polished: they cannot be combined with --no-polish")
-    seeds = seeds_to_polish(problem, args.seeds, polish)
+    # named seeds are checked before any work; None keeps the solve's defaults (and its fallback: fallback_seeds)
+    seeds = None if args.seeds is None else seeds_to_polish(problem, args.seeds, polish)
     require_memory(estimate(problem, problem.grid(args.preset), candidates), max_memory)  # before the output probe
     if args.refine and problem.redundancy.r != 1:
         raise ArgumentError(f"--refine handles one independent joint; {problem.name} has "

@@ -121,6 +121,11 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     ``meta.candidates["seeds"]`` lists each one's status and objective, and
     ``chosen_seed`` names the seed returned (None: a DP motion). Seeds need
     the polish; without it (or for a peak criterion) the default is none.
+    Where the lattice holds no motion although every stage has feasible nodes
+    (the grid's velocity range, a discretisation, may exclude every motion
+    within the bounds), the seeds — by default for r = 1 the held joints,
+    :func:`~jdt_pin.dp.seeds.fallback_seeds` — are polished from wherever they
+    stand, a motion that breaks a constraint included.
 
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
