@@ -121,12 +121,17 @@ def fast_wrist_arm(folder):
     end, duration = [-0.9226971943631417, 0.913688218512941], 0.6106219974979152
     problem = planar_arm_problem(folder, lengths, masses, q0, end, duration, "torque",
                                  [None, (0.9025817414476904, 3.141592653589793), None], independent=("joint3",))
+    return problem, scaled_preset(problem)
+
+
+def scaled_preset(problem):
+    """The planar3 ``default`` preset scaled to ``problem``'s duration (``bench_local.py --preset scaled``)."""
     base = load_problem("planar3").grid("default")
-    factor = 1.01 / duration
+    factor = 1.01 / problem.task.duration
     g = base.joints["joint3"]
     joint = JointGrid(g.position, Range(g.velocity.lower * factor, g.velocity.upper * factor,
                                         g.velocity.step * factor), g.control)
-    return problem, replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
+    return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
 
 
 def test_where_the_lattice_holds_no_motion_the_held_joint_is_polished_from_where_it_stands(tmp_path):
@@ -146,6 +151,27 @@ def test_where_the_lattice_holds_no_motion_the_held_joint_is_polished_from_where
     assert control_violation(problem, grid, result) == ""
     assert np.abs(result.qd[:, 2]).max() > grid.joints["joint3"].velocity.upper  # off the lattice
     assert result.meta.polish.accepted and result.objective < 1.01 * 6697.49  # IPOPT, same discretisation
+
+
+def test_where_no_dp_motion_is_valid_the_held_joint_is_polished_too(tmp_path):
+    """``bench_local.py --family stops --seed 13 --preset scaled``, case 7, P2 (T = 1.91 s).
+
+    The lattice holds a motion, but it and its polish break a constraint; the held joint, which r = 1 does
+    not polish by default, is then the start left (the bench's best local start: 2349.93).
+    """
+    lengths = [0.9641776190943381, 0.5728385341410183, 1.11530028078736]
+    masses = [8.965005366202053, 4.540211633818247, 11.035125676381213]
+    q0 = [2.375524394549415, -1.2317185755498508, -0.6198884763242184]
+    end, duration = [-1.282703299840191, 1.670845545156104], 1.9143516926953017
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque",
+                                 [None, (-1.6187470578810241, 3.141592653589793), None], independent=("joint3",))
+    grid = scaled_preset(problem)
+    alone = solve(problem, grid, seeds="none")
+    assert alone.status == "constraint_violation" and alone.meta.candidates is None
+    result = solve(problem, grid)
+    assert result.ok and result.meta.candidates["chosen_seed"] == "held"
+    assert result.meta.candidates["own"]["status"] == "constraint_violation"
+    assert result.objective < 1.001 * 2349.93
 
 
 def test_a_start_next_to_the_fold_is_a_node_of_the_dps_lattice(tmp_path):

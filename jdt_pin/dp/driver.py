@@ -121,7 +121,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     ``meta.candidates["seeds"]`` lists each one's status and objective, and
     ``chosen_seed`` names the seed returned (None: a DP motion). Seeds need
     the polish; without it (or for a peak criterion) the default is none.
-    Where the lattice holds no motion although every stage has feasible nodes
+    Where no DP motion turns out valid although every stage has feasible nodes
     (the grid's velocity range, a discretisation, may exclude every motion
     within the bounds), the seeds — by default for r = 1 the held joints,
     :func:`~jdt_pin.dp.seeds.fallback_seeds` — are polished from wherever they
@@ -145,6 +145,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     n_candidates = candidate_count(problem, candidates)
     seed_list = seeds_to_polish(problem, seeds, polish)
+    fallback = fallback_seeds(problem, seeds, polish)  # where no DP motion turns out valid (below)
     grid = problem.grid(preset)
     require_memory(estimate(problem, grid, n_candidates), max_memory)
     preset_name = preset if isinstance(preset, str) else "custom"
@@ -227,13 +228,15 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         policy_compressed=policies[0].compressed,
     )
     dp_reason = None
-    seed_statuses = (Status.OK,)  # a seed is a cheap start: polished only where it is valid as it stands
+    # Where no DP motion turns out valid while no constraint empties a stage, the seeds are the only starts left
+    # and are polished from any complete motion (fallback_seeds); otherwise only from a valid one (a seed is a
+    # cheap start). Where a constraint empties a stage, no motion exists within the bounds.
     if not np.isfinite(predictions[0]):
         cause = infeasibility_reason(problem, grid, lattice, table, backend, land, infeasible_stage)
         dp_reason = "no motion within the bounds: " + cause
-        if cause.startswith(NO_JOIN):  # no constraint empties a stage: the seeds are the only starts left,
-            seed_list, seed_statuses = fallback_seeds(problem, seeds, polish), CANDIDATE_REPAIRABLE  # from any motion
-        if not seed_list:
+        if not cause.startswith(NO_JOIN):
+            fallback = ()
+        if not seed_list and not fallback:
             return _finish(empty_result(problem, meta.updated(status=Status.INFEASIBLE, reason=dp_reason)), timings)
 
     # 3.-5. forward, evaluate, polish: each end's motion, then each seed's ---
@@ -274,6 +277,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             owners.append(None if row is None else ("end", len(rows) - 1))
             bar.update(1)
         policies[c] = values[c] = None  # each end's policy is freed once its motion is built
+    seed_statuses = (Status.OK,)
+    if fallback and not any(result.status == Status.OK for result in results):
+        seed_list, seed_statuses = fallback, CANDIDATE_REPAIRABLE
+        bar.total = counts[0][0] + len(seed_list)
     for name in seed_list:
         begin = time.perf_counter()
         motion = seed_motion(problem, times, name)

@@ -831,5 +831,7 @@ def _kkt_residual(grad, dG, G, eq, model, Jx, terminal, tol, a) -> float:
     if M.shape[1] == 0:
         return float(np.linalg.norm(grad) / max(np.linalg.norm(grad), 1e-300))
     lower = np.concatenate([np.zeros(n_ineq), np.full(eq.shape[0], -np.inf)])
-    fit = lsq_linear(M, grad, bounds=(lower, np.full(M.shape[1], np.inf)))
-    return float(np.linalg.norm(M @ fit.x - grad) / max(np.linalg.norm(grad), 1e-300))
+    with np.errstate(all="ignore"):  # far from an optimum (a start repaired from a wild motion) the fit can overflow
+        fit = lsq_linear(M, grad, bounds=(lower, np.full(M.shape[1], np.inf)))
+        residual = float(np.linalg.norm(M @ fit.x - grad) / max(np.linalg.norm(grad), 1e-300))
+    return residual if math.isfinite(residual) else math.inf

@@ -24,11 +24,12 @@ A seed is polished only where its motion is valid as it stands (status ok,
 which includes the grid's control range: :func:`jdt_pin.dp.polish.control_violation`):
 repairing a start that breaks a constraint can take the polish tens of
 seconds (the price of a start in the wrong place), and a seed is meant to
-cost little. Except where the lattice holds no motion while no constraint
-empties a stage (:func:`fallback_seeds`): the grid's velocity range, a
-discretisation and not a bound, may then exclude every motion within the
-bounds, and the seeds (for r = 1 the held joints, :data:`FALLBACK`) are the
-only starts left, polished from wherever they stand.
+cost little. Except where no DP motion turns out valid while no constraint
+empties a stage (:func:`fallback_seeds`): the lattice holds no motion (the
+grid's velocity range, a discretisation and not a bound, may exclude every
+motion within the bounds), or its motions and their polishes all break a
+constraint. The seeds (for r = 1 the held joints, :data:`FALLBACK`) are then
+the only starts left, polished from wherever they stand.
 """
 
 from __future__ import annotations
@@ -46,11 +47,12 @@ SEEDS_ND = ("held", "min_velocity", "local_disturbance")
 #: The same for r = 1: none. Its DP's own motion reached the best optimum measured on random 3R arms (24 of 24
 #: rows, the held seed on or off), and the held seed's polish costs 0.1 s on planar3 and 0.4-1.0 s on the Panda.
 SEEDS_R1 = ()
-#: The seeds a solve polishes, from any complete motion, where its lattice holds no motion and it does not say
+#: The seeds a solve polishes, from any complete motion, where no DP motion is valid and it does not say
 #: (:func:`fallback_seeds`): the held joints. Measured on random 3R arms with elbow stops and the planar3 preset
-#: scaled to their duration (``scripts/bench_local.py --family stops --seed 12 --preset scaled``): the held seed
-#: won each of the four rows the lattice missed; a start that cannot be repaired costs its polish 1.5-4 s, so
-#: each seed more is a few seconds more before a problem without a motion is reported infeasible.
+#: scaled to their duration (``scripts/bench_local.py --family stops --seed 12`` and ``--seed 13``,
+#: ``--preset scaled``): the held seed won each of the eight rows where no DP motion was valid; a start that
+#: cannot be repaired costs its polish 1.5-4 s, so each seed more is a few seconds more before a problem
+#: without a motion is reported infeasible.
 FALLBACK = ("held",)
 #: Largest integration step of a local scheme's seed [s]: a fifth of the schemes' own default. The seed is only
 #: a start; on planar3, planar4 and the Panda its velocities agree with 1 ms steps to 1.4e-6 rad/s, at a third
@@ -100,14 +102,15 @@ def seeds_to_polish(problem: Problem, seeds, polish) -> tuple[str, ...]:
 
 
 def fallback_seeds(problem: Problem, seeds, polish) -> tuple[str, ...]:
-    """The seeds a solve polishes where its lattice holds no motion while no constraint empties a stage.
+    """The seeds a solve polishes where no DP motion is valid while no constraint empties a stage.
 
     The DP's grid bounds its velocities to a range that a motion within the grid's control range may
     need to leave (a fast wrist on a short task), and the lattice may then hold no motion where one
-    exists; the seeds are then the only starts left, and are polished even where they break a
-    constraint (:func:`jdt_pin.dp.driver.solve`). They are :func:`seeds_to_polish`'s, or
-    :data:`FALLBACK` where those are none by default (r = 1); asked-for seeds (``seeds`` not None) are
-    kept as they are, ``()`` or ``"none"`` included. Without the polish, or for a peak criterion: none.
+    exists, or only motions whose polishes still break a constraint; the seeds are then the only
+    starts left, and are polished even where they break a constraint (:func:`jdt_pin.dp.driver.solve`).
+    They are :func:`seeds_to_polish`'s, or :data:`FALLBACK` where those are none by default (r = 1);
+    asked-for seeds (``seeds`` not None) are kept as they are, ``()`` or ``"none"`` included. Without
+    the polish, or for a peak criterion: none.
     """
     names = seeds_to_polish(problem, seeds, polish)
     if seeds is not None or names or not polish or problem.criterion.peak:
