@@ -138,7 +138,7 @@ def local_best(problem, grid, objective="samples"):
     x0 = rmap.independent_coordinates(problem.q0)
     ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
     table = DynamicsTable(rmap, problem.q0, ranges, problem.task.duration, grid.knot_position_step,
-                          grid.knot_dt)  # shared by the starts
+                          grid.knot_dt, clearance=problem.clearance)  # shared by the starts
     best = (math.inf, "-")
     motions = [(f"{move:+g} rad", start_motion(times, x0, np.full(rmap.r, move))) for move in MOVES]  # every joint
     for method in BASELINES:  # the independent velocity of a local scheme, brought to rest in the last step
