@@ -6,7 +6,8 @@ Each case draws a planar 3R arm (link lengths 0.5-1.2 m, masses 2-12 kg,
 horizontal plane), a start configuration, an end point 0.2-0.7 of the arm's
 reach away (the straight line between them well inside the workspace) and a
 duration of 0.5-2 s; the wrist (joint3) is independent, its torque the
-control. Both criteria are solved:
+control (``--gravity``: a vertical plane instead; ``--independent 1`` or ``2``: the shoulder or the
+elbow independent instead; ``--control acceleration``). Both criteria are solved:
 
 * ``dp``: the DP alone, on the grid ``--preset`` (``auto``: derived from the
   problem, :mod:`jdt_pin.problem.auto`; ``scaled``: the shipped planar3
@@ -104,17 +105,27 @@ def draw_case(rng, family="arms"):
             return lengths, masses, q0, end, float(rng.uniform(0.5, 2.0)), limits, independent
 
 
-def build(folder: Path, case, index: int):
+def build(folder: Path, case, index: int, gravity=False, control="torque", independent_joint=None):
+    """The case's problem.
+
+    ``gravity``: the arm moves in a vertical plane (g = 9.81 m/s² along -y); ``control``: the independent
+    joints' control; ``independent_joint``: the 3R arm's independent joint (1, 2 or 3) instead of the wrist.
+    """
     lengths, masses, q0, end, duration, limits, independent = case
+    if independent_joint is not None:
+        if len(independent) != 1:
+            raise SystemExit("--independent is for the 3R families (arms, stops)")
+        independent = [f"joint{independent_joint}"]
     (folder / f"arm{index}.urdf").write_text(planar_arm_urdf(f"arm{index}", lengths.tolist(), masses.tolist(),
                                                              limits=limits))
     spec = {
-        "name": f"case{index}", "robot": {"urdf": f"arm{index}.urdf", "ee_frame": "tool", "gravity": False},
+        "name": f"case{index}", "robot": {"urdf": f"arm{index}.urdf", "ee_frame": "tool",
+                  "gravity": [0.0, -9.81, 0.0] if gravity else False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
         "task": {"kind": "planar", "waypoints": ["initial", end.tolist()], "duration": duration,
                  "scaling": "quintic"},
         "redundancy": {"independent_joints": independent},
-        "optimisation": {"criterion": "disturbance", "control": "torque", "effort_limits": False,
+        "optimisation": {"criterion": "disturbance", "control": control, "effort_limits": False,
                          "terminal_position": "free"},
     }
     return problem_from_dict(spec, base_dir=folder)
@@ -127,7 +138,8 @@ def scaled_default(problem):
     g = base.joints["joint3"]
     joint = JointGrid(g.position, Range(g.velocity.lower * factor, g.velocity.upper * factor, g.velocity.step * factor),
                       g.control)
-    return replace(base, joints={"joint3": joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
+    name = problem.redundancy.independent_joints[0]
+    return replace(base, joints={name: joint}, dt=base.dt / factor, knot_dt=base.knot_dt / factor)
 
 
 def local_best(problem, grid, objective="samples"):
@@ -200,6 +212,11 @@ def main(argv=None) -> int:
     parser.add_argument("--family", default="arms", choices=FAMILIES,
                         help="arms: 3R, wrist independent; stops: the same with an elbow stop; r2: 4R, r = 2; "
                              "r2-stops: 4R with an elbow stop")
+    parser.add_argument("--gravity", action="store_true", help="the arms move in a vertical plane (g along -y)")
+    parser.add_argument("--control", default="torque", choices=("torque", "acceleration"),
+                        help="the independent joints' control")
+    parser.add_argument("--independent", type=int, choices=(1, 2, 3), default=None,
+                        help="the 3R arm's independent joint (default: the wrist, 3)")
     parser.add_argument("--no-ipopt", action="store_true", help="leave out the CasADi + IPOPT reference")
     parser.add_argument("--solve-only", action="store_true",
                         help="only the DP + polish (no local starts, no IPOPT): to compare two versions of the solver")
@@ -218,7 +235,8 @@ def main(argv=None) -> int:
             case = draw_case(rng, args.family)
             if index < args.skip:
                 continue
-            base = build(Path(tmp), case, index)
+            base = build(Path(tmp), case, index, gravity=args.gravity, control=args.control,
+                         independent_joint=args.independent)
             for criterion in ("disturbance", "torque"):
                 problem = base.with_criterion(criterion)
                 grid = problem.grid("auto") if args.preset == "auto" else scaled_default(problem)
