@@ -274,6 +274,28 @@ def test_joint_limits_in_the_problem_file_bound_the_motion_and_travel_with_the_r
             'gravity = false', 'gravity = false\njoint_limits = { joint2 = { position = 1.0 } }'), "bad.toml"))
 
 
+@pytest.mark.parametrize("limits, node", [((-3.0, 1.2), 1.2), ((-0.2, 1.2), 1.2), ((-0.2, 1.5), -0.2)])
+def test_the_auto_grid_puts_a_node_on_the_joint_limit_that_ends_its_range(tmp_path, limits, node):
+    """One independent joint: a position limit that ends the range is a grid node (of two, the nearer to x0).
+
+    Otherwise the last node could lie up to a step inside the limit, and a motion riding the stop is held off it.
+    """
+    from jdt_pin.dp.discretisation import discretise
+    from jdt_pin.problem.auto import POSITION_NODES
+
+    text = base_toml().replace('gravity = false', 'gravity = false\n'
+                               f'joint_limits = {{ joint3 = {{ position = [{limits[0]!r}, {limits[1]!r}] }} }}')
+    problem = load_problem(write_toml(tmp_path, text, "limits.toml"))
+    grid = problem.grid("auto")
+    position = grid.joints["joint3"].position
+    x = discretise(problem, grid).positions[:, 0]
+    assert np.min(np.abs(x - node)) < 1e-12  # the limit is a node ...
+    assert np.min(np.abs(x - np.radians(30.0))) < 1e-12  # ... and so is the start
+    assert x.min() >= position.lower - 1e-12 and x.max() <= position.upper + 1e-12
+    assert (position.upper - position.lower) / POSITION_NODES * 0.9 < position.step <= (
+        position.upper - position.lower) / POSITION_NODES
+
+
 def test_a_terminal_range_is_reached_anywhere_inside_it(tmp_path):
     """terminal_position = { joint3 = [lower, upper] }: the motion ends in the range (the free optimum ends outside)."""
     free = solve(load_problem(write_toml(tmp_path, base_toml(), "free.toml")), "auto")

@@ -155,7 +155,7 @@ def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible, sm
         for j in range(len(w)):
             b = nodes.b_ind[i]
             args = (x[i], w[j], dt, nodes.a_lo[i, j], nodes.a_hi[i, j], -nodes.c_ind[i, j] / b, 1.0 / b, u_lo, u_hi,
-                    x[0], dx, len(x), w[0], dw, len(w), V_next, C, E)
+                    x[0], dx, len(x), w[0], dw, len(w), V_next, K.binary_margins(V_next), C, E)
             cost = (nodes.p0[i, j], nodes.p1[i, j], nodes.p2[i, j])
             value, u, pieces = K.best_control(*args, table, *cost)
             full, u_full, all_pieces = K.best_control(*args, unbounded, *cost)
@@ -168,20 +168,31 @@ def test_the_branch_and_bound_finds_the_minimum_of_the_full_sweep(infeasible, sm
     assert fewer > (0.2 if smooth else 0.05) * evaluated  # and the bound does cut pieces off (measured: 28 %, 7 %)
 
 
-@pytest.mark.parametrize("infeasible", [False, True])
-def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible):
-    """On random stages: the exact kernel against every control of a grid 20x finer than the old 0.2 N m step."""
+def _soft_margins(rng, V_next):
+    """Random viability margins that agree with ``V_next``: in [0, 1] where it is finite, in [-1, 0) where not."""
+    M = rng.uniform(0.0, 1.0, V_next.shape)
+    return np.where(V_next < np.inf, M, -M - 1e-3)
+
+
+@pytest.mark.parametrize("infeasible, soft", [(False, False), (True, False), (True, True)])
+def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible, soft):
+    """On random stages: the exact kernel against every control of a grid 20x finer than the old 0.2 N m step.
+
+    ``soft``: the landing rule of random viability margins instead of the half-weight rule.
+    """
     rng = np.random.default_rng(7)
     for torque in (True, False):
         for trial in range(3):
             x, w, V_next, nodes = _random_stage(rng, 37, 23, infeasible)
             E = _random_edges(rng, len(x), infeasible)
+            M = _soft_margins(rng, V_next) if soft else K.binary_margins(V_next)
             lower, upper = (-10.0, 10.0) if torque else (-60.0, 60.0)
             axes = K.Axes(x, w, 0.02 + 0.01 * trial)
             fine = K.Controls(lower, (upper - lower) / 2000, 2001, torque)
             exact = K.Controls(lower, (upper - lower) / (K.CODES - 1), K.CODES, torque)
-            V_fast, code, pieces = K.backward_stage(axes, exact, nodes, V_next, E, False, np.ones(len(x), bool))
-            V_ref, _ = K.backward_stage_reference(axes, fine, nodes, V_next, E, False, np.ones(len(x), bool))
+            V_fast, code, pieces, _ = K.backward_stage(axes, exact, nodes, V_next, E, False, np.ones(len(x), bool),
+                                                       margins=M if soft else None)
+            V_ref, _ = K.backward_stage_reference(axes, fine, nodes, V_next, M, E, False, np.ones(len(x), bool))
             assert pieces > 0
             ref = np.isfinite(V_ref)
             assert np.all(np.isfinite(V_fast[ref]))  # whatever the enumeration reaches, the exact kernel does
@@ -222,13 +233,13 @@ def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
     for _ in range(300):
         i, j = int(rng.integers(1, len(x) - 3)), int(rng.integers(1, len(w) - 3))
         fx, fw = rng.random(2)
-        value = K._landing_value(V, C, E, i, fx, j, fw)
+        value = K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw)
         # the curvatures are stored in float32: the correction (at most C / 4) is exact to 2^-24 of it
         assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=0, abs=1e-7 * float(np.abs(C).max()))
     for i, j in [(0, 4), (4, 0), (len(x) - 2, 3), (2, len(w) - 2)]:
         fx, fw = rng.uniform(0.1, 0.9, 2)
-        assert K._landing_value(V, C, E, i, fx, j, fw) > bowl(x[i] + fx * dx, w[j] + fw * dw)
-        assert K._landing_value(V, C, E, i, 0.0, j, 0.0) == V[i, j]
+        assert K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw) > bowl(x[i] + fx * dx, w[j] + fw * dw)
+        assert K._landing_value(V, K.binary_margins(V), C, E, i, 0.0, j, 0.0) == V[i, j]
     # second differences of opposite signs at a cell's nodes (an inflection inside it): no correction, bilinear
     inflected = (w[None, :] - 0.2) ** 3 + 0 * x[:, None]
     assert np.all(K.curvatures(inflected)[:, 5, 1] == 0.0)
@@ -250,14 +261,16 @@ def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
         for _ in range(500):  # on a position node's row: the correction along velocity alone
             row, j, fw = int(rng.integers(0, len(x))), int(rng.integers(0, len(w) - 1)), rng.random()
             cell, fx = (row, 0.0) if row < len(x) - 1 else (row - 1, 1.0)
-            value = K._landing_value(V, C, E, cell, fx, j, fw)
+            value = K._landing_value(V, K.binary_margins(V), C, E, cell, fx, j, fw)
             assert min(V[row, j], V[row, j + 1]) - 1e-9 <= value <= max(V[row, j], V[row, j + 1]) + 1e-9
-    assert K._landing_value(valley, K.curvatures(valley), E, 3, 0.0, 5, 0.5) >= valley[3, 5:7].min()
+    floor = K._landing_value(valley, K.binary_margins(valley), K.curvatures(valley), E, 3, 0.0, 5, 0.5)
+    assert floor >= valley[3, 5:7].min()
 
 
 def _plain_landing(V, *args):
     """_landing_value on a 2 x 2 ``V`` without curvature corrections and with its one cell open."""
-    return K._landing_value(V, np.zeros((2, 2, 2), dtype=np.float32), np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
+    return K._landing_value(V, K.binary_margins(V), np.zeros((2, 2, 2), dtype=np.float32),
+                            np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
 
 
 def test_the_partial_cell_rule_is_the_same_in_both_kernels():
@@ -267,7 +280,91 @@ def test_the_partial_cell_rule_is_the_same_in_both_kernels():
     assert _plain_landing(V, 0, 0.0, 0, 0.6) == np.inf  # the infeasible corner weighs 0.6
     assert _plain_landing(V, 0, 0.0, 0, 0.0) == 1.0  # on a feasible node
     gx, gw = 0.3, 0.45
-    assert K._partial_cell(V, 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(_plain_landing(V, 0, gx, 0, gw))
+    assert K._partial_cell(V, K.binary_margins(V), 0, 0, gx, 0.0, gw, 0.0, 0.0) == pytest.approx(
+        _plain_landing(V, 0, gx, 0, gw))
+
+
+@pytest.mark.parametrize("torque", [True, False])
+def test_a_nodes_margin_is_the_largest_of_a_fine_enumeration(torque):
+    """node_margin against the interpolated margins of every control of a fine grid, on random stages.
+
+    Never below the enumeration (the exact maximum over the real-valued control), and above it by no more
+    than the fine grid's resolution can miss; with a hint, the same maximum.
+    """
+    rng = np.random.default_rng(5)
+    x, w, V_next, nodes = _random_stage(rng, 37, 23, True)
+    E, M = _random_edges(rng, len(x), True), _soft_margins(rng, V_next)
+    spans = K.margin_spans(M)
+    dt, (u_lo, u_hi) = 0.03, ((-10.0, 10.0) if torque else (-60.0, 60.0))
+    dx, dw = x[1] - x[0], w[1] - w[0]
+    fine = np.linspace(u_lo, u_hi, 4001)
+    gaps = []
+    for i in range(0, len(x), 3):
+        for j in range(len(w)):
+            b = nodes.b_ind[i]
+            alpha, beta = (-nodes.c_ind[i, j] / b, 1.0 / b) if torque else (0.0, 1.0)
+            args = (x[i], w[j], dt, nodes.a_lo[i, j], nodes.a_hi[i, j], alpha, beta, u_lo, u_hi, x[0], dx, len(x),
+                    w[0], dw, len(w), V_next, M, E, spans)
+            margin = K.node_margin(*args, np.nan)
+            brute = -1.0
+            for u in fine:
+                a = alpha + beta * u
+                if not nodes.a_lo[i, j] <= a <= nodes.a_hi[i, j]:
+                    continue
+                ci, fx = K.cell(x[i] + w[j] * dt + 0.5 * a * dt * dt, x[0], dx, len(x))
+                cj, fw = K.cell(w[j] + a * dt, w[0], dw, len(w))
+                if ci < 0 or cj < 0:
+                    continue
+                if not np.all(np.isfinite(V_next[ci:ci + 2, cj:cj + 2])) and not E[ci, 0] <= fx <= E[ci, 1]:
+                    continue
+                brute = max(brute, K._margin_at(M, ci, fx, cj, fw))
+            assert margin >= brute - 1e-12
+            gaps.append(margin - brute)
+            assert K.node_margin(*args, 0.5 * (u_lo + u_hi)) == pytest.approx(margin, abs=1e-12)
+    assert max(gaps) < 0.05 and np.median(gaps) < 1e-3
+
+
+def test_the_margins_agree_with_the_values():
+    """A node of backward_stage is feasible exactly where its margin is at least 0."""
+    rng = np.random.default_rng(9)
+    x, w, V_next, nodes = _random_stage(rng, 37, 23, True)
+    axes, controls = K.Axes(x, w, 0.03), K.Controls(-10.0, 20.0 / (K.CODES - 1), K.CODES, True)
+    V, _, _, M = K.backward_stage(axes, controls, nodes, V_next, _random_edges(rng, len(x), True), False,
+                                  np.ones(len(x), bool), margins=_soft_margins(rng, V_next))
+    assert np.isfinite(V).any() and not np.isfinite(V).all()
+    assert np.array_equal(np.isfinite(V), M >= 0.0)
+    assert np.all((M >= -1.0) & (M <= 1.0))
+
+
+def test_a_slowly_moving_feasible_boundary_is_carried_through_the_cells():
+    """The viability margins move the feasible boundary at the speed of the motion, not a cell or nothing.
+
+    Feasible at the end: x <= 0.5 (position cells of 0.1). At a speed of at most 0.8 the joint moves less than
+    half a cell per step of 0.05 s; at 0.5 (a quarter of a cell per step) it reaches the boundary (half-way,
+    0.55) from x = 0.6 in 2 steps. With a feasible/infeasible flag per node every landing from x = 0.6 stays in
+    the infeasible half of its cell for ever; with the margins the node becomes feasible within a few steps. A
+    node that cannot get there (x = 1 at rest, at most 1 of acceleration) stays infeasible.
+    """
+    x, w = np.linspace(0.0, 1.0, 11), np.linspace(-0.8, 0.8, 17)
+    shape = (len(x), len(w))
+    zeros = np.zeros(shape)
+    nodes = K.Nodes(np.ones(shape, bool), np.full(shape, -np.inf), np.full(shape, np.inf), zeros, zeros, zeros,
+                    zeros, np.ones(len(x)))
+    axes, controls = K.Axes(x, w, 0.05), K.Controls(-1.0, 2.0 / (K.CODES - 1), K.CODES, False)
+    edges, land = np.tile([0.0, 1.0], (len(x), 1)), np.ones(len(x), bool)
+    end = np.where(x[:, None] <= 0.5 + 1e-9, 0.0, np.inf) + zeros
+    flagged, margined, margins = end, end, None
+    reached = None
+    for k in range(8):
+        flagged = K.backward_stage(axes, controls, nodes, flagged, edges, False, land)[0]
+        margined, _, _, margins = K.backward_stage(axes, controls, nodes, margined, edges, False, land,
+                                                   margins=margins)
+        if reached is None and np.isfinite(margined[6, 3]):
+            reached = k + 1
+        if k == 2:
+            assert not np.isfinite(margined[10, 8])  # x = 1, w = 0: 3 steps move it by at most 0.011
+    assert not np.isfinite(flagged[6, :]).any()  # x = 0.6: the flags never let it in
+    assert reached is not None and reached <= 4
 
 
 def test_the_guards_relaxed_rule_takes_any_feasible_corner_in_both_backends(rng):

@@ -323,16 +323,20 @@ class NDBackend:
     #: ``edges`` arguments are accepted and left unused.
     uses_edges = False
 
-    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray, edges=None):
-        """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage."""
-        (V,), (policy,), evaluated = self.backward_ends(nodes, [V_next], last, [land])
+    def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray, edges=None, margins=None):
+        """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage.
+
+        (``edges``, ``margins``: the r = 1 backend's; unused here.)
+        """
+        (V,), (policy,), evaluated, _ = self.backward_ends(nodes, [V_next], last, [land])
         return V, policy, evaluated
 
-    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges=None):
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges=None, margins=None):
         """:meth:`backward` for E DPs that differ only in their ends, in one kernel call.
 
         ``V_next``: E next-stage values (n_pos, n_vel); ``lands``: each one's rest positions (n_pos,) at T.
-        Returns E values, E policies and the (node, control) pairs evaluated, counted once per end.
+        Returns E values, E policies, the (node, control) pairs evaluated, counted once per end, and E margins
+        (None: this backend's landing rule is the feasible corners' weight, :data:`FEASIBLE_WEIGHT`).
         """
         shape = V_next[0].shape
         stacked = np.empty((len(V_next), shape[0] * shape[1]))
@@ -345,9 +349,10 @@ class NDBackend:
         V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort, stacked, last,
                                                  self.peak, self.bound)
         return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
-                evaluated * len(V_next))
+                evaluated * len(V_next), [None] * len(V_next))
 
-    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, edges=None):
+    def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, edges=None,
+                          margins=None):
         """The DP's own minimiser at local node 0 of ``nodes``, the actual state (x, w): its acceleration (r,).
 
         The backward pass's minimisation (every enumerated control, stage cost
@@ -359,7 +364,8 @@ class NDBackend:
         return self.controls.points[best].copy() if np.isfinite(values[best]) else None
 
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray, min_weight: float = FEASIBLE_WEIGHT, edges=None) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = FEASIBLE_WEIGHT, edges=None,
+                    margins=None) -> np.ndarray:
         """Stage cost P dt (peak: max with) plus the cost-to-go of each acceleration (M, r) from the state (x, w).
 
         The state is local node 0 of ``nodes`` (built with the stage cost); the

@@ -165,7 +165,14 @@ def cell_lows(V, C):
 
 
 @njit(cache=True)
-def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
+def _margin_at(Phi, i, fx, j, fw):
+    """The bilinear interpolation of the margins ``Phi`` at a landing point (cell (i, j), fractions fx, fw)."""
+    return ((1.0 - fx) * ((1.0 - fw) * Phi[i, j] + fw * Phi[i, j + 1])
+            + fx * ((1.0 - fw) * Phi[i + 1, j] + fw * Phi[i + 1, j + 1]))
+
+
+@njit(cache=True)
+def _landing_value(V, Phi, C, E, i, fx, j, fw, min_weight=0.5):
     """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
 
     With every corner of non-zero weight feasible: bilinear, less the
@@ -176,9 +183,11 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
     (near the end of the motion the curvature in velocity grows like
     1 / (T - t), and bilinear interpolation would overestimate by up to C / 8
     per step). Otherwise the feasible corners' weighted mean (no correction),
-    finite only when they carry at least ``min_weight`` of the weight (the
-    DP's rule: half, :func:`_partial_cell`) and fx lies where the position
-    rules hold in the cell's row, ``E[i]`` = [lo, hi]
+    finite only where the interpolated margin ``Phi`` (:func:`node_margin`) is
+    at least 0 (the DP's rule, :func:`_partial_cell`; with ``min_weight``
+    below 1/2, a relaxed rule instead: where the feasible corners carry at
+    least ``min_weight`` of the weight) and fx lies where the position rules
+    hold in the cell's row, ``E[i]`` = [lo, hi]
     (:func:`jdt_pin.dp.stage.position_edges`).
     """
     total = 0.0
@@ -206,9 +215,24 @@ def _landing_value(V, C, E, i, fx, j, fw, min_weight=0.5):
         if fx == 0.0 and i > 0:
             cw = max(cw, C[i - 1, j, 1])
         return total - 0.5 * (cx * fx * (1.0 - fx) + cw * fw * (1.0 - fw))
-    if weight < min_weight or weight == 0.0 or fx < E[i, 0] - SNAP or fx > E[i, 1] + SNAP:
+    if weight == 0.0 or fx < E[i, 0] - SNAP or fx > E[i, 1] + SNAP:
+        return np.inf
+    if min_weight < 0.5:
+        if weight < min_weight:
+            return np.inf
+    elif _margin_at(Phi, i, fx, j, fw) < 0.0:
         return np.inf
     return total / weight
+
+
+def binary_margins(V: np.ndarray) -> np.ndarray:
+    """Margins (n_x, n_w) that only tell feasible (1) from infeasible (-1) nodes of ``V``.
+
+    With them the landing rule is the half-weight rule: a landing in a cell
+    with infeasible corners is admitted where its feasible corners carry at
+    least half the interpolation weight.
+    """
+    return np.where(V < np.inf, 1.0, -1.0)
 
 
 @njit(cache=True)
@@ -348,15 +372,19 @@ def _crossings(f0, f1, t0, t1):
 
 
 @njit(cache=True)
-def _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u):
+def _partial_cell(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, u):
     """Cost-to-go at control u in a cell with infeasible corners: the feasible corners' weighted mean.
 
-    Feasible (finite) only when the feasible corners carry at least half the
-    weight: the feasible boundary is placed half-way between a feasible and
-    an infeasible node, so it does not move by a cell per stage (erosion).
+    Feasible (finite) only where the bilinear interpolation of the margins
+    ``Phi`` (:func:`node_margin`) is at least 0: the feasible boundary lies
+    inside the cell where the margins say, so it moves through the cells as
+    fast as the motion does, and no faster (with :func:`binary_margins`: half
+    way between a feasible and an infeasible node).
     """
     gx = fx0 + fx1 * u - xi
     gw = fw0 + fw1 * u - wj
+    if _margin_at(Phi, xi, gx, wj, gw) < 0.0:
+        return np.inf
     total = 0.0
     weight = 0.0
     for di in range(2):
@@ -367,7 +395,7 @@ def _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u):
                 ww = wx * ((1.0 - gw) if dj == 0 else gw)
                 total += ww * v
                 weight += ww
-    if weight < 0.5:
+    if not weight > 0.0:
         return np.inf
     return total / weight
 
@@ -379,43 +407,36 @@ GOLDEN_STEPS = 24
 
 
 @njit(cache=True)
-def _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2):
-    value = _partial_cell(V_next, xi, wj, fx0, fx1, fw0, fw1, u)
+def _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2):
+    value = _partial_cell(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, u)
     return value + s0 + (s1 + s2 * u) * u
 
 
 @njit(cache=True)
-def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
+def _partial_piece(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
     """Minimum (value, u) on [a, b] in a cell with infeasible corners (see :func:`_partial_cell`).
 
-    Evaluated at equally spaced points and where the feasible corners' weight
-    crosses 1/2 (a quadratic in u: the feasible set's ends), then refined by a
+    Evaluated at equally spaced points and where the interpolated margin
+    crosses 0 (a quadratic in u: the feasible set's ends), then refined by a
     golden-section search around the best point.
     """
     best = np.inf
     best_u = np.nan
     for m in range(PARTIAL_SAMPLES + 1):
         u = a + (b - a) * m / PARTIAL_SAMPLES
-        value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
+        value = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
         if value < best:
             best, best_u = value, u
-    # the feasible corners' weight W(u) = c0 + c1 u + c2 u^2, fitted through a, mid, b (exact)
-    weights = np.empty(3)
+    # the interpolated margin M(u) = c0 + c1 u + c2 u^2, fitted through a, mid, b (exact)
+    margin = np.empty(3)
     for m in range(3):
         u = a + 0.5 * (b - a) * m
-        gx = fx0 + fx1 * u - xi
-        gw = fw0 + fw1 * u - wj
-        total = 0.0
-        for di in range(2):
-            for dj in range(2):
-                if V_next[xi + di, wj + dj] < np.inf:
-                    total += ((1.0 - gx) if di == 0 else gx) * ((1.0 - gw) if dj == 0 else gw)
-        weights[m] = total
+        margin[m] = _margin_at(Phi, xi, fx0 + fx1 * u - xi, wj, fw0 + fw1 * u - wj)
     h = 0.5 * (b - a)
     if h > 0.0:
-        c2 = (weights[0] - 2.0 * weights[1] + weights[2]) / (2.0 * h * h)
-        c1 = (weights[2] - weights[0]) / (2.0 * h)
-        c0 = weights[1] - 0.5
+        c2 = (margin[0] - 2.0 * margin[1] + margin[2]) / (2.0 * h * h)
+        c1 = (margin[2] - margin[0]) / (2.0 * h)
+        c0 = margin[1]
         for m in range(4):  # roots in s = u - mid of c2 s^2 + c1 s + c0 = 0, each nudged to both sides
             sign = 1.0 if m < 2 else -1.0
             if abs(c2) > 1e-300:
@@ -429,7 +450,7 @@ def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
                 break
             u = a + h + s + (1e-12 if m % 2 == 0 else -1e-12) * (b - a)
             if a <= u <= b:
-                value = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
+                value = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, u, s0, s1, s2)
                 if value < best:
                     best, best_u = value, u
     if best < np.inf and b > a:
@@ -439,17 +460,17 @@ def _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, a, b, s0, s1, s2):
         ratio = 0.6180339887498949
         c = hi - ratio * (hi - lo)
         d = lo + ratio * (hi - lo)
-        fc = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
-        fd = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
+        fc = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
+        fd = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
         for _ in range(GOLDEN_STEPS):
             if fc < fd:
                 hi, d, fd = d, c, fc
                 c = hi - ratio * (hi - lo)
-                fc = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
+                fc = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, c, s0, s1, s2)
             else:
                 lo, c, fc = c, d, fd
                 d = lo + ratio * (hi - lo)
-                fd = _partial_total(V_next, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
+                fd = _partial_total(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, d, s0, s1, s2)
         if fc < best:
             best, best_u = fc, c
         if fd < best:
@@ -502,8 +523,8 @@ def _rows_low(table, first, last):
 
 
 @njit(cache=True)
-def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, C, E,
-                 row_low, P0, P1, P2):
+def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, Phi, C,
+                 E, row_low, P0, P1, P2):
     """Exact minimum over the real-valued control u in [u_lo, u_hi] of one node: (value, u, pieces).
 
     The acceleration is a = alpha + beta u (beta != 0), bounded to
@@ -513,8 +534,10 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     (:func:`_landing_value`: bilinear, less the curvature corrections of
     ``C``, :func:`curvatures`) is a quadratic in u, minimised exactly.
     Landing outside the grid is excluded; a cell with infeasible corners is
-    handled by :func:`_partial_cell` (sampled), on the part of the piece where
-    the position rules hold (``E``, :func:`~jdt_pin.dp.stage.position_edges`).
+    handled by :func:`_partial_cell` (sampled; admitted where the next
+    stage's margins ``Phi`` say, :func:`node_margin`), on the part of the
+    piece where the position rules hold (``E``,
+    :func:`~jdt_pin.dp.stage.position_edges`).
     Value inf (u nan) when no control is feasible.
 
     ``row_low``: a :func:`row_minima` table of :func:`cell_lows` of
@@ -556,7 +579,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     fx, fw = fx0 + fx1 * best_u, fw0 + fw1 * best_u
     xi = min(max(math.floor(fx), 0), n_x - 2)
     wj = min(max(math.floor(fw), 0), n_w - 2)
-    best = _landing_value(V_next, C, E, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
+    best = _landing_value(V_next, Phi, C, E, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
     if curved and best < np.inf:
         reach = _reach(best - low - s_free, s2)
         t0, t1 = max(t0, u_free - reach), min(t1, u_free + reach)
@@ -600,7 +623,8 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
                 best_u = u
         elif v00 < np.inf or v10 < np.inf or v01 < np.inf or v11 < np.inf:
             lo, hi = _interval(xi + E[xi, 0], xi + E[xi, 1], fx0, fx1)  # where the position rules hold
-            value, u = _partial_piece(V_next, xi, wj, fx0, fx1, fw0, fw1, max(a, lo), min(b, hi), s0_, s1_, s2) \
+            value, u = _partial_piece(V_next, Phi, xi, wj, fx0, fx1, fw0, fw1, max(a, lo), min(b, hi), s0_, s1_,
+                                      s2) \
                 if max(a, lo) <= min(b, hi) else (np.inf, np.nan)
             if value < best:
                 best = value
@@ -622,6 +646,125 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
 
 
 @njit(cache=True)
+def margin_spans(Phi):
+    """Per position row of the margins ``Phi`` (n_x, n_w): its first and last velocity node above -1 (n_w, -1: none)."""
+    n_x, n_w = Phi.shape
+    spans = np.empty((n_x, 2), dtype=np.int64)
+    for i in range(n_x):
+        first, last = n_w, -1
+        for j in range(n_w):
+            if Phi[i, j] > -1.0:
+                if first == n_w:
+                    first = j
+                last = j
+        spans[i, 0], spans[i, 1] = first, last
+    return spans
+
+
+#: Margins at or above this count as the largest (1): the search for a node's margin stops there.
+FULL_MARGIN = 1.0 - 1e-12
+
+
+@njit(cache=True)
+def node_margin(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, Phi, E,
+                spans, hint):
+    """A node's viability margin in [-1, 1]: the largest interpolated margin of the next stage it can land on.
+
+    The margins are a level set of the feasible set (a node is feasible where
+    its margin is at least 0): at the last step ±1, then at each earlier one
+    the maximum, over the real-valued control (with the bounds of
+    :func:`best_control`), of the bilinear interpolation of the next stage's
+    margins ``Phi`` at the landing point (on the part of a cell with
+    infeasible corners where the position rules ``E`` hold). Interpolated
+    margins carry the feasible boundary through the cells at the speed of the
+    motion, where a feasible/infeasible flag per node would hold it at a node
+    whenever the motion moves less than half a cell per step (erosion).
+    ``spans``: :func:`margin_spans` of ``Phi`` (rows the landing line cannot
+    raise above -1 are skipped); ``hint``: a control to try first (nan: none).
+    """
+    t0, t1 = _interval(a_lo, a_hi, alpha, beta)
+    t0, t1 = max(t0, u_lo), min(t1, u_hi)
+    fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
+    fx1 = 0.5 * beta * dt * dt / dx
+    fw0 = (w + alpha * dt - w_min) / dw
+    fw1 = beta * dt / dw
+    s0, s1 = _interval(0.0, n_x - 1.0, fx0, fx1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    s0, s1 = _interval(0.0, n_w - 1.0, fw0, fw1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    best = -1.0
+    if not t0 <= t1:
+        return best
+    if hint == hint and t0 <= hint <= t1:
+        fx, fw = fx0 + fx1 * hint, fw0 + fw1 * hint
+        xi = min(max(math.floor(fx), 0), n_x - 2)
+        wj = min(max(math.floor(fw), 0), n_w - 2)
+        gx, gw = fx - xi, fw - wj
+        full = (V_next[xi, wj] < np.inf and V_next[xi + 1, wj] < np.inf and V_next[xi, wj + 1] < np.inf
+                and V_next[xi + 1, wj + 1] < np.inf)
+        if full or E[xi, 0] <= gx <= E[xi, 1]:  # an admissible landing (where the position rules hold)
+            best = max(best, _margin_at(Phi, xi, gx, wj, gw))
+            if best >= FULL_MARGIN:
+                return 1.0
+    # only the velocity rows that some reachable position row holds above -1
+    ra, rb = fx0 + fx1 * t0, fx0 + fx1 * t1
+    first, last = n_w, -1
+    for r in range(max(math.floor(min(ra, rb)), 0), min(math.floor(max(ra, rb)) + 1, n_x - 1) + 1):
+        first, last = min(first, spans[r, 0]), max(last, spans[r, 1])
+    if last < first:
+        return best
+    s0, s1 = _interval(first - 1.0, last + 1.0, fw0, fw1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    if not t0 <= t1:
+        return best
+    kx, sx, nx = _crossings(fx0, fx1, t0, t1)
+    kw, sw, nw = _crossings(fw0, fw1, t0, t1)
+    a = t0
+    xi = wj = -1
+    ux = (kx - fx0) / fx1 if nx > 0 else np.inf
+    uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+    while True:
+        b = max(a, min(ux, uw, t1))
+        if xi < 0:
+            mid = 0.5 * (a + b)
+            xi = min(max(math.floor(fx0 + fx1 * mid), 0), n_x - 2)
+            wj = min(max(math.floor(fw0 + fw1 * mid), 0), n_w - 2)
+        m00, m10, m01, m11 = Phi[xi, wj], Phi[xi + 1, wj], Phi[xi, wj + 1], Phi[xi + 1, wj + 1]
+        if max(max(m00, m10), max(m01, m11)) > best:
+            lo, hi = a, b
+            if not (V_next[xi, wj] < np.inf and V_next[xi + 1, wj] < np.inf and V_next[xi, wj + 1] < np.inf
+                    and V_next[xi + 1, wj + 1] < np.inf):
+                e0, e1 = _interval(xi + E[xi, 0], xi + E[xi, 1], fx0, fx1)  # where the position rules hold
+                lo, hi = max(lo, e0), min(hi, e1)
+            if lo <= hi:
+                gx0 = fx0 - xi
+                gw0 = fw0 - wj
+                cross = m00 - m10 - m01 + m11
+                q2 = cross * fx1 * fw1
+                q1 = (m10 - m00) * fx1 + (m01 - m00) * fw1 + cross * (gx0 * fw1 + fx1 * gw0)
+                q0 = m00 + (m10 - m00) * gx0 + (m01 - m00) * gw0 + cross * gx0 * gw0
+                value, _ = _quadratic_minimum(-q0, -q1, -q2, lo, hi)
+                if -value > best:
+                    best = -value
+                    if best >= FULL_MARGIN:
+                        return 1.0
+        if b >= t1:
+            break
+        if ux <= b:
+            kx += sx
+            nx -= 1
+            xi = min(max(xi + sx, 0), n_x - 2)
+            ux = (kx - fx0) / fx1 if nx > 0 else np.inf
+        if uw <= b:
+            kw += sw
+            nw -= 1
+            wj = min(max(wj + sw, 0), n_w - 2)
+            uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+        a = b
+    return min(best, 1.0)
+
+
+@njit(cache=True)
 def _lattice_constants(axes, controls):
     """Sizes, steps and bounds of the state and control grids."""
     n_x = axes.x.shape[0]
@@ -633,8 +776,9 @@ def _lattice_constants(axes, controls):
 
 
 @njit(cache=True, nogil=True)
-def _backward_rows(axes, controls, nodes, V_next, C, E, row_low, last, land_ok, first, stride, V, policy, counts):
-    """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, policy, counts)."""
+def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans, last, land_ok, first, stride, V, Phi,
+                   policy, counts):
+    """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, Phi, policy, counts)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
@@ -643,14 +787,15 @@ def _backward_rows(axes, controls, nodes, V_next, C, E, row_low, last, land_ok, 
         x = x_grid[i]
         b = b_ind[i]
         for j in range(n_w):
+            w = w_grid[j]
             if not ok[i, j]:
                 continue
-            w = w_grid[j]
             if last:
                 value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b,
                                     u_lo, u_hi, x_min, dx, n_x, land_ok, p0[i, j], p1[i, j], p2[i, j])
                 if value < np.inf:
                     V[i, j] = value
+                    Phi[i, j] = 1.0
                     policy[i, j] = STOP
                     counts[i] += 1
                 continue
@@ -661,12 +806,18 @@ def _backward_rows(axes, controls, nodes, V_next, C, E, row_low, last, land_ok, 
             else:
                 alpha, beta = 0.0, 1.0
             value, u, pieces = best_control(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi,
-                                            x_min, dx, n_x, w_min, dw, n_w, V_next, C, E, row_low, p0[i, j], p1[i, j],
-                                            p2[i, j])
+                                            x_min, dx, n_x, w_min, dw, n_w, V_next, Phi_next, C, E, row_low, p0[i, j],
+                                            p1[i, j], p2[i, j])
             counts[i] += pieces
+            margin = node_margin(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min,
+                                 dw, n_w, V_next, Phi_next, E, spans, u)
+            # a node is feasible exactly where its margin is at least 0 (the two searches agree up to rounding)
             if value < np.inf:
                 V[i, j] = value
+                Phi[i, j] = max(margin, 0.0)
                 policy[i, j] = min(max(round((u - u_lo) / u_step), 0), n_u - 1)
+            else:
+                Phi[i, j] = min(margin, -1e-9)
 
 
 _POOL: list = []
@@ -677,15 +828,19 @@ def _threads() -> int:
     return max(1, numba.get_num_threads())
 
 
-def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads: int | None = None):
-    """One backward step: values, policy codes (n_x, n_w) of stage k, and the pieces evaluated.
+def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads: int | None = None,
+                   margins: np.ndarray | None = None):
+    """One backward step: values, policy codes (n_x, n_w) of stage k, the pieces evaluated, and the margins.
 
     The control is real-valued in [lower, lower + (count - 1) step] of
     ``controls``; its minimiser (:func:`best_control`, exact) is stored as the
     nearest code of that fixed-point grid (``step`` is its resolution).
 
     ``axes``, ``controls``, ``nodes``: :class:`Axes`, :class:`Controls`,
-    :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``).
+    :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``);
+    ``margins``: its viability margins (:func:`node_margin`; None:
+    :func:`binary_margins` of ``V_next``, the half-weight rule). The margins
+    returned are stage k's (n_x, n_w), for the step before.
     ``land_ok`` (n_x): for the last step, the stage-N positions where the arm
     may come to rest. The rows are shared, interleaved, among ``threads``
     threads (default :func:`_threads`): the compiled kernel releases the GIL,
@@ -694,19 +849,22 @@ def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads:
     """
     n_x, n_w = axes.x.shape[0], axes.w.shape[0]
     V = np.full((n_x, n_w), np.inf)
+    Phi = np.full((n_x, n_w), -1.0)
     policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
     counts = np.zeros(n_x, dtype=np.int64)
     threads = min(threads or _threads(), n_x)
+    Phi_next = binary_margins(V_next) if margins is None else np.ascontiguousarray(margins, dtype=float)
     C = curvatures(V_next)
     row_low = row_minima(cell_lows(V_next, C))
+    spans = margin_spans(Phi_next)
+    args = (axes, controls, nodes, V_next, Phi_next, C, edges, row_low, spans, last, land_ok)
     if threads == 1:
-        _backward_rows(axes, controls, nodes, V_next, C, edges, row_low, last, land_ok, 0, 1, V, policy, counts)
+        _backward_rows(*args, 0, 1, V, Phi, policy, counts)
     else:
         if not _POOL:
             _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
         try:
-            jobs = [_POOL[0].submit(_backward_rows, axes, controls, nodes, V_next, C, edges, row_low, last, land_ok,
-                                    t, threads, V, policy, counts) for t in range(threads)]
+            jobs = [_POOL[0].submit(_backward_rows, *args, t, threads, V, Phi, policy, counts) for t in range(threads)]
             for job in jobs:
                 job.result()
         except BaseException:
@@ -715,12 +873,12 @@ def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads:
             # down, which tells every worker, and start a fresh one next time
             _POOL.pop().shutdown(wait=False, cancel_futures=True)
             raise
-    return V, policy, int(counts.sum())
+    return V, policy, int(counts.sum()), Phi
 
 
 @njit(cache=True)
-def backward_stage_reference(axes, controls, nodes, V_next, edges, last, land_ok):
-    """:func:`backward_stage` by plain enumeration of every control (the reference for tests)."""
+def backward_stage_reference(axes, controls, nodes, V_next, margins, edges, last, land_ok):
+    """:func:`backward_stage` by plain enumeration of every control (the reference for tests; ``margins`` given)."""
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
@@ -754,7 +912,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, edges, last, land_ok
                 wj, fw = cell(w + a * dt, w_min, dw, n_w)
                 if wj < 0:
                     continue
-                value = _landing_value(V_next, C, edges, xi, fx, wj, fw)
+                value = _landing_value(V_next, margins, C, edges, xi, fx, wj, fw)
                 if value == np.inf:
                     continue
                 value += (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
@@ -849,29 +1007,37 @@ class R1Backend:
         return edges
 
     def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray,
-                 edges: np.ndarray | None = None):
+                 edges: np.ndarray | None = None, margins: np.ndarray | None = None):
         """Values (n_x, n_w), policy codes (n_x, n_w) and transitions covered of one stage.
 
-        ``edges``: the next stage's :func:`~jdt_pin.dp.stage.position_edges` (None: every cell open).
+        ``edges``: the next stage's :func:`~jdt_pin.dp.stage.position_edges` (None: every cell open);
+        ``margins``: its viability margins (:func:`node_margin`; None: the half-weight rule).
         """
-        return backward_stage(self.axes, self.controls, nodes, V_next, self._edges(edges), last, land)
+        return backward_stage(self.axes, self.controls, nodes, V_next, self._edges(edges), last, land,
+                              margins=margins)[:3]
 
-    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges: np.ndarray | None = None):
-        """:meth:`backward` for E DPs that differ only in their ends: E values, E policies, the pieces in all.
+    def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges: np.ndarray | None = None,
+                      margins: list | None = None):
+        """:meth:`backward` for E DPs that differ only in their ends: E values, E policies, the pieces, E margins.
 
-        (One kernel call per end: the real-valued control's branch and bound is per value function.)
+        ``margins``: each end's next-stage margins (None entries, or None: the
+        half-weight rule); the margins returned are this stage's, for the
+        next call. (One kernel call per end: the real-valued control's branch
+        and bound is per value function.)
         """
-        steps = [self.backward(nodes, values, last, land, edges) for values, land in zip(V_next, lands)]
-        return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps)
+        margins = margins or [None] * len(V_next)
+        steps = [backward_stage(self.axes, self.controls, nodes, values, self._edges(edges), last, land,
+                                margins=phi) for values, land, phi in zip(V_next, lands, margins)]
+        return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps), [s[3] for s in steps]
 
     def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                          edges: np.ndarray | None = None):
+                          edges: np.ndarray | None = None, margins: np.ndarray | None = None):
         """The DP's own minimiser at local node (0, 0) of ``nodes``, the actual state (x, w): its acceleration (1,).
 
         The same exact minimisation as the backward pass (:func:`best_control`:
         stage cost plus the interpolated cost-to-go ``V_next`` of the next
-        stage, with its landing rule and ``edges``), at a state off the grid;
-        None where no control is feasible there.
+        stage, with its landing rule, ``edges`` and ``margins``), at a state
+        off the grid; None where no control is feasible there.
         """
         axes, u = self.axes, self.controls
         b = nodes.b_ind[0]
@@ -884,32 +1050,55 @@ class R1Backend:
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
         C = curvatures(V_next)
         value, best, _ = best_control(float(x[0]), float(w[0]), axes.dt, nodes.a_lo[0, 0], nodes.a_hi[0, 0], alpha,
-                                      beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, C,
-                                      self._edges(edges), row_minima(cell_lows(V_next, C)), nodes.p0[0, 0],
-                                      nodes.p1[0, 0], nodes.p2[0, 0])
+                                      beta, u.lower, self._u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next,
+                                      self._margins(V_next, margins), C, self._edges(edges),
+                                      row_minima(cell_lows(V_next, C)), nodes.p0[0, 0], nodes.p1[0, 0],
+                                      nodes.p2[0, 0])
         if not value < np.inf:
             return None
         return np.array([alpha + beta * best])
 
+    @staticmethod
+    def _margins(V_next: np.ndarray, margins: np.ndarray | None) -> np.ndarray:
+        """``margins`` as the kernels take them (float64), or :func:`binary_margins` of ``V_next`` when None."""
+        return binary_margins(V_next) if margins is None else np.ascontiguousarray(margins, dtype=float)
+
     def step_values(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
-                    accelerations: np.ndarray, min_weight: float = 0.5, edges: np.ndarray | None = None) -> np.ndarray:
+                    accelerations: np.ndarray, min_weight: float = 0.5, edges: np.ndarray | None = None,
+                    margins: np.ndarray | None = None) -> np.ndarray:
         """Stage cost P dt plus the interpolated cost-to-go of each acceleration (M,) or (M, 1) from the state (x, w).
 
         The state is local node (0, 0) of ``nodes`` (built with the stage
         cost); inf where the landing is off the grid or infeasible by the DP's
-        rule (:func:`_landing_value` with the next stage's ``edges``;
-        ``min_weight`` below its half: a relaxed rule).
+        rule (:func:`_landing_value` with the next stage's ``edges`` and
+        ``margins``; ``min_weight`` below 1/2: a relaxed rule).
         """
         n_x, n_w, dx, dw, x_min, w_min = self._sizes
         dt = self.axes.dt
         out = np.full(len(accelerations), np.inf)
         p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
-        C, E = curvatures(V_next), self._edges(edges)
+        C, E, Phi = curvatures(V_next), self._edges(edges), self._margins(V_next, margins)
         for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
             i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
             j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
             if i >= 0 and j >= 0:
-                out[m] = _landing_value(V_next, C, E, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
+                out[m] = _landing_value(V_next, Phi, C, E, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
+        return out
+
+    def landing_margins(self, x: np.ndarray, w: np.ndarray, accelerations: np.ndarray,
+                        margins: np.ndarray) -> np.ndarray:
+        """The next stage's interpolated viability ``margins`` at the landing of each acceleration (M,) from (x, w).
+
+        -inf where the landing is off the grid (:func:`node_margin`'s level set: at least 0 where feasible).
+        """
+        n_x, n_w, dx, dw, x_min, w_min = self._sizes
+        dt = self.axes.dt
+        out = np.full(len(accelerations), -np.inf)
+        for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
+            i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
+            j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
+            if i >= 0 and j >= 0:
+                out[m] = _margin_at(margins, i, fx, j, fw)
         return out
 
     def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:

@@ -184,8 +184,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     lands = [land] + [land & near(lattice, end) for end in ends]
     policies = [Policy(N, lattice.shape) for _ in lands]
     keep_values = hasattr(backend, "best_acceleration")
-    values = [Values(N, lattice.shape) if keep_values else None for _ in lands]
+    values = [Values(N, lattice.shape, 8 if lattice.continuous_control else 4) if keep_values else None
+              for _ in lands]
     V_next = [np.zeros(lattice.shape) for _ in lands]
+    margins = [None] * len(lands)  # the next stage's viability margins (r = 1), one per end
     # each stage's position edges (r = 1: where the position rules hold in each cell), for the landings on it;
     # kept for the forward pass in float16 (multiples of 2^-EDGE_BISECTIONS: exact), as float64 for the kernel
     edges: list = [None] * (N + 1)
@@ -195,15 +197,16 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     for k in range(N - 1, -1, -1):
         data = table.nodes(times[k], positions)
         nodes = backend.prepare(build_stage(problem, data, velocities))
-        V_next, codes, covered = backend.backward_ends(nodes, V_next, k == N - 1, lands, _edges_at(edges, k + 1))
         if backend.uses_edges:
             edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data)).astype(
                 np.float16)
         del data
+        V_next, codes, covered, margins = backend.backward_ends(nodes, V_next, k == N - 1, lands,
+                                                                 _edges_at(edges, k + 1), margins)
         for c in range(len(lands)):
             policies[c].store(k, codes[c])
             if values[c] is not None:
-                values[c].store(k, V_next[c])
+                values[c].store(k, V_next[c], margins[c])
         del codes
         transitions += int(covered)
         del nodes  # this stage's node arrays are not kept
@@ -213,7 +216,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     bar.close()
     timings["backward"] = time.perf_counter() - start
     predictions = [float(V[lattice.start, lattice.rest]) for V in V_next]
-    del V_next
+    del V_next, margins
     n_pos, n_vel = lattice.shape
     meta = problem_meta(
         problem, preset_name,
@@ -486,28 +489,36 @@ class Policy:
 
 
 class Values:
-    """The cost-to-go of every stage (float32 per node), kept when it fits (:func:`~jdt_pin.dp.resources.keeps_values`).
+    """The cost-to-go of every stage (float32 per node), and its viability margins, kept when they fit.
 
-    With them the forward pass can weigh, at an actual (off-grid) state, the
-    same stage cost plus interpolated cost-to-go as the backward pass, where
-    the interpolated policy would land where no solve may stand
+    (:func:`~jdt_pin.dp.resources.keeps_values`.) With them the forward pass
+    can weigh, at an actual (off-grid) state, the same stage cost plus
+    interpolated cost-to-go, with the same landing rule, as the backward
+    pass, where the interpolated policy would land where no solve may stand
     (:func:`_guarded`); without them (:attr:`kept` false) it interpolates the
     policy alone.
     """
 
-    def __init__(self, n_stages: int, shape: tuple[int, int]):
-        self.kept = keeps_values(n_stages, math.prod(shape))
+    def __init__(self, n_stages: int, shape: tuple[int, int], bytes_per_node: int = 4):
+        self.kept = keeps_values(n_stages, math.prod(shape), bytes_per_node)
         self._stages: list = [None] * n_stages
+        self._margins: list = [None] * n_stages
 
-    def store(self, k: int, V: np.ndarray) -> None:
-        """Keep stage ``k``'s values (n_pos, n_vel) (nothing when they are not kept)."""
+    def store(self, k: int, V: np.ndarray, margins: np.ndarray | None = None) -> None:
+        """Keep stage ``k``'s values and margins (n_pos, n_vel) (nothing when they are not kept)."""
         if self.kept:
             self._stages[k] = V.astype(np.float32)
+            self._margins[k] = None if margins is None else margins.astype(np.float32)
 
     def stage(self, k: int) -> np.ndarray | None:
         """Stage ``k``'s values (float64), or None when they are not kept."""
         V = self._stages[k] if self.kept else None
         return None if V is None else V.astype(float)
+
+    def margins(self, k: int) -> np.ndarray | None:
+        """Stage ``k``'s viability margins (float64), or None (not kept, or the backend has none)."""
+        M = self._margins[k] if self.kept else None
+        return None if M is None else M.astype(float)
 
 
 def _edges_at(edges: list, k: int) -> np.ndarray | None:
@@ -575,7 +586,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
             if V_next is not None:
                 interpolated = a
                 a = _guarded(problem, table, backend, nodes, V_next, times[k + 1], dt, x, w, a, k + 1 == N - 1,
-                             None if edges is None else _edges_at(edges, k + 1))
+                             None if edges is None else _edges_at(edges, k + 1), values.margins(k + 1))
                 guarded += a is not interpolated
         accels[k] = a
         x, w = x + w * dt + 0.5 * a * dt * dt, w + a * dt
@@ -594,7 +605,7 @@ RELAXED_WEIGHT = 1e-9
 
 
 def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_next: float, dt: float, x, w, a,
-             last: bool, edges: np.ndarray | None = None) -> np.ndarray:
+             last: bool, edges: np.ndarray | None = None, margins: np.ndarray | None = None) -> np.ndarray:
     """The forward step's acceleration ``a``, or a better one where ``a`` lands where no solve may stand.
 
     ``a`` is kept when its landing (x', w') at ``t_next`` is feasible by the
@@ -607,8 +618,11 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
     the actual state and :data:`GUARD_CANDIDATES` accelerations spread over
     the bounds there, the one of least stage cost plus interpolated
     cost-to-go among those that land admissibly; where none has a value by
-    the DP's rule, by :data:`RELAXED_WEIGHT`'s (the DP's minimiser when none
-    lands admissibly).
+    the DP's rule, by :data:`RELAXED_WEIGHT`'s; where none has one by that
+    either, the one that lands deepest inside the DP's feasible set (the
+    largest interpolated viability ``margins``, r = 1: the strongest braking
+    before a joint stop; the DP's minimiser without margins). ``edges`` and
+    ``margins``: the landing stage's, as in the backward pass.
     """
     r = len(x)
 
@@ -618,19 +632,26 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
         landing = backend.prepare(build_stage(problem, table.nodes(t_next, X), W, cost=False))
         return backend.admits(landing, W, last)
 
-    if np.isfinite(backend.step_values(nodes, V_next, x, w, a[None, :], edges=edges)[0]) and admitted(a)[0]:
+    rule = {"edges": edges, "margins": margins}
+    if np.isfinite(backend.step_values(nodes, V_next, x, w, a[None, :], **rule)[0]) and admitted(a)[0]:
         return a
-    best = backend.best_acceleration(nodes, V_next, x, w, edges)
+    best = backend.best_acceleration(nodes, V_next, x, w, **rule)
     candidates = np.vstack([a[None, :], backend.accelerations(nodes, w, GUARD_CANDIDATES).reshape(-1, r)]
                            + ([] if best is None else [best[None, :]]))
-    values = backend.step_values(nodes, V_next, x, w, candidates, edges=edges)
+    values = backend.step_values(nodes, V_next, x, w, candidates, **rule)
     landable = admitted(candidates)
     good = np.isfinite(values) & landable
     if not good.any():  # the DP's rule leaves no admissible landing: any feasible corner's value decides
-        values = backend.step_values(nodes, V_next, x, w, candidates, min_weight=RELAXED_WEIGHT, edges=edges)
+        values = backend.step_values(nodes, V_next, x, w, candidates, min_weight=RELAXED_WEIGHT, **rule)
         good = np.isfinite(values) & landable
     if not good.any():
-        return a if best is None else best
+        if margins is None or not hasattr(backend, "landing_margins"):
+            return a if best is None else best
+        # the state is past the DP's feasible boundary: the candidate that lands deepest inside it (the strongest
+        # braking before a joint stop), among those that meet every node rule where any does
+        depth = backend.landing_margins(x, w, candidates, margins)
+        depth = np.where(landable, depth, -np.inf) if landable.any() else depth
+        return candidates[int(np.argmax(depth))]
     return candidates[good][int(np.argmin(values[good]))]
 
 

@@ -67,9 +67,10 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-3 of a cell (at most 10: the
-#: driver keeps the edges in float16, exact for multiples of 2^-10).
-EDGE_BISECTIONS = 3
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-8 of a cell (at most 10: the
+#: driver keeps the edges in float16, exact for multiples of 2^-10). With 3, a joint stop 0.73 of a cell past a
+#: node was placed at 0.625: an arm that rides its stop at speed could not brake in what was left.
+EDGE_BISECTIONS = 8
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
