@@ -239,13 +239,24 @@ def test_an_optimum_that_breaks_a_stop_on_exact_data_is_finished_on_exact_data(t
 
     The table phase's optimum meets the stop on the knot table's interpolated coordinates and breaks it
     on exact node data (the evaluator's), by less than the interpolation error. Without the exact phase
-    the polish was rejected and the DP's 919.88 returned; the best local start reaches 120.118.
+    the polish of the DP's motion was rejected and the DP's 919.88 returned; the best local start reaches
+    120.118. The solve now gets there from its DP motion on table data alone; from the held start the
+    table's optimum still breaks the stop, and the exact phase finishes it.
     """
     problem = stop_bound_arm(tmp_path, "disturbance")
     result = solve(problem, "auto")
     assert result.ok and result.meta.polish.accepted
-    assert result.meta.polish.optimizer["exact_rounds"] >= 1
     assert result.objective < 120.2
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    start = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
+    polished = polish_module.polish(problem, start, grid, table)
+    assert polished.ok and polished.meta.polish.accepted
+    assert polished.meta.polish.optimizer["exact_rounds"] >= 1
+    assert polished.objective < 120.2
 
 
 def test_corridors_on_exact_data_hold_the_samples_that_stand_next_to_the_fold(tmp_path):
