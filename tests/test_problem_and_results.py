@@ -274,26 +274,44 @@ def test_joint_limits_in_the_problem_file_bound_the_motion_and_travel_with_the_r
             'gravity = false', 'gravity = false\njoint_limits = { joint2 = { position = 1.0 } }'), "bad.toml"))
 
 
-@pytest.mark.parametrize("limits, node", [((-3.0, 1.2), 1.2), ((-0.2, 1.2), 1.2), ((-0.2, 1.5), -0.2)])
-def test_the_auto_grid_puts_a_node_on_the_joint_limit_that_ends_its_range(tmp_path, limits, node):
-    """One independent joint: a position limit that ends the range is a grid node (of two, the nearer to x0).
+@pytest.mark.parametrize("limits", [(-3.0, 1.2), (-0.2, 1.5)])
+def test_the_auto_grid_passes_a_joint_limit_that_ends_its_range_by_one_node(tmp_path, limits):
+    """One independent joint: past a position limit that ends the range lies one node (infeasible), no more.
 
-    Otherwise the last node could lie up to a step inside the limit, and a motion riding the stop is held off it.
+    The nodes are anchored at the start (30°); without a node past it, the last one could lie up to a step
+    short of the limit, and a motion that rides the stop would be held off it. The solve's position edges
+    place the stop inside the cell to that node.
     """
-    from jdt_pin.dp.discretisation import discretise
-    from jdt_pin.problem.auto import POSITION_NODES
+    from jdt_pin.dp.discretisation import discretise, table_bounds
+    from jdt_pin.dp.stage import position_edges, position_ok
+    from jdt_pin.dp.table import DynamicsTable
 
     text = base_toml().replace('gravity = false', 'gravity = false\n'
                                f'joint_limits = {{ joint3 = {{ position = [{limits[0]!r}, {limits[1]!r}] }} }}')
     problem = load_problem(write_toml(tmp_path, text, "limits.toml"))
     grid = problem.grid("auto")
-    position = grid.joints["joint3"].position
+    step = grid.joints["joint3"].position.step
     x = discretise(problem, grid).positions[:, 0]
-    assert np.min(np.abs(x - node)) < 1e-12  # the limit is a node ...
-    assert np.min(np.abs(x - np.radians(30.0))) < 1e-12  # ... and so is the start
-    assert x.min() >= position.lower - 1e-12 and x.max() <= position.upper + 1e-12
-    assert (position.upper - position.lower) / POSITION_NODES * 0.9 < position.step <= (
-        position.upper - position.lower) / POSITION_NODES
+    start = np.radians(30.0)
+    assert np.min(np.abs(x - start)) < 1e-12  # the start is a node
+    lower, upper = limits
+    ends = [(upper, x.max()), (lower, x.min())] if lower > start - np.pi else [(upper, x.max())]
+    for limit, last in ends:
+        assert 0.0 < abs(last - limit) <= step + 1e-12  # one node past the limit
+    if lower < start - np.pi:
+        assert x.min() >= start - np.pi - 1e-12  # a turn around the start ends the range there, not a limit
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    t = problem.task.duration  # the arm reaches both limits' neighbourhoods at T
+    order = np.argsort(x)
+    ok = position_ok(problem, table.nodes(t, x[order, None]))
+    edges = position_edges(problem, table, t, x[order, None], ok)
+    for limit, _ in ends:
+        inside = -2 if limit == upper else 1  # the last feasible node, and the cell to the node past the limit
+        assert ok[inside] and not ok[-1 if limit == upper else 0]
+        cell = inside if limit == upper else 0
+        boundary = x[order][cell] + step * (edges[cell, 1] if limit == upper else edges[cell, 0])
+        assert boundary == pytest.approx(limit, abs=step / 2**7)
 
 
 def test_a_terminal_range_is_reached_anywhere_inside_it(tmp_path):

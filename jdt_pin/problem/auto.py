@@ -8,11 +8,13 @@ duration T):
 
 * position: the joint's limits, within one turn around the start for a
   revolute joint ([x0 - π, x0 + π]); a prismatic joint without limits gets
-  x0 ± 1 m. Step: the range / ``POSITION_NODES`` (r = 1), shortened so that
-  a limit that ends the range is a node (the nodes are anchored at x0; of
-  two such limits, the nearer one): otherwise the last node could lie up to
-  a step inside the limit, and a motion that rides the joint's stop would be
-  held that far from it (docs/benchmarks.md);
+  x0 ± 1 m. Step: the range / ``POSITION_NODES`` (r = 1). With one
+  independent joint, a limit that ends the range is passed by one step: the
+  nodes are anchored at x0, so the last node inside could lie up to a step
+  short of the limit, and a motion that rides the joint's stop would be held
+  that far from it; with a node beyond, the DP's position edges
+  (:func:`jdt_pin.dp.stage.position_edges`) place the stop inside that cell
+  (docs/benchmarks.md);
 * velocity: ± w_max, w_max = min(speed limit, ``SPEED_FACTOR`` × half the
   position range / T) — a quintic move across half the range peaks at
   1.875 × its mean speed; step: 2 w_max / ``VELOCITY_NODES``;
@@ -67,8 +69,6 @@ def auto_grid(robot, independent_joints, x0, duration: float, control_type: str)
         lo = max(float(lower[i]), x - reach) if np.isfinite(lower[i]) else x - reach
         hi = min(float(upper[i]), x + reach) if np.isfinite(upper[i]) else x + reach
         step = (hi - lo) / n_x
-        if r == 1:
-            step = _aligned_step(x, lo, hi, step, lo > x - reach, hi < x + reach)
         w_max = SPEED_FACTOR * 0.5 * (hi - lo) / duration
         if np.isfinite(vlim[i]) and vlim[i] > 0:
             w_max = min(w_max, float(vlim[i]))
@@ -76,20 +76,11 @@ def auto_grid(robot, independent_joints, x0, duration: float, control_type: str)
             u_max = float(effort[i]) if np.isfinite(effort[i]) and effort[i] > 0 else UNBOUNDED_EFFORT
         else:
             u_max = 4.0 * w_max / duration
+        ranges.append(hi - lo)
+        if r == 1:  # a node past each limit that ends the range (module docstring)
+            lo, hi = lo - (step if lo > x - reach else 0.0), hi + (step if hi < x + reach else 0.0)
         joints[name] = JointGrid(Range(lo, hi, step), Range(-w_max, w_max, 2 * w_max / n_w),
                                  Range(-u_max, u_max, 2 * u_max / max(n_u, 1)))
-        ranges.append(hi - lo)
     stages = STAGES if r == 1 else ND_STAGES
     return Grid(joints, duration / stages, knot_position_step=min(ranges) / 60, knot_dt=duration / 20)
 
-
-def _aligned_step(x0: float, lo: float, hi: float, step: float, lo_is_limit: bool, hi_is_limit: bool) -> float:
-    """``step`` [rad or m], shortened so that a limit that ends [lo, hi] is a node ``x0 + k step``.
-
-    Of two such limits, the nearer to the start ``x0``; ``step`` itself where neither ends the range.
-    """
-    ends = [d for d, limit in ((x0 - lo, lo_is_limit), (hi - x0, hi_is_limit)) if limit and d > 0.0]
-    if not ends or step <= 0.0:
-        return step
-    distance = min(ends)
-    return distance / math.ceil(distance / step - 1e-9)
