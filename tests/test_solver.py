@@ -218,9 +218,10 @@ def test_real_valued_control_is_never_above_a_fine_enumeration(infeasible, soft)
 def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
     """A cost-to-go quadratic in position and velocity (cross term included) is interpolated exactly off the nodes.
 
-    Inside the lattice, where each cell's curvatures come from four nodes in line (the bowl's minimum lies outside
-    it: no limiter acts; exact to the curvatures' float32 rounding); in the first and last cells (no correction
-    along that axis) the interpolation of this convex bowl stays above it, and on the nodes it is the nodes' value.
+    In every cell — inside the lattice from four nodes in line, in the first and last cells from the one
+    second difference there (the bowl's minimum lies outside the lattice: no limiter acts) — exact to the
+    curvatures' float32 rounding; on the nodes it is the nodes' value. Next to an infeasible node the
+    one-sided difference is used too.
     """
     x, w = np.linspace(-1.0, 1.0, 9), np.linspace(-2.0, 2.0, 11)
 
@@ -231,15 +232,16 @@ def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
     C, E = K.curvatures(V), np.tile([0.0, 1.0], (len(x), 1))
     dx, dw = x[1] - x[0], w[1] - w[0]
     for _ in range(300):
-        i, j = int(rng.integers(1, len(x) - 3)), int(rng.integers(1, len(w) - 3))
+        i, j = int(rng.integers(0, len(x) - 1)), int(rng.integers(0, len(w) - 1))
         fx, fw = rng.random(2)
         value = K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw)
         # the curvatures are stored in float32: the correction (at most C / 4) is exact to 2^-24 of it
         assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=0, abs=1e-7 * float(np.abs(C).max()))
-    for i, j in [(0, 4), (4, 0), (len(x) - 2, 3), (2, len(w) - 2)]:
-        fx, fw = rng.uniform(0.1, 0.9, 2)
-        assert K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw) > bowl(x[i] + fx * dx, w[j] + fw * dw)
         assert K._landing_value(V, K.binary_margins(V), C, E, i, 0.0, j, 0.0) == V[i, j]
+    holed = V.copy()
+    holed[5, :] = np.inf  # an infeasible row: the cells of rows 3-4 take the difference of rows 2, 3, 4
+    assert K.curvatures(holed)[3, 4, 0] == pytest.approx(K.curvatures(V)[3, 4, 0], rel=1e-6)
+    assert np.all(K.curvatures(holed)[4, :, 0] == 0.0)  # the cell from row 4 to the infeasible row 5
     # second differences of opposite signs at a cell's nodes (an inflection inside it): no correction, bilinear
     inflected = (w[None, :] - 0.2) ** 3 + 0 * x[:, None]
     assert np.all(K.curvatures(inflected)[:, 5, 1] == 0.0)
