@@ -9,9 +9,11 @@ number r of independent joints:
    position nodes (:func:`~jdt_pin.dp.stage.build_stage`);
 2. **backward** — for stages N-1 … 0 the cost-to-go of every node: the
    minimum over the controls of the stage cost P dt plus the interpolated
-   cost-to-go of the landing state. Only two stages of values are kept; per
-   node the policy is one ``uint16`` control code (the paper keeps 2 bytes
-   per node too);
+   cost-to-go of the landing state, and its viability margin (a level set
+   of the feasible set that decides where a landing next to infeasible
+   nodes is admitted: :func:`~jdt_pin.dp.backend_r1.node_margin`). Only two
+   stages of values are needed; per node the policy is one ``uint16``
+   control code (the paper keeps 2 bytes per node too);
 3. **forward** — from the initial state, at each stage the acceleration is
    the multilinear interpolation of the optimal accelerations of the
    surrounding nodes (an acceleration carries over between neighbouring
@@ -45,9 +47,10 @@ between grid nodes (which would make almost every path look infeasible).
 The minimisation over the controls is a *backend*'s job
 (:class:`~jdt_pin.dp.backend_r1.R1Backend` for r = 1: exact and fast;
 :class:`~jdt_pin.dp.backend_nd.NDBackend` for r >= 2: enumeration with
-multilinear interpolation). A backend has four methods: ``prepare(stage)``
-(kernel arrays of a stage), ``backward(nodes, V_next, last, land) -> (V,
-policy, transitions)``, ``acceleration(nodes, code, i, j)`` (the
+multilinear interpolation). A backend has, among others: ``prepare(stage)``
+(kernel arrays of a stage), ``backward_ends(nodes, V_next, last, lands,
+edges, margins) -> (values, policies, transitions, margins)`` (one stage
+for every end), ``acceleration(nodes, code, i, j)`` (the
 acceleration a policy code stands for at a local node) and ``clip(nodes, a,
 w)`` (into the bounds at the actual state).
 """
@@ -619,8 +622,8 @@ def _guarded(problem: Problem, table: DynamicsTable, backend, nodes, V_next, t_n
     cost-to-go among those that land admissibly; where none has a value by
     the DP's rule, by :data:`RELAXED_WEIGHT`'s; where none has one by that
     either, the one that lands deepest inside the DP's feasible set (the
-    largest interpolated viability ``margins``, r = 1: the strongest braking
-    before a joint stop; the DP's minimiser without margins). ``edges`` and
+    largest interpolated viability ``margins``: the strongest braking before
+    a joint stop; the DP's minimiser without margins). ``edges`` and
     ``margins``: the landing stage's, as in the backward pass.
     """
     r = len(x)
