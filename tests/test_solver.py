@@ -598,19 +598,15 @@ def test_r2_dp_equals_brute_force_on_a_lattice(torque_limit, monkeypatch):
     assert result.objective == pytest.approx(best, rel=1e-3)
 
 
-def _nd_reference(lattice, controls, nodes, V_next, last, margins=None):
-    """The r >= 2 stage by its definition, node by node and control by control (pure Python): values, margins.
-
-    ``margins``: the next stage's (None: ±1 by feasibility, the half-weight rule).
-    """
+def _nd_reference(lattice, controls, nodes, V_next, last):
+    """The r >= 2 stage by its definition, node by node and control by control (pure Python)."""
+    from jdt_pin.dp.backend_nd import FEASIBLE_WEIGHT
     from jdt_pin.dp.lattice import cell
 
     positions, velocities, dt, origins, steps, counts, strides, _ = lattice
     n_pos, r = positions.shape
     n_vel = len(velocities)
-    margins = np.where(V_next < np.inf, 1.0, -1.0) if margins is None else margins
     V = np.full(n_pos * n_vel, np.inf)
-    M = np.full(n_pos * n_vel, -1.0)
     for p, v in itertools.product(range(n_pos), range(n_vel)):
         node = p * n_vel + v
         if not nodes.ok[node]:
@@ -625,25 +621,19 @@ def _nd_reference(lattice, controls, nodes, V_next, last, margins=None):
             located = [cell(s, o, h, n) for s, o, h, n in zip(state, origins, steps, counts)]
             if any(i < 0 for i, _ in located):
                 continue
-            total = weight = margin = 0.0
+            total = weight = 0.0
             for bits in itertools.product((0, 1), repeat=2 * r):
                 wt = np.prod([f if b else 1.0 - f for (_, f), b in zip(located, bits)])
                 if wt == 0:
                     continue
-                flat = sum((i + b) * s for (i, _), b, s in zip(located, bits, strides))
-                margin += wt * margins[flat]
-                if V_next[flat] < np.inf:
-                    total, weight = total + wt * V_next[flat], weight + wt
-            M[node] = max(M[node], margin)
-            if margin < 0.0 or weight == 0.0:
+                value = V_next[sum((i + b) * s for (i, _), b, s in zip(located, bits, strides))]
+                if value < np.inf:
+                    total, weight = total + wt * value, weight + wt
+            if weight < FEASIBLE_WEIGHT:
                 continue
             cost = (nodes.p0[node] + nodes.p1[node] @ a + a @ nodes.p2[node] @ a) * dt
             V[node] = min(V[node], total / weight + cost)
-        if np.isfinite(V[node]):
-            M[node] = 1.0 if last else min(max(M[node], 0.0), 1.0)
-        else:
-            M[node] = -1.0 if last else min(M[node], -1e-9)
-    return V, M
+    return V
 
 
 def _random_nd_stage(rng):
@@ -674,36 +664,28 @@ def _random_nd_stage(rng):
     return lattice, controls, nodes
 
 
-@pytest.mark.parametrize("last, soft", [(False, False), (True, False), (False, True)])
-def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last, soft):
-    """Landings between nodes, infeasible corners (admitted where the margins say), torque bounds.
-
-    ``soft``: random viability margins (agreeing with the values) instead of ±1 (the half-weight rule); the
-    margins the kernel returns are the definition's too.
-    """
+@pytest.mark.parametrize("last", [False, True])
+def test_r2_kernel_equals_its_definition_off_the_lattice(rng, last):
+    """Landings between nodes, infeasible corners (the feasible ones' mean above half the weight), torque bounds."""
     from jdt_pin.dp.backend_nd import Effort, backward_stage_nd
 
     lattice, controls, nodes = _random_nd_stage(rng)
     n = len(nodes.ok)
     V_next = rng.random((3, n)) * 10  # three value functions in one call (the DP's ends), each its own DP
     V_next[rng.random((3, n)) < 0.25] = np.inf
-    margins = _soft_margins(rng, V_next) if soft else K.binary_margins(V_next)
-    V, policy, _, M = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, margins, last,
-                                        False, np.inf)
-    assert V.shape == policy.shape == M.shape == (3, n)
+    V, policy, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, last, False, np.inf)
+    assert V.shape == policy.shape == (3, n)
     for end in range(3):
-        expected, expected_margins = _nd_reference(lattice, controls, nodes, V_next[end], last, margins[end])
+        expected = _nd_reference(lattice, controls, nodes, V_next[end], last)
         assert np.isfinite(expected).sum() > n // 10  # the bounds and missing corners decided, but not everything
         assert np.array_equal(np.isfinite(V[end]), np.isfinite(expected))
         np.testing.assert_allclose(V[end][np.isfinite(V[end])], expected[np.isfinite(expected)], rtol=1e-12)
-        np.testing.assert_allclose(M[end], expected_margins, rtol=1e-12, atol=1e-12)
-        assert np.array_equal(M[end] >= 0.0, np.isfinite(V[end]))
 
 
 def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
     """The forward pass's guard weighs an off-grid state as the backward pass does (r = 2, numpy against numba).
 
-    At every node of a random stage (infeasible corners admitted by random margins, torque bounds) the least of
+    At every node of a random stage (infeasible corners, torque bounds) the least of
     :meth:`NDBackend.step_values` over the enumerated controls is the kernel's value there, inf where the
     kernel has none, and :meth:`NDBackend.best_acceleration` is a control that reaches it.
     """
@@ -715,9 +697,7 @@ def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
     n = n_pos * n_vel
     V_next = rng.random((1, n)) * 10
     V_next[rng.random((1, n)) < 0.25] = np.inf
-    margins = _soft_margins(rng, V_next)
-    V, _, _, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, margins, False, False,
-                                   np.inf)
+    V, _, _ = backward_stage_nd(lattice, controls, nodes, Effort(np.ones(3), False), V_next, False, False, np.inf)
     backend = NDBackend.__new__(NDBackend)  # the kernel's structs, without a problem
     backend.lattice, backend.controls, backend.effort = lattice, controls, Effort(np.ones(3), False)
     backend.peak, backend.bound = False, np.inf
@@ -727,10 +707,9 @@ def test_r2_forward_step_values_equal_the_kernel_at_the_nodes(rng):
         node = p * n_vel + v
         one = Nodes(nodes.ok[[node]], nodes.p0[[node]], nodes.p1[[node]], nodes.p2[[node]], nodes.c_ind[[node]],
                     nodes.B[[p]], nodes.tc[[node]], nodes.tu[[p]])  # local node 0: the state itself
-        rule = {"margins": margins[0].reshape(n_pos, n_vel)}
         values = backend.step_values(one, V_next[0].reshape(n_pos, n_vel), positions[p], velocities[v],
-                                     controls.points, **rule)
-        best = backend.best_acceleration(one, V_next[0].reshape(n_pos, n_vel), positions[p], velocities[v], **rule)
+                                     controls.points)
+        best = backend.best_acceleration(one, V_next[0].reshape(n_pos, n_vel), positions[p], velocities[v])
         if np.isfinite(V[0, node]):
             found += 1
             assert values.min() == pytest.approx(V[0, node], rel=1e-12)

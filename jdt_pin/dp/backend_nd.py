@@ -11,11 +11,9 @@ dimensions: the cost-to-go at a landing state is the multilinear
 interpolation of the next stage's values over the 2^(2r) surrounding nodes,
 and every combination of the r control grids is enumerated. A landing cell
 with infeasible corners takes its feasible corners' weighted mean, and is
-feasible where the multilinear interpolation of the next stage's viability
-margins is at least 0 (the r = 1 rule, :func:`jdt_pin.dp.backend_r1.node_margin`:
-a node's margin is the largest interpolated margin any control lands on, ±1
-at the last step, so the feasible boundary moves through the cells at the
-speed of the motion). The work grows as
+infeasible only when they carry less than half the weight (the r = 1 rule:
+the feasible boundary lies half-way between a feasible and an infeasible
+node, so it does not move by a cell per stage). The work grows as
 (nodes × controls × 2^(2r)), so this is meant for coarse grids; the landing
 cell of one velocity node and one control is the same at every position
 node, so its weights are computed once per (velocity, control) pair.
@@ -110,8 +108,6 @@ class Effort(NamedTuple):
 #: A landing cell whose feasible corners carry less than this share of the weight is infeasible
 #: (the feasible boundary lies half-way between a feasible and an infeasible node, as in r = 1).
 FEASIBLE_WEIGHT = 0.5
-#: Margins at or above this count as the largest (1).
-FULL_MARGIN = 1.0 - 1e-12
 
 
 @njit(cache=True)
@@ -167,8 +163,8 @@ def _landing_corners(shift_steps, w_land, origins, steps, counts, strides, r, fr
 
 
 @njit(cache=True, parallel=True)
-def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_next, last, peak, bound):
-    """Values (E, n), policy codes (E, n), (node, control) pairs evaluated and margins (E, n) of one stage, for E ends.
+def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, last, peak, bound):
+    """Values (E, n), policy codes (E, n) and (node, control) pairs evaluated of one stage, for E value functions.
 
     ``V_next`` (E, n): the next stage's values of E DPs that differ only in
     their ends (the DP's own and its other ends, :mod:`jdt_pin.dp.candidates`):
@@ -178,12 +174,7 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_
     With ``peak`` the recursion is max-plus: a node's value is min over the
     controls of max(P, value at the landing state), the smallest achievable
     worst P from there on (P >= 0). A control whose P exceeds ``bound`` (inf:
-    none) is infeasible. ``Phi_next`` (E, n): the next stage's viability
-    margins (:data:`FEASIBLE_WEIGHT`'s rule with ±1); a landing with
-    infeasible corners is admitted where their interpolation is at least 0,
-    and a node's margin is the largest interpolation of any control that
-    keeps the node's bounds (at least 0 exactly where its value is finite;
-    1 where it can stop when ``last``). The parallel loop runs over the velocity
+    none) is infeasible. The parallel loop runs over the velocity
     nodes: for one velocity node and one control the landing cell's offset
     and weights are the same at every position node (the positions are grid
     points), so they are computed once and every position node reuses them.
@@ -200,7 +191,6 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_
     n_corners = 1 << (2 * r)
     n_ends = V_next.shape[0]
     V = np.full((n_ends, n), np.inf)
-    Phi = np.full((n_ends, n), -1.0)
     policy = np.full((n_ends, n), NONE, dtype=np.uint16)
     evaluated = np.zeros(n_vel, dtype=np.int64)
     for v in prange(n_vel):
@@ -214,7 +204,6 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_
         offsets = np.empty(n_corners, dtype=np.int64)
         best = np.full((n_ends, n_pos), np.inf)
         best_c = np.full((n_ends, n_pos), -1, dtype=np.int64)
-        best_m = np.full((n_ends, n_pos), -1.0)
         for p in range(n_pos):
             if ok[p * n_vel + v]:
                 evaluated[v] += n_c
@@ -269,19 +258,15 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_
                     continue
                 anchor = p * n_vel
                 for end in range(n_ends):
-                    # the landing value: multilinear over the feasible corners, where the interpolated margin is >= 0
+                    # the landing value: multilinear over the feasible corners, infeasible below FEASIBLE_WEIGHT
                     total = 0.0
                     weight = 0.0
-                    margin = 0.0
                     for k in range(m):
-                        margin += weights[k] * Phi_next[end, anchor + offsets[k]]
                         value = V_next[end, anchor + offsets[k]]
                         if value < np.inf:
                             total += weights[k] * value
                             weight += weights[k]
-                    if margin > best_m[end, p]:
-                        best_m[end, p] = margin
-                    if margin < 0.0 or weight == 0.0:
+                    if weight < FEASIBLE_WEIGHT:
                         continue
                     if weight < 1.0 - 1e-12:
                         total /= weight
@@ -294,14 +279,10 @@ def backward_stage_nd(lattice, controls_grid, nodes, effort_limits, V_next, Phi_
                         best_c[end, p] = c
         for end in range(n_ends):
             for p in range(n_pos):
-                node = p * n_vel + v
                 if best_c[end, p] >= 0:
-                    V[end, node] = best[end, p]
-                    policy[end, node] = STOP if last else best_c[end, p]
-                    Phi[end, node] = 1.0 if last else min(max(best_m[end, p], 0.0), 1.0)
-                elif ok[node]:
-                    Phi[end, node] = -1.0 if last else min(best_m[end, p], -1e-9)
-    return V, policy, evaluated.sum(), Phi
+                    V[end, p * n_vel + v] = best[end, p]
+                    policy[end, p * n_vel + v] = STOP if last else best_c[end, p]
+    return V, policy, evaluated.sum()
 
 
 class NDBackend:
@@ -345,35 +326,30 @@ class NDBackend:
     def backward(self, nodes: Nodes, V_next: np.ndarray, last: bool, land: np.ndarray, edges=None, margins=None):
         """Values (n_pos, n_vel), policy codes (n_pos, n_vel) and (node, control) pairs evaluated of one stage.
 
-        ``margins``: the next stage's viability margins (None: the half-weight
-        rule); ``edges``: the r = 1 backend's, unused here.
+        (``edges``, ``margins``: the r = 1 backend's; unused here.)
         """
-        (V,), (policy,), evaluated, _ = self.backward_ends(nodes, [V_next], last, [land], margins=[margins])
+        (V,), (policy,), evaluated, _ = self.backward_ends(nodes, [V_next], last, [land])
         return V, policy, evaluated
 
     def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges=None, margins=None):
         """:meth:`backward` for E DPs that differ only in their ends, in one kernel call.
 
-        ``V_next``: E next-stage values (n_pos, n_vel); ``lands``: each one's rest positions (n_pos,) at T;
-        ``margins``: their viability margins (None entries, or None: the half-weight rule,
-        :data:`FEASIBLE_WEIGHT`). Returns E values, E policies, the (node, control) pairs evaluated, counted
-        once per end, and this stage's E margins (for the next call).
+        ``V_next``: E next-stage values (n_pos, n_vel); ``lands``: each one's rest positions (n_pos,) at T.
+        Returns E values, E policies, the (node, control) pairs evaluated, counted once per end, and E margins
+        (None: this backend's landing rule is the feasible corners' weight, :data:`FEASIBLE_WEIGHT`).
         """
         shape = V_next[0].shape
-        margins = margins or [None] * len(V_next)
         stacked = np.empty((len(V_next), shape[0] * shape[1]))
-        stacked_margins = np.empty_like(stacked)
-        for e, (values, land, phi) in enumerate(zip(V_next, lands, margins)):
+        for e, (values, land) in enumerate(zip(V_next, lands)):
             if last:
                 terminal = np.full(shape, np.inf)
                 terminal[land, self.rest] = 0.0
-                values, phi = terminal, None
+                values = terminal
             stacked[e] = values.reshape(-1)
-            stacked_margins[e] = (np.where(values < np.inf, 1.0, -1.0) if phi is None else phi).reshape(-1)
-        V, policy, evaluated, Phi = backward_stage_nd(self.lattice, self.controls, nodes, self.effort, stacked,
-                                                      stacked_margins, last, self.peak, self.bound)
+        V, policy, evaluated = backward_stage_nd(self.lattice, self.controls, nodes, self.effort, stacked, last,
+                                                 self.peak, self.bound)
         return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
-                evaluated * len(V_next), [m.reshape(shape) for m in Phi])
+                evaluated * len(V_next), [None] * len(V_next))
 
     def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, edges=None,
                           margins=None):
@@ -383,7 +359,7 @@ class NDBackend:
         plus the multilinear cost-to-go of ``V_next`` with its landing rule) at
         a state off the grid; None where no control is feasible there.
         """
-        values = self.step_values(nodes, V_next, x, w, self.controls.points, margins=margins)
+        values = self.step_values(nodes, V_next, x, w, self.controls.points)
         best = int(np.argmin(values))
         return self.controls.points[best].copy() if np.isfinite(values[best]) else None
 
@@ -394,12 +370,10 @@ class NDBackend:
 
         The state is local node 0 of ``nodes`` (built with the stage cost); the
         cost-to-go is the backward pass's: multilinear over the landing cell's
-        feasible corners of ``V_next`` (n_pos, n_vel), infeasible where the
-        interpolated ``margins`` are below 0 (None: where the feasible corners
-        weigh less than :data:`FEASIBLE_WEIGHT`; ``min_weight`` below it: that
-        relaxed rule instead). inf where the node is infeasible, a bound at the
-        state is broken (control, effort, ``peak_bound``) or the landing is off
-        the grid or infeasible.
+        feasible corners of ``V_next`` (n_pos, n_vel), infeasible below
+        :data:`FEASIBLE_WEIGHT` (``min_weight``: a relaxed rule). inf where the node is infeasible, a
+        bound at the state is broken (control, effort, ``peak_bound``) or the landing is
+        off the grid or infeasible.
         """
         dt, r = self.lattice.dt, len(w)
         A = np.asarray(accelerations, dtype=float).reshape(-1, r)
@@ -409,7 +383,7 @@ class NDBackend:
         keep = self._within_bounds(nodes, A, 0, 0)
         cost = nodes.p0[0] + A @ nodes.p1[0] + np.einsum("md,de,me->m", A, nodes.p2[0], A)
         keep &= cost <= self.bound
-        value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt, min_weight, margins)
+        value = self._landing_values(V_next, x + w * dt + 0.5 * A * dt * dt, w + A * dt, min_weight)
         total = np.maximum(value, cost) if self.peak else value + cost * dt
         out[keep] = total[keep]
         return out
@@ -460,27 +434,10 @@ class NDBackend:
         return ok
 
     def _landing_values(self, V_next: np.ndarray, X: np.ndarray, W: np.ndarray,
-                        min_weight: float = FEASIBLE_WEIGHT, margins: np.ndarray | None = None) -> np.ndarray:
+                        min_weight: float = FEASIBLE_WEIGHT) -> np.ndarray:
         """The backward pass's cost-to-go (M,) at landing states (X, W), each (M, r); inf off the grid or infeasible.
 
-        Infeasible where the interpolated ``margins`` are below 0, or (no
-        margins, or ``min_weight`` below :data:`FEASIBLE_WEIGHT`: a relaxed
-        rule) where the feasible corners carry less than ``min_weight`` of the
-        weight; and where none is feasible.
-        """
-        total, weight, margin, on_grid = self._interpolate(V_next, X, W, margins)
-        out = np.full(len(total), np.inf)
-        if margins is not None and min_weight >= FEASIBLE_WEIGHT:
-            good = on_grid & (margin >= 0.0) & (weight > 0.0)
-        else:
-            good = on_grid & (weight >= min_weight) & (weight > 0.0)
-        out[good] = total[good] / np.where(weight[good] < 1.0 - 1e-12, weight[good], 1.0)
-        return out
-
-    def _interpolate(self, V_next: np.ndarray, X: np.ndarray, W: np.ndarray, margins: np.ndarray | None):
-        """Multilinear sums at landing states (X, W): feasible corners' weighted values, their weight, the margin.
-
-        (M,) each, and whether each state lies on the grid (M,); the margin is 0 without ``margins``.
+        Infeasible where the feasible corners carry less than ``min_weight`` of the weight (or none).
         """
         lat = self.lattice
         f = (np.hstack([X, W]) - lat.origins) / lat.steps
@@ -493,8 +450,7 @@ class NDBackend:
         top = lat.counts - 1
         on_grid = np.all((index >= 0) & (index <= top) & ~((frac > 0.0) & (index + 1 > top)), axis=1)
         flat_values = V_next.reshape(-1)
-        flat_margins = None if margins is None else np.asarray(margins, dtype=float).reshape(-1)
-        total, weight, margin = np.zeros(len(f)), np.zeros(len(f)), np.zeros(len(f))
+        total, weight = np.zeros(len(f)), np.zeros(len(f))
         for bits in itertools.product((0, 1), repeat=f.shape[1]):
             b = np.array(bits)
             corner_weight = np.prod(np.where(b, frac, 1.0 - frac), axis=1)
@@ -503,21 +459,10 @@ class NDBackend:
             use = on_grid & (corner_weight > 0.0) & np.isfinite(value)
             total[use] += corner_weight[use] * value[use]
             weight[use] += corner_weight[use]
-            if flat_margins is not None:
-                margin += np.where(on_grid, corner_weight * flat_margins[flat], 0.0)
-        return total, weight, margin, on_grid
-
-    def landing_margins(self, x: np.ndarray, w: np.ndarray, accelerations: np.ndarray,
-                        margins: np.ndarray) -> np.ndarray:
-        """The next stage's interpolated viability ``margins`` at the landing of each acceleration (M, r) from (x, w).
-
-        -inf where the landing is off the grid (at least 0 where the backward pass admits it).
-        """
-        dt, r = self.lattice.dt, len(w)
-        A = np.asarray(accelerations, dtype=float).reshape(-1, r)
-        dummy = np.zeros(margins.shape)
-        _, _, margin, on_grid = self._interpolate(dummy, x + w * dt + 0.5 * A * dt * dt, w + A * dt, margins)
-        return np.where(on_grid, margin, -np.inf)
+        out = np.full(len(f), np.inf)
+        good = on_grid & (weight >= min_weight) & (weight > 0.0)
+        out[good] = total[good] / np.where(weight[good] < 1.0 - 1e-12, weight[good], 1.0)
+        return out
 
     def acceleration(self, nodes: Nodes, code: int, i: int, j: int) -> np.ndarray:
         """The acceleration (r,) of control ``code`` (the same at every node (i, j) of ``nodes``)."""

@@ -187,9 +187,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     lands = [land] + [land & near(lattice, end) for end in ends]
     policies = [Policy(N, lattice.shape) for _ in lands]
     keep_values = hasattr(backend, "best_acceleration")
-    values = [Values(N, lattice.shape) if keep_values else None for _ in lands]
+    values = [Values(N, lattice.shape, 8 if lattice.continuous_control else 4) if keep_values else None
+              for _ in lands]
     V_next = [np.zeros(lattice.shape) for _ in lands]
-    margins = [None] * len(lands)  # the next stage's viability margins, one per end
+    margins = [None] * len(lands)  # the next stage's viability margins (r = 1), one per end
     # each stage's position edges (r = 1: where the position rules hold in each cell), for the landings on it;
     # kept for the forward pass in float16 (multiples of 2^-EDGE_BISECTIONS: exact), as float64 for the kernel
     edges: list = [None] * (N + 1)
@@ -491,7 +492,7 @@ class Policy:
 
 
 class Values:
-    """The cost-to-go of every stage and its viability margins (float32 per node each), kept when they fit.
+    """The cost-to-go of every stage (float32 per node), and its viability margins, kept when they fit.
 
     (:func:`~jdt_pin.dp.resources.keeps_values`.) With them the forward pass
     can weigh, at an actual (off-grid) state, the same stage cost plus
@@ -501,8 +502,8 @@ class Values:
     policy alone.
     """
 
-    def __init__(self, n_stages: int, shape: tuple[int, int]):
-        self.kept = keeps_values(n_stages, math.prod(shape))
+    def __init__(self, n_stages: int, shape: tuple[int, int], bytes_per_node: int = 4):
+        self.kept = keeps_values(n_stages, math.prod(shape), bytes_per_node)
         self._stages: list = [None] * n_stages
         self._margins: list = [None] * n_stages
 
@@ -599,7 +600,7 @@ def _forward(problem: Problem, table: DynamicsTable, lattice: StateGrid, policy:
 #: Accelerations the forward pass's guard tries where the interpolated one lands where it may not.
 GUARD_CANDIDATES = 65
 #: The guard's last resort: where no candidate lands admissibly with a value by the DP's rule (the
-#: interpolated viability margins at least 0), the landing value from any feasible corner of more than
+#: feasible corners carrying half the weight), the landing value from any feasible corner of more than
 #: this weight. Where the DP rides the edge of the inverse kinematics' fold, its rule admits landings
 #: past the fold; measured on a random 4R arm (``bench_local.py --family r2`` seed 1, case 6, P2): two of
 #: four DP motions went from failing inverse kinematics to valid (4071 and 4474).

@@ -31,13 +31,12 @@ from .table import DynamicsTable
 VALUES_AT_MOST = 256 * 2**20
 
 
-#: Bytes per node of the kept stage values: the value and the viability margin, float32 each.
-VALUE_BYTES = 8
+def keeps_values(n_stages: int, nodes_per_stage: int, bytes_per_node: int = 4) -> bool:
+    """Whether a solve keeps its stage values for the forward pass: at most :data:`VALUES_AT_MOST`.
 
-
-def keeps_values(n_stages: int, nodes_per_stage: int) -> bool:
-    """Whether a solve keeps its stage values and margins for the forward pass: at most :data:`VALUES_AT_MOST`."""
-    return VALUE_BYTES * n_stages * nodes_per_stage <= VALUES_AT_MOST
+    ``bytes_per_node``: 4 (float32 values), 8 for r = 1 (and its float32 viability margins).
+    """
+    return bytes_per_node * n_stages * nodes_per_stage <= VALUES_AT_MOST
 
 
 #: Backward-pass seconds per node, r = 1 (2.1e-7 on the paper grid, 5.1e-7 on planar3 default).
@@ -132,8 +131,9 @@ def estimate(problem: Problem, grid: Grid, candidates: int = 0) -> Needs:
         "policy": 2 * n_steps * per_stage * passes,
         "stage_arrays": STAGES_ALIVE * per_stage * node_bytes + positions * 8 * width * 4,
     }
-    if keeps_values(n_steps, per_stage):  # the stage values and margins, kept for the forward pass's guard
-        memory["values"] = VALUE_BYTES * n_steps * per_stage * passes
+    value_bytes = 8 if not counts else 4  # r = 1 keeps each stage's viability margins beside its values
+    if keeps_values(n_steps, per_stage, value_bytes):  # the stage values, kept for the forward pass's guard
+        memory["values"] = value_bytes * n_steps * per_stage * passes
     return Needs(n_steps + 1, positions, velocities, controls, knots, memory,
                  {"precompute": knots * SECONDS_PER_KNOT, "backward": backward})
 
