@@ -67,10 +67,11 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-8 of a cell (at most 10: the
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-5 of a cell (at most 10: the
 #: driver keeps the edges in float16, exact for multiples of 2^-10). With 3, a joint stop 0.73 of a cell past a
-#: node was placed at 0.625: an arm that rides its stop at speed could not brake in what was left.
-EDGE_BISECTIONS = 8
+#: node was placed at 0.625: an arm that rides its stop at speed could not brake in what was left. Each step
+#: is one knot-table query per stage: 8 steps cost 0.2 s more than 3 on planar3's backward pass (0.8 s).
+EDGE_BISECTIONS = 5
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
