@@ -207,6 +207,17 @@ def _arm_dp(problem):
     return problem, dp, table
 
 
+def _polished_held(problem):
+    """The held seed on ``problem``'s ``auto`` grid, evaluated, and its polish on the solve's own knot table."""
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    start = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
+    return start, polish_module.polish(problem, start, grid, table)
+
+
 def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_it_backtracked_to(tmp_path):
     """The held start of a random 4R arm (``scripts/bench_local.py --family r2`` seed 1, case 7, P2).
 
@@ -220,14 +231,8 @@ def test_a_run_with_no_way_back_into_the_feasible_region_ends_at_the_last_point_
     q0 = [0.7734210972690865, 0.4665274564012542, 0.9326653526638942, -1.2553129704656911]
     end, duration = [1.9579871331542322, 0.8730413417613074], 1.4966015617272992
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque")
-    grid = problem.grid("auto")
-    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
-                          grid.knot_position_step, grid.knot_dt)
-    N, dt = grid.stages(problem.task.duration)
-    times = dt * np.arange(N + 1)
-    start = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
+    start, polished = _polished_held(problem)
     assert start.ok
-    polished = polish_module.polish(problem, start, grid, table)
     info = polished.meta.polish
     assert info.accepted, info.reason
     assert info.optimizer["restored"] >= 1 and polished.ok
@@ -247,13 +252,7 @@ def test_an_optimum_that_breaks_a_stop_on_exact_data_is_finished_on_exact_data(t
     result = solve(problem, "auto")
     assert result.ok and result.meta.polish.accepted
     assert result.objective < 120.2
-    grid = problem.grid("auto")
-    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
-                          grid.knot_position_step, grid.knot_dt)
-    N, dt = grid.stages(problem.task.duration)
-    times = dt * np.arange(N + 1)
-    start = evaluate_motion(problem, times, *seed_motion(problem, times, "held"), problem_meta(problem, "held"))
-    polished = polish_module.polish(problem, start, grid, table)
+    _, polished = _polished_held(problem)
     assert polished.ok and polished.meta.polish.accepted
     assert polished.meta.polish.optimizer["exact_rounds"] >= 1
     assert polished.objective < 120.2

@@ -536,6 +536,45 @@ def _rows_low(table, first, last):
 
 
 @njit(cache=True)
+def _landing_line(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w):
+    """The controls [t0, t1] a node may take (acceleration, control and grid bounds) and its landing line.
+
+    The landing lies at grid fractions fx0 + fx1 u (position) and fw0 + fw1 u (velocity) for the
+    acceleration a = alpha + beta u; returns (t0, t1, fx0, fx1, fw0, fw1), t0 > t1 where none is left.
+    """
+    t0, t1 = _interval(a_lo, a_hi, alpha, beta)
+    t0, t1 = max(t0, u_lo), min(t1, u_hi)
+    fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
+    fx1 = 0.5 * beta * dt * dt / dx
+    fw0 = (w + alpha * dt - w_min) / dw
+    fw1 = beta * dt / dw
+    s0, s1 = _interval(0.0, n_x - 1.0, fx0, fx1)
+    t0, t1 = max(t0, s0), min(t1, s1)
+    s0, s1 = _interval(0.0, n_w - 1.0, fw0, fw1)
+    return max(t0, s0), min(t1, s1), fx0, fx1, fw0, fw1
+
+
+@njit(cache=True)
+def _next_cell(b, kx, sx, nx, xi, ux, kw, sw, nw, wj, uw, fx0, fx1, fw0, fw1, n_x, n_w):
+    """The walk along a landing line past control ``b``: the next crossings and the new cell (see :func:`best_control`).
+
+    ``kx``, ``sx``, ``nx``: the next position grid line, its direction and the lines left (:func:`_crossings`);
+    ``xi``: the cell's position index; ``ux``: the control where the line crosses ``kx`` (the same for velocity).
+    """
+    if ux <= b:
+        kx += sx
+        nx -= 1
+        xi = min(max(xi + sx, 0), n_x - 2)
+        ux = (kx - fx0) / fx1 if nx > 0 else np.inf
+    if uw <= b:
+        kw += sw
+        nw -= 1
+        wj = min(max(wj + sw, 0), n_w - 2)
+        uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+    return kx, nx, xi, ux, kw, nw, wj, uw
+
+
+@njit(cache=True)
 def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min, dw, n_w, V_next, Phi, C,
                  E, row_low, P0, P1, P2):
     """Exact minimum over the real-valued control u in [u_lo, u_hi] of one node: (value, u, pieces).
@@ -562,16 +601,8 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     cost-to-go, reaches the best value found. The minimum is the same as
     without it (a table of -inf turns it off).
     """
-    t0, t1 = _interval(a_lo, a_hi, alpha, beta)
-    t0, t1 = max(t0, u_lo), min(t1, u_hi)
-    fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
-    fx1 = 0.5 * beta * dt * dt / dx
-    fw0 = (w + alpha * dt - w_min) / dw
-    fw1 = beta * dt / dw
-    s0, s1 = _interval(0.0, n_x - 1.0, fx0, fx1)
-    t0, t1 = max(t0, s0), min(t1, s1)
-    s0, s1 = _interval(0.0, n_w - 1.0, fw0, fw1)
-    t0, t1 = max(t0, s0), min(t1, s1)
+    t0, t1, fx0, fx1, fw0, fw1 = _landing_line(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min,
+                                               dw, n_w)
     if not t0 <= t1:
         return np.inf, np.nan, 0
     # stage cost (P0 + P1 a + P2 a^2) dt as a quadratic in u
@@ -644,16 +675,8 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
                 best_u = u
         if b >= t1:
             break
-        if ux <= b:
-            kx += sx
-            nx -= 1
-            xi = min(max(xi + sx, 0), n_x - 2)
-            ux = (kx - fx0) / fx1 if nx > 0 else np.inf
-        if uw <= b:
-            kw += sw
-            nw -= 1
-            wj = min(max(wj + sw, 0), n_w - 2)
-            uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+        kx, nx, xi, ux, kw, nw, wj, uw = _next_cell(b, kx, sx, nx, xi, ux, kw, sw, nw, wj, uw, fx0, fx1, fw0, fw1,
+                                                    n_x, n_w)
         a = b
     return best, best_u, pieces
 
@@ -695,16 +718,8 @@ def node_margin(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w
     ``spans``: :func:`margin_spans` of ``Phi`` (rows the landing line cannot
     raise above -1 are skipped); ``hint``: a control to try first (nan: none).
     """
-    t0, t1 = _interval(a_lo, a_hi, alpha, beta)
-    t0, t1 = max(t0, u_lo), min(t1, u_hi)
-    fx0 = (x + w * dt + 0.5 * alpha * dt * dt - x_min) / dx
-    fx1 = 0.5 * beta * dt * dt / dx
-    fw0 = (w + alpha * dt - w_min) / dw
-    fw1 = beta * dt / dw
-    s0, s1 = _interval(0.0, n_x - 1.0, fx0, fx1)
-    t0, t1 = max(t0, s0), min(t1, s1)
-    s0, s1 = _interval(0.0, n_w - 1.0, fw0, fw1)
-    t0, t1 = max(t0, s0), min(t1, s1)
+    t0, t1, fx0, fx1, fw0, fw1 = _landing_line(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min,
+                                               dw, n_w)
     best = -1.0
     if not t0 <= t1:
         return best
@@ -763,16 +778,8 @@ def node_margin(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, w
                         return 1.0
         if b >= t1:
             break
-        if ux <= b:
-            kx += sx
-            nx -= 1
-            xi = min(max(xi + sx, 0), n_x - 2)
-            ux = (kx - fx0) / fx1 if nx > 0 else np.inf
-        if uw <= b:
-            kw += sw
-            nw -= 1
-            wj = min(max(wj + sw, 0), n_w - 2)
-            uw = (kw - fw0) / fw1 if nw > 0 else np.inf
+        kx, nx, xi, ux, kw, nw, wj, uw = _next_cell(b, kx, sx, nx, xi, ux, kw, sw, nw, wj, uw, fx0, fx1, fw0, fw1,
+                                                    n_x, n_w)
         a = b
     return min(best, 1.0)
 
