@@ -251,13 +251,14 @@ def test_the_dp_passes_the_pillar_that_the_held_wrist_runs_into(tmp_path):
     report = result.meta.clearance
     assert report.min_slack >= -1e-4 and report.between_min_slack >= -1e-4
     assert report.min_slack < 1e-3  # it passes the pillar at the margin
-    # the DP's own motion keeps the margin too, at the samples and on a 10x finer time grid: where the
-    # pillar's boundary outruns the interpolated policy, the forward pass takes the DP's own minimiser
-    # (interpolating the policy alone ran 30 mm into the margin at t = 0.79 s)
+    # the DP's own motion keeps the margin too, at the samples and on a 10x finer time grid. (Interpolating
+    # the policy alone once ran 30 mm into the margin at t = 0.79 s, and the forward pass's guard took the
+    # DP's own minimiser there; with the viability margins' landing rule the interpolated policy keeps it.)
     dp = annotate(problem, jdt_pin.solve(problem, "auto", progress=False, polish=False))
     assert dp.ok, dp.meta.reason
     assert dp.meta.clearance.min_slack >= -1e-4 and dp.meta.clearance.between_min_slack >= -1e-4
-    assert dp.meta.guarded_steps > 0 and "steps guarded" in dp.summary()  # the result says so
+    assert dp.meta.guarded_steps == 0 and "steps guarded" not in dp.summary()
+    assert "2 steps guarded" in dp.with_meta(guarded_steps=2).summary()  # a result says when the guard acted
     # the viewer's page marks the closest approach and names it in the legend
     from jdt_pin.viz import viewer
 
