@@ -283,7 +283,7 @@ def test_the_auto_grid_passes_a_joint_limit_that_ends_its_range_by_one_node(tmp_
     place the stop inside the cell to that node.
     """
     from jdt_pin.dp.discretisation import discretise, table_bounds
-    from jdt_pin.dp.stage import position_edges, position_ok
+    from jdt_pin.dp.stage import EDGE_BISECTIONS, position_edges, position_ok
     from jdt_pin.dp.table import DynamicsTable
 
     text = base_toml().replace('gravity = false', 'gravity = false\n'
@@ -311,7 +311,9 @@ def test_the_auto_grid_passes_a_joint_limit_that_ends_its_range_by_one_node(tmp_
         assert ok[inside] and not ok[-1 if limit == upper else 0]
         cell = inside if limit == upper else 0
         boundary = x[order][cell] + step * (edges[cell, 1] if limit == upper else edges[cell, 0])
-        assert boundary == pytest.approx(limit, abs=step / 2**7)
+        inward = step * 0.5**EDGE_BISECTIONS  # the edge lies on the feasible side, within the bisections' precision
+        assert (limit - inward - 1e-12 <= boundary <= limit + 1e-12) if limit == upper else (
+            limit - 1e-12 <= boundary <= limit + inward + 1e-12)
 
 
 def test_a_terminal_range_is_reached_anywhere_inside_it(tmp_path):
