@@ -67,11 +67,11 @@ def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     return ok
 
 
-#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-5 of a cell (at most 10: the
-#: driver keeps the edges in float16, exact for multiples of 2^-10). With 3, a joint stop 0.73 of a cell past a
-#: node was placed at 0.625: an arm that rides its stop at speed could not brake in what was left. Each step
-#: is one knot-table query per stage: 8 steps cost 0.2 s more than 3 on planar3's backward pass (0.8 s).
-EDGE_BISECTIONS = 5
+#: Bisection steps of :func:`position_edges`: the boundary is placed within 2^-3 of a cell (at most 10: the
+#: driver keeps the edges in float16, exact for multiples of 2^-10). Each step more is a knot-table query per
+#: stage at points the table may have to solve exactly: 5 steps cost 0.15-0.25 s more than 3 on planar3's
+#: backward pass (0.6 s); on 24 random-arm rows two objectives moved, by 0.1-0.4 % (docs/benchmarks.md).
+EDGE_BISECTIONS = 3
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
