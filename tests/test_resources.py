@@ -37,11 +37,13 @@ def test_counts_equal_the_lattice_and_the_knot_table(name):
         assert (needs.positions, needs.velocities) == lattice.shape
         assert needs.stages == lattice.n_steps + 1 and needs.controls == lattice.n_controls
         assert needs.memory["policy"] == 2 * lattice.n_steps * lattice.shape[0] * lattice.shape[1]
-        # the stage values (float32) are kept for the forward pass's guard where they fit, as the solve does
+        # the stage values (float32; r = 1 with its float32 viability margins) are kept for the forward pass's
+        # guard where they fit, as the solve does
         from jdt_pin.dp.driver import Values
 
-        kept = Values(lattice.n_steps, lattice.shape).kept
-        assert needs.memory.get("values", 0) == (4 * lattice.n_steps * lattice.shape[0] * lattice.shape[1]
+        value_bytes = 8 if lattice.continuous_control else 4
+        kept = Values(lattice.n_steps, lattice.shape, value_bytes).kept
+        assert needs.memory.get("values", 0) == (value_bytes * lattice.n_steps * lattice.shape[0] * lattice.shape[1]
                                                  if kept else 0)
     if name == "planar3":  # one knot table, built (the others take seconds)
         grid = problem.grid("default")

@@ -153,11 +153,13 @@ def test_where_the_lattice_holds_no_motion_the_held_joint_is_polished_from_where
     assert result.meta.polish.accepted and result.objective < 1.01 * 6697.49  # IPOPT, same discretisation
 
 
-def test_where_no_dp_motion_is_valid_the_held_joint_is_polished_too(tmp_path):
+def test_a_dp_motion_past_a_joint_stop_is_repaired_by_its_own_polish(tmp_path):
     """``bench_local.py --family stops --seed 13 --preset scaled``, case 7, P2 (T = 1.91 s).
 
-    The lattice holds a motion, but it and its polish break a constraint; the held joint, which r = 1 does
-    not polish by default, is then the start left (the bench's best local start: 2349.93).
+    The DP's motion breaks the elbow's limit. Its polish used to break it too, and the held joint (the
+    fallback seed) was the start left (2349.97). Since the viability margins decide the DP's landings,
+    the polish of the DP's own motion keeps the limit and reaches the bench's best local start (2349.93)
+    with no seed.
     """
     lengths = [0.9641776190943381, 0.5728385341410183, 1.11530028078736]
     masses = [8.965005366202053, 4.540211633818247, 11.035125676381213]
@@ -166,11 +168,10 @@ def test_where_no_dp_motion_is_valid_the_held_joint_is_polished_too(tmp_path):
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque",
                                  [None, (-1.6187470578810241, 3.141592653589793), None], independent=("joint3",))
     grid = scaled_preset(problem)
-    alone = solve(problem, grid, seeds="none")
-    assert alone.status == "constraint_violation" and alone.meta.candidates is None
+    dp = solve(problem, grid, seeds="none", polish=False)
+    assert dp.status == "constraint_violation" and "joint position limits" in dp.meta.reason
     result = solve(problem, grid)
-    assert result.ok and result.meta.candidates["chosen_seed"] == "held"
-    assert result.meta.candidates["own"]["status"] == "constraint_violation"
+    assert result.ok and result.meta.candidates is None  # the DP's own end: no seed was needed
     assert result.objective < 1.001 * 2349.93
 
 
