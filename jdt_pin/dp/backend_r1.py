@@ -807,9 +807,9 @@ def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans
         x = x_grid[i]
         b = b_ind[i]
         for j in range(n_w):
-            w = w_grid[j]
             if not ok[i, j]:
                 continue
+            w = w_grid[j]
             if last:
                 value = _stop_value(x, w, dt, a_lo[i, j], a_hi[i, j], torque_control, c_ind[i, j], b,
                                     u_lo, u_hi, x_min, dx, n_x, land_ok, p0[i, j], p1[i, j], p2[i, j])
@@ -1093,17 +1093,23 @@ class R1Backend:
         rule (:func:`_landing_value` with the next stage's ``edges`` and
         ``margins``; ``min_weight`` below 1/2: a relaxed rule).
         """
-        n_x, n_w, dx, dw, x_min, w_min = self._sizes
         dt = self.axes.dt
         out = np.full(len(accelerations), np.inf)
         p0, p1, p2 = nodes.p0[0, 0], nodes.p1[0, 0], nodes.p2[0, 0]
         C, E, Phi = curvatures(V_next), self._edges(edges), self._margins(V_next, margins)
+        for m, a, (i, fx, j, fw) in self._landings(x, w, accelerations):
+            out[m] = _landing_value(V_next, Phi, C, E, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
+        return out
+
+    def _landings(self, x: np.ndarray, w: np.ndarray, accelerations: np.ndarray):
+        """(index, acceleration, (i, fx, j, fw)) of each acceleration from (x, w) whose landing cell is on the grid."""
+        n_x, n_w, dx, dw, x_min, w_min = self._sizes
+        dt = self.axes.dt
         for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
             i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
             j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
             if i >= 0 and j >= 0:
-                out[m] = _landing_value(V_next, Phi, C, E, i, fx, j, fw, min_weight) + (p0 + p1 * a + p2 * a * a) * dt
-        return out
+                yield m, a, (i, fx, j, fw)
 
     def landing_margins(self, x: np.ndarray, w: np.ndarray, accelerations: np.ndarray,
                         margins: np.ndarray) -> np.ndarray:
@@ -1111,14 +1117,9 @@ class R1Backend:
 
         -inf where the landing is off the grid (:func:`node_margin`'s level set: at least 0 where feasible).
         """
-        n_x, n_w, dx, dw, x_min, w_min = self._sizes
-        dt = self.axes.dt
         out = np.full(len(accelerations), -np.inf)
-        for m, a in enumerate(np.asarray(accelerations, dtype=float).reshape(-1)):
-            i, fx = cell(float(x[0] + w[0] * dt + 0.5 * a * dt * dt), x_min, dx, n_x)
-            j, fw = cell(float(w[0] + a * dt), w_min, dw, n_w)
-            if i >= 0 and j >= 0:
-                out[m] = _margin_at(margins, i, fx, j, fw)
+        for m, _, (i, fx, j, fw) in self._landings(x, w, accelerations):
+            out[m] = _margin_at(margins, i, fx, j, fw)
         return out
 
     def accelerations(self, nodes: Nodes, w: np.ndarray, count: int) -> np.ndarray:
