@@ -68,6 +68,19 @@ def stop_bound_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, limits, independent=("joint3",))
 
 
+def fold_landing_arm(folder: Path, criterion: str):
+    """A 3R arm whose DP motion, with every landing cell open, lands next to a fold of the inverse kinematics.
+
+    ``scripts/bench_local.py`` seed 5, case 3 (wrist independent): on its ``auto`` grid the DP predicts
+    P2 211.6, its motion costs 9617 (one sample 0.003 rad from the fold), a local optimiser's best is 218.555.
+    """
+    lengths = [0.9881194376511607, 0.5039988829495428, 0.5273458732790701]
+    masses = [3.4903831081554952, 4.136351343492326, 4.032146070945319]
+    q0 = [-2.8339328297621593, 1.4817052649205347, 1.0810104520049886]
+    end, duration = [0.1797570382435738, -1.5851818138336005], 1.5205126745691961
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

@@ -128,7 +128,8 @@ def test_position_edges_place_each_boundary_within_a_bisection_step():
 
     Where a cell's two nodes differ in feasibility (an elbow stop, the reach of the inverse kinematics) the rules
     hold at the boundary and fail 2^-EDGE_BISECTIONS of a cell further out; cells with both nodes feasible are
-    open, with neither empty. The configuration-only nodes it queries agree with the full ones.
+    open, with neither empty. The configuration-only nodes it queries agree with the full ones. With
+    ``close_folds`` a cell whose boundary is the inverse kinematics' reach is closed past its feasible node.
     """
     from jdt_pin import load_problem
     from jdt_pin.dp.discretisation import discretise, table_bounds
@@ -141,7 +142,7 @@ def test_position_edges_place_each_boundary_within_a_bisection_step():
                           grid.knot_position_step, grid.knot_dt, clearance=problem.clearance)
     x = lattice.positions[:, 0]
     dx, step = x[1] - x[0], 0.5 ** EDGE_BISECTIONS
-    cut = 0
+    cut = stops = folds = 0
     for t in lattice.times[::10]:
         full, bare = table.nodes(t, x[:, None]), table.nodes(t, x[:, None], dynamics=False)
         assert bare.poly is None
@@ -149,6 +150,7 @@ def test_position_edges_place_each_boundary_within_a_bisection_step():
         np.testing.assert_allclose(bare.coords[full.ok], full.coords[full.ok], atol=1e-12)
         ok = position_ok(problem, full)
         edges = position_edges(problem, table, t, lattice.positions)
+        closed = position_edges(problem, table, t, lattice.positions, close_folds=True)
         for i in range(len(x) - 1):
             lo, hi = edges[i]
             if ok[i] and ok[i + 1]:
@@ -161,5 +163,61 @@ def test_position_edges_place_each_boundary_within_a_bisection_step():
                 assert 0.0 <= f <= 1.0 and (lo == 0.0 if ok[i] else hi == 1.0)
                 at = table.nodes(t, np.array([[x[i] + f * dx], [x[i] + outside * dx]]), dynamics=False)
                 assert position_ok(problem, at).tolist() == [True, False]
+                if at.ok[1]:  # a rule fails past the boundary (the elbow stop): the same with folds closed
+                    np.testing.assert_array_equal(closed[i], edges[i])
+                    stops += 1
+                else:  # past it the inverse kinematics has no solution: closed at the feasible node
+                    np.testing.assert_array_equal(closed[i], (0.0, 0.0) if ok[i] else (1.0, 1.0))
+                    folds += 1
+            if ok[i] == ok[i + 1]:
+                np.testing.assert_array_equal(closed[i], edges[i])
         assert edges[-1, 0] > edges[-1, 1]  # the last row is no cell
     assert cut >= 10  # boundaries at most of these stages
+    assert stops > 0 and folds > 0
+
+
+def test_leave_one_out_misses_nothing_on_a_cubic_and_finds_a_pole():
+    from jdt_pin.dp.table import _leave_one_out
+
+    x = np.arange(12.0)
+    ok = np.ones((12, 3), dtype=bool)
+    ok[:, 2] = x < 9  # a feasible run that ends early: its last knots take one-sided stencils
+    cubic = (0.3 * x**3 - x**2 + 2.0 * x - 1.0)[:, None, None, None] * np.ones((12, 3, 1, 2))
+    np.testing.assert_allclose(_leave_one_out(cubic, ok, 0), 0.0, atol=1e-9)  # cubics interpolate exactly
+    # f = 1 / (12.5 - x): a pole half a knot past the last knot; the miss is largest next to it
+    pole = (1.0 / (12.5 - x))[:, None, None, None] * np.ones((12, 3, 1, 1))
+    miss = _leave_one_out(pole, ok, 0)[:, 0, 0]
+    assert np.all(np.diff(miss[2:10]) > 0) and miss.argmax() >= 9  # centred stencils inside, one-sided at the ends
+    size = np.abs(pole[:, 0, 0, 0])
+    assert miss[-1] > 300 * miss[2] and miss[2] < 1e-4 * size[2]  # orders of magnitude apart
+    # a quartic: the centred stencil's miss, scaled, is the centred cubic's error in mid-cell (x^4 - P3)
+    quartic = (x**4)[:, None, None, None] * np.ones((12, 3, 1, 1))
+    mid = 0.5**2 * 1.5**2  # |(z+1) z (z-1) (z-2)| at z = 1/2, for f'''' / 24 = 1
+    np.testing.assert_allclose(_leave_one_out(quartic, ok, 0)[2:10, 0, 0], mid)
+
+
+def test_nodes_next_to_rough_knots_are_interpolated_linearly(paper):
+    task, rmap, q0 = paper
+    table = DynamicsTable(rmap, q0, [[-1.5, 1.5]], task.duration, 0.1, 0.1)
+    x = np.linspace(-1.45, 1.45, 59)[:, None]
+    t = 0.37
+    cubic = table.nodes(t, x)
+    rng = np.random.default_rng(2)
+    table.rough = table.ok & (rng.random(table.ok.shape) < 0.05)  # a few knots marked by hand
+    nodes = table.nodes(t, x)
+    np.testing.assert_array_equal(nodes.ok, cubic.ok)
+    # the time knots around t, the position knots around each x (one ghost knot before the first)
+    k = int(np.floor(t / table.time_axis.h))
+    axis = table.axes[0]
+    lower = np.floor((x[:, 0] - axis.start) / axis.h).astype(int) + 1
+    changed = 0
+    for i in np.flatnonzero(nodes.ok):
+        corners = table.data[k:k + 2, lower[i]:lower[i] + 2].reshape(4, -1)
+        inside = np.all((nodes.coords[i] >= corners[:, :table.nv].min(0) - 1e-12)
+                        & (nodes.coords[i] <= corners[:, :table.nv].max(0) + 1e-12))
+        if np.allclose(nodes.coords[i], cubic.coords[i], rtol=0, atol=1e-14):
+            continue
+        changed += 1
+        assert inside  # linear: within its four knots (a cubic may overshoot them)
+        assert table.rough[max(0, k - 2):k + 4, max(0, lower[i] - 2):lower[i] + 4].any()  # a stencil's rough knot
+    assert changed > 0

@@ -84,7 +84,7 @@ from .polish import OBJECTIVES, REPAIRABLE, control_violation
 from .polish import polish as polish_result
 from .resources import estimate, keeps_values, require_memory
 from .seeds import fallback_seeds, seed_motion, seeds_to_polish
-from .stage import build_stage, position_edges, position_ok
+from .stage import build_stage, position_edges, position_ok, weighted_torques
 from .table import DynamicsTable
 
 #: Policies larger than this [bytes] are kept compressed, stage by stage (:class:`Policy`).
@@ -130,6 +130,13 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     :func:`~jdt_pin.dp.seeds.fallback_seeds` — are polished from wherever they
     stand, a motion that breaks a constraint included.
 
+    For r = 1, where the DP's motion costs more than :data:`FOLD_RETRY` times its own
+    prediction — the sign of a landing next to a fold of the inverse kinematics,
+    where the dynamics grow faster than the lattice can tell — the solve is
+    repeated with those landings closed (``close_folds`` of
+    :func:`~jdt_pin.dp.stage.position_edges`), and the lower valid objective of
+    the two is returned (``meta.fold_retry`` reports both).
+
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
     ``max_memory`` [bytes] or, when None, the memory available on the machine.
@@ -141,6 +148,42 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             ``candidates`` that is not a non-negative integer, an unknown seed, or seeds asked for without
             the polish.
     """
+    result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds)
+    before = _dp_motion_objective(result)
+    if not (problem.redundancy.r == 1 and before is not None and result.meta.objective_dp is not None
+            and before > FOLD_RETRY * max(result.meta.objective_dp, 0.0)):  # (r >= 2 lands without edges)
+        return result
+    retry = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, close_folds=True)
+    chosen = "closed" if _best([result, retry]) == 1 else "open"
+    report = {"open": {"status": result.status.value, "objective": float(result.objective)},
+              "closed": {"status": retry.status.value, "objective": float(retry.objective)}, "chosen": chosen}
+    returned = retry if chosen == "closed" else result
+    timings = dict(returned.meta.timings)
+    other = result if chosen == "closed" else retry
+    timings["fold_retry"] = float(sum(v for key, v in other.meta.timings.items() if key != "total"))
+    return returned.with_meta(fold_retry=report, timings=timings)
+
+
+#: The driver repeats a solve with the landings towards a fold closed where its DP motion's objective exceeds
+#: FOLD_RETRY times the DP's prediction (:func:`solve`). The prediction and the motion agree within a few per
+#: cent wherever the lattice resolves the dynamics (docs/benchmarks.md); next to a fold they were measured
+#: 1.5 to 50 times apart.
+FOLD_RETRY = 1.25
+
+
+def _dp_motion_objective(result: Result) -> float | None:
+    """The objective of the DP's own motion before any polish, or None where the DP held no motion."""
+    own = (result.meta.candidates or {}).get("own")
+    if own is not None:
+        return own.get("objective_before")
+    if result.meta.objective_dp is None or not len(result.t):
+        return None
+    return float(result.meta.polish.objective_before if result.meta.polish else result.objective)
+
+
+def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds,
+                close_folds: bool = False) -> Result:
+    """:func:`solve` once; ``close_folds``: :func:`~jdt_pin.dp.stage.position_edges`'s."""
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
     if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, (int, float))
@@ -170,6 +213,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid),
                           problem.task.duration, grid.knot_position_step, grid.knot_dt, report,
                           clearance=problem.clearance)
+    speeds = np.max(np.abs(lattice.velocities), axis=0)  # (r,)
+    table.mark_rough(weighted_torques(problem, speeds, problem.task.duration))
     bar.close()
     timings["precompute"] = time.perf_counter() - start
 
@@ -201,7 +246,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         data = table.nodes(times[k], positions)
         nodes = backend.prepare(build_stage(problem, data, velocities))
         if backend.uses_edges:
-            edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data)).astype(
+            edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data),
+                                      close_folds).astype(
                 np.float16)
         del data
         V_next, codes, covered, margins = backend.backward_ends(nodes, V_next, k == N - 1, lands,

@@ -58,6 +58,42 @@ def build_stage(problem: Problem, nodes: NodeData, velocities: np.ndarray, cost:
     return StageArrays(W, ok, p0, p1, p2, poly)
 
 
+def weighted_torques(problem: Problem, velocity_bound, duration: float):
+    """The quantities whose interpolation the DP relies on, for :meth:`DynamicsTable.mark_rough`.
+
+    Returns ``values(rows)``: knot data rows (n, F) to the criterion's weighted torques (n, S, nv) — √w·τd
+    for ``"disturbance"``, √w·τ for ``"torque"``, both (unit weights) for a user criterion — at S samples
+    of the independent velocity and acceleration: 0 and ± ``velocity_bound`` (r,) [rad/s or m/s] along
+    each axis, times 0 and ± the acceleration that reaches that speed in a quarter of ``duration`` [s].
+    """
+    robot, r = problem.robot, problem.redundancy.r
+    nv = robot.nv
+    criterion = problem.criterion
+    bound = np.asarray(velocity_bound, dtype=float).reshape(r)
+    directions = np.vstack([np.zeros(r), np.eye(r), -np.eye(r)])  # (1 + 2r, r)
+    W = directions * bound
+    A = directions * bound * 4.0 / duration
+    w_samples = np.repeat(W, len(A), axis=0)  # every velocity with every acceleration
+    a_samples = np.tile(A, (len(W), 1))
+    if criterion.builtin:
+        targets, scale = (criterion.target,), np.sqrt(np.asarray(criterion.weights, dtype=float))
+    else:
+        targets, scale = ("tau_d", "tau"), np.ones(nv)
+    width = NodePolynomial.width(nv, r)
+
+    def values(rows: np.ndarray) -> np.ndarray:
+        poly = NodePolynomial.unpack(np.ascontiguousarray(rows[:, nv:nv + width]), nv, r)
+        n = rows.shape[0]
+        out = []
+        for target in targets:
+            evaluate = poly.disturbance if target == "tau_d" else poly.torque
+            for w, a in zip(w_samples, a_samples):
+                out.append(evaluate(np.broadcast_to(w, (n, r)), np.broadcast_to(a, (n, r))) * scale)
+        return np.stack(out, axis=1)
+
+    return values
+
+
 def position_ok(problem: Problem, nodes: NodeData) -> np.ndarray:
     """Position nodes (n,) the DP may use: IK solved, every joint within its position limits, the clearance kept."""
     lower, upper = problem.robot.position_limits()
@@ -75,7 +111,7 @@ EDGE_BISECTIONS = 3
 
 
 def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: np.ndarray,
-                   x_ok: np.ndarray | None = None) -> np.ndarray:
+                   x_ok: np.ndarray | None = None, close_folds: bool = False) -> np.ndarray:
     """Where the position rules hold in each cell of a line of positions (r = 1): fractions (n_pos, 2) [lo, hi].
 
     Row i is the cell from ``positions[i]`` to ``positions[i + 1]`` (n_pos, 1),
@@ -88,6 +124,10 @@ def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: 
     boundary of a joint stop or of the inverse kinematics' reach is then met
     as it is, not half a cell past it (:mod:`jdt_pin.dp.backend_r1`).
     ``x_ok``: :func:`position_ok` at ``positions`` when already known.
+    With ``close_folds`` a cell whose boundary is a fold of the inverse kinematics (past it the table has
+    no solution, rather than a rule failing) is closed past its feasible node: towards a fold the dynamics
+    grow without bound, which that node's value cannot tell, and a DP landing there may cost far more
+    than the DP predicts (the driver's retry, :data:`~jdt_pin.dp.driver.FOLD_RETRY`).
     """
     x = np.asarray(positions, dtype=float).reshape(-1)
     at_time = table.at_time(t)
@@ -101,12 +141,19 @@ def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: 
         good = np.where(a[rows], 0.0, 1.0)  # the feasible node's fraction, and a point known to fail
         bad = 1.0 - good
         span = x[rows + 1] - x[rows]
+        # whether the point known to fail is past the reach of the inverse kinematics (a fold), not a rule
+        fold = (~table.nodes(t, (x[rows] + bad * span)[:, None], at_time, dynamics=False).ok if close_folds
+                else np.zeros(len(rows), dtype=bool))
         for _ in range(EDGE_BISECTIONS):
             mid = 0.5 * (good + bad)
             # the feasible ends ride along: where the knot table solves them exactly, they warm-start the midpoints
             points = np.concatenate([x[rows] + good * span, x[rows] + mid * span])[:, None]
-            ok = position_ok(problem, table.nodes(t, points, at_time, dynamics=False))[len(rows):]
+            data = table.nodes(t, points, at_time, dynamics=False)
+            ok = position_ok(problem, data)[len(rows):]
             good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
+            if close_folds:
+                fold = np.where(ok, fold, ~data.ok[len(rows):])
+        good = np.where(fold, np.where(a[rows], 0.0, 1.0), good)  # a fold's cell: closed past the node
         edges[rows] = np.where(a[rows, None], np.column_stack([np.zeros(len(rows)), good]),
                                np.column_stack([good, np.ones(len(rows))]))
     return edges

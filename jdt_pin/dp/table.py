@@ -56,6 +56,23 @@ EDGE_KNOTS = 2
 EDGE_STEP = 0.5
 #: Edge nodes :meth:`DynamicsTable.nodes` remembers (solved or not) before it forgets them all.
 EDGE_MEMO = 50_000
+#: :meth:`DynamicsTable.mark_rough`: a knot is rough where the estimated interpolation error of the values
+#: checked exceeds ROUGH_TOLERANCE times their typical size and ROUGH_RELATIVE times their size at the knot.
+ROUGH_TOLERANCE, ROUGH_RELATIVE = 1e-2, 0.1
+
+
+class TimeSlice(NamedTuple):
+    """The knot table interpolated to one time (:meth:`DynamicsTable.at_time`), at every spatial knot.
+
+    Attributes:
+        data: (spatial..., F) knot data.
+        ok: (spatial...) feasible (every knot of the time stencil is).
+        rough: (spatial...) a knot of the time stencil is rough (:meth:`DynamicsTable.mark_rough`).
+    """
+
+    data: np.ndarray
+    ok: np.ndarray
+    rough: np.ndarray
 
 
 class NodeData(NamedTuple):
@@ -87,6 +104,38 @@ def _lagrange4(z: np.ndarray) -> np.ndarray:
         ],
         axis=-1,
     )
+
+
+#: Leave-one-out stencils of :func:`_leave_one_out` (offsets from the knot, in knot steps), in order of
+#: preference: centred, off-centre, one-sided.
+_LEAVE_ONE_OUT = ((-2, -1, 1, 2), (-1, 1, 2, 3), (-3, -2, -1, 1), (1, 2, 3, 4), (-4, -3, -2, -1))
+
+
+def _leave_one_out(V: np.ndarray, ok: np.ndarray, axis: int) -> np.ndarray:
+    """Estimated interpolation error (knots..., S) near each knot of ``V`` (knots..., S, m) along ``axis``.
+
+    The norm of the miss of the cubic through four feasible neighbours (the first stencil of
+    :data:`_LEAVE_ONE_OUT` whose knots all are), times 0.5625 / |product of its offsets|: the miss and a
+    centred cubic's error in the middle of a cell are both the fourth derivative / 24 times such a
+    product. Zero where no stencil fits.
+    """
+    n = ok.shape[axis]
+    V, ok = np.moveaxis(V, axis, 0), np.moveaxis(ok, axis, 0)
+    miss = np.zeros(V.shape[:-1])
+    done = ~ok
+    for offsets in _LEAVE_ONE_OUT:
+        lo, hi = max(0, -min(offsets)), n - max(0, max(offsets))
+        if hi <= lo:
+            continue
+        fits = ~done[lo:hi] & np.all([ok[lo + o:hi + o] for o in offsets], axis=0)
+        if not fits.any():
+            continue
+        weights = [math.prod(-b / (a - b) for b in offsets if b != a) for a in offsets]  # the cubic at 0
+        predicted = sum(w * V[lo + o:hi + o] for w, o in zip(weights, offsets))
+        estimate = 0.5625 / abs(math.prod(offsets)) * np.linalg.norm(V[lo:hi] - predicted, axis=-1)
+        miss[lo:hi][fits] = estimate[fits]
+        done[lo:hi] |= fits
+    return np.moveaxis(miss, 0, axis)
 
 
 class _Axis:
@@ -195,6 +244,7 @@ class DynamicsTable:
         self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
         self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
         self._fill(np.asarray(q0, dtype=float), progress)
+        self.rough = np.zeros(shape, dtype=bool)  # knots whose neighbourhood is solved exactly (mark_rough)
 
     @property
     def knot_count(self) -> int:
@@ -328,6 +378,32 @@ class DynamicsTable:
             parts.append(self.clearance.slack(qs))
         return np.concatenate(parts, axis=1)
 
+    def mark_rough(self, values, tolerance: float = ROUGH_TOLERANCE, relative: float = ROUGH_RELATIVE) -> int:
+        """Mark the knots next to which the cubic interpolation of ``values`` is not to be trusted; their count.
+
+        ``values(rows)`` maps knot data rows (n, F) to the quantities that matter (n, S, m): S samples of an
+        m-vector (e.g. a criterion's weighted torques at S velocity/acceleration pairs). At each feasible
+        knot and along each axis, the cubic through four feasible neighbours (centred where they exist,
+        else off-centre or one-sided) predicts the knot's own values; its miss, scaled to the error of a
+        centred cubic in the middle of a cell (the O(h^4) term), estimates the interpolation error nearby.
+        A knot is rough where that estimate exceeds ``tolerance`` times the values' median size over the
+        feasible knots and ``relative`` times their size at the knot: next to a fold of the inverse
+        kinematics, where the dynamics change on a scale shorter than a knot step. :meth:`nodes` then
+        solves every node whose stencil holds a rough knot exactly, as it does the edge band.
+        """
+        rough = np.zeros(self.ok.shape, dtype=bool)
+        if self.ok.any():
+            rows = values(self.data[self.ok])
+            V = np.zeros((*self.ok.shape, *rows.shape[1:]))
+            V[self.ok] = rows
+            size = np.linalg.norm(V, axis=-1)  # (knots..., S)
+            typical = float(np.median(size[self.ok]))
+            for axis in range(self.ok.ndim):
+                miss = _leave_one_out(V, self.ok, axis)
+                rough |= np.any((miss > tolerance * typical) & (miss > relative * size), axis=-1)
+        self.rough = rough & self.ok
+        return int(self.rough.sum())
+
     # ------------------------------------------------------- evaluation
     # Every value is a tensor cubic: in time at each spatial knot, then in space. A stencil is
     # usable when all its knots are feasible; where the centred one is not (next to the edge of
@@ -400,10 +476,11 @@ class DynamicsTable:
             inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return space, w, good & inside
 
-    def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Knot data and feasibility interpolated to time ``t`` [s]: (spatial..., F), (spatial...)."""
+    def at_time(self, t: float) -> TimeSlice:
+        """Knot data, feasibility and roughness interpolated to time ``t`` [s]: a :class:`TimeSlice`."""
         firsts, weights, usable = self.time_axis.candidates(np.array([float(t)]))
         ok = np.zeros(self.ok.shape[1:], dtype=bool)
+        rough = np.zeros(self.ok.shape[1:], dtype=bool)
         data = np.zeros(self.data.shape[1:])
         for c in range(3):  # the same choice as _in_time, on whole time slices
             if not usable[c, 0]:
@@ -414,10 +491,31 @@ class DynamicsTable:
                 data = np.tensordot(weights[c, 0], self.data[f:f + 4], axes=(0, 0))
             elif new.any():
                 data[new] = np.tensordot(weights[c, 0], self.data[f:f + 4][:, new], axes=(0, 0))
+            rough[new] = np.any(self.rough[f:f + 4], axis=0)[new]
             ok |= new
             if ok.all():
                 break
-        return data, ok
+        if rough.any():  # next to a rough knot, linear in time between the two knots around t
+            axis = self.time_axis
+            u = (float(t) - axis.start) / axis.h
+            k = int(np.clip(np.floor(u), 0, axis.count - 1))
+            data[rough] = (k + 1 - u) * self.data[k][rough] + (u - k) * self.data[k + 1][rough]
+        return TimeSlice(data, ok, rough)
+
+    def _multilinear(self, x: np.ndarray, data: np.ndarray) -> np.ndarray:
+        """The (multi)linear interpolation (n, F) of a time slice's ``data`` at ``x`` (n, r), inside its cells."""
+        corners = np.array(list(np.ndindex(*([2] * self.r))))  # (2^r, r)
+        index, frac = [], []
+        for d, a in enumerate(self.axes):
+            u = (x[:, d] - a.start) / a.h
+            cell = np.clip(np.floor(u), 0, a.count - 1).astype(int)
+            index.append(cell + 1)  # knots[cell + 1] is the cell's lower knot (one ghost knot before)
+            frac.append(u - cell)
+        out = np.zeros((x.shape[0], data.shape[-1]))
+        for corner in corners:
+            weight = np.prod([f if c else 1.0 - f for f, c in zip(frac, corner)], axis=0)
+            out += weight[:, None] * data[tuple(i + c for i, c in zip(index, corner))]
+        return out
 
     def nodes(self, t: float, x: np.ndarray, at_time=None, dynamics: bool = True) -> NodeData:
         """Interpolated :class:`NodeData` at independent coordinates ``x`` (n, r), time ``t``.
@@ -428,10 +526,14 @@ class DynamicsTable:
         configuration alone (coordinates and clearance slack, no dynamics), and
         ``poly`` is None: for feasibility queries (:func:`~jdt_pin.dp.stage.position_edges`).
         """
-        data, ok = at_time if at_time is not None else self.at_time(t)
+        data, ok, rough = at_time if at_time is not None else self.at_time(t)
         x = np.atleast_2d(np.asarray(x, dtype=float))
         space, w, good = self._in_space(x, lambda index, rows: ok[index])
         out = np.einsum("sn,snf->nf", w, data[space])
+        if rough.any():  # next to a rough knot: the (multi)linear interpolation, which cannot overshoot
+            coarse = np.flatnonzero(good & np.any(rough[space], axis=0))
+            if len(coarse):
+                out[coarse] = self._multilinear(x[coarse], data)
         if not good.all() and ok.any():
             t = float(t)
             solved = self._band(t, x, out, good, data, ok)

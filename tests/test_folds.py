@@ -1,0 +1,46 @@
+"""A DP landing next to a fold of the inverse kinematics: the driver's retry with those landings closed."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import fold_landing_arm
+
+from jdt_pin import solve
+from jdt_pin.dp.driver import FOLD_RETRY
+from jdt_pin.dp.polish import polish
+from jdt_pin.dp.seeds import seed_motion
+from jdt_pin.dp.table import DynamicsTable
+from jdt_pin.results.evaluate import evaluate_motion, problem_meta
+
+
+def test_a_motion_that_misses_its_prediction_at_a_fold_is_solved_again_with_the_fold_closed(tmp_path):
+    problem = fold_landing_arm(tmp_path, "torque")
+    grid = problem.grid("auto")
+    result = solve(problem, grid, polish=False)
+    retry = result.meta.fold_retry
+    assert retry is not None and retry["chosen"] == "closed"
+    # the open solve's motion cost far more than its prediction; the closed one's agrees with its own
+    assert retry["open"]["objective"] > FOLD_RETRY * result.meta.objective_dp
+    assert abs(result.objective / result.meta.objective_dp - 1.0) < 0.01
+    assert result.ok and result.objective < retry["open"]["objective"]
+    # an independent local optimum of the same discretised problem: the SQP polish from a local scheme's motion
+    rmap = problem.redundancy
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
+    table = DynamicsTable(rmap, problem.q0, ranges, problem.task.duration, grid.knot_position_step, grid.knot_dt)
+    x, w, a = seed_motion(problem, times, "local_disturbance")
+    start = evaluate_motion(problem, times, x, w, a, problem_meta(problem, "local-start"))
+    local = polish(problem, start, grid, table)
+    assert local.ok
+    assert result.objective < 1.005 * local.objective  # the DP alone, within 0.5 % of it
+    polished = solve(problem, grid)
+    assert polished.ok and polished.objective <= local.objective * (1 + 1e-6)
+
+
+def test_a_motion_that_keeps_its_prediction_is_not_solved_again():
+    from jdt_pin import load_problem
+
+    result = solve(load_problem("planar3"), polish=False)
+    assert result.meta.fold_retry is None
+    assert abs(result.objective / result.meta.objective_dp - 1.0) < 0.01
