@@ -81,6 +81,19 @@ def fold_landing_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
 
 
+def curved_values_arm(folder: Path, criterion: str):
+    """A 3R arm whose DP values curve within a position cell: its prediction is twice its motion's objective.
+
+    ``scripts/bench_local.py`` seed 5, case 5 (wrist independent): on its ``auto`` grid the DP predicts
+    P1 14683, its motion costs 7423 and the polish ends at 2965; a local optimiser's best is 2917.
+    """
+    lengths = [0.5422992559140749, 0.6502560207422169, 0.792357556779046]
+    masses = [8.015702312396176, 11.810306173910444, 10.904772096978109]
+    q0 = [-1.6194653646085135, -2.0587752948782274, -1.1155134258414445]
+    end, duration = [0.6430872797201793, 0.4366855525045654], 0.9838957575405531
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

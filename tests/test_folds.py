@@ -1,12 +1,12 @@
-"""A DP landing next to a fold of the inverse kinematics: the driver's retry with those landings closed."""
+"""The driver's retries where the DP's motion and its prediction disagree: folds closed, or positions refined."""
 
 from __future__ import annotations
 
 import numpy as np
-from conftest import fold_landing_arm
+from conftest import curved_values_arm, fold_landing_arm
 
 from jdt_pin import solve
-from jdt_pin.dp.driver import FOLD_RETRY
+from jdt_pin.dp.driver import RETRY
 from jdt_pin.dp.polish import polish
 from jdt_pin.dp.seeds import seed_motion
 from jdt_pin.dp.table import DynamicsTable
@@ -17,12 +17,12 @@ def test_a_motion_that_misses_its_prediction_at_a_fold_is_solved_again_with_the_
     problem = fold_landing_arm(tmp_path, "torque")
     grid = problem.grid("auto")
     result = solve(problem, grid, polish=False)
-    retry = result.meta.fold_retry
-    assert retry is not None and retry["chosen"] == "closed"
+    retry = result.meta.retry
+    assert retry is not None and retry["kind"] == "close_folds" and retry["chosen"] == "second"
     # the open solve's motion cost far more than its prediction; the closed one's agrees with its own
-    assert retry["open"]["objective"] > FOLD_RETRY * result.meta.objective_dp
+    assert retry["first"]["objective"] > RETRY * retry["first"]["objective_dp"]
     assert abs(result.objective / result.meta.objective_dp - 1.0) < 0.01
-    assert result.ok and result.objective < retry["open"]["objective"]
+    assert result.ok and result.objective < retry["first"]["objective"]
     # an independent local optimum of the same discretised problem: the SQP polish from a local scheme's motion
     rmap = problem.redundancy
     N, dt = grid.stages(problem.task.duration)
@@ -38,9 +38,26 @@ def test_a_motion_that_misses_its_prediction_at_a_fold_is_solved_again_with_the_
     assert polished.ok and polished.objective <= local.objective * (1 + 1e-6)
 
 
+def test_a_motion_far_below_its_prediction_is_solved_again_on_finer_positions(tmp_path):
+    problem = curved_values_arm(tmp_path, "disturbance")
+    grid = problem.grid("auto")
+    result = solve(problem, "auto")
+    retry = result.meta.retry
+    assert retry is not None and retry["kind"] == "finer_positions"
+    first, second = retry["first"], retry["second"]
+    assert RETRY * first["objective_before"] < first["objective_dp"]
+    # on the finer lattice the prediction comes closer to the motion, and the polish ends lower
+    assert second["objective_dp"] / second["objective_before"] < first["objective_dp"] / first["objective_before"]
+    assert retry["chosen"] == "second" and result.objective == second["objective"] < first["objective"]
+    step = grid.joints["joint3"].position.step
+    assert result.meta.grid["joints"]["joint3"]["position"][2] == step / 2  # the grid of the motion returned
+    assert result.meta.preset.startswith("auto") and result.ok  # the preset asked for
+    assert "retry: the DP's motion" in result.summary() and "position step halved" in result.summary()
+
+
 def test_a_motion_that_keeps_its_prediction_is_not_solved_again():
     from jdt_pin import load_problem
 
     result = solve(load_problem("planar3"), polish=False)
-    assert result.meta.fold_retry is None
+    assert result.meta.retry is None
     assert abs(result.objective / result.meta.objective_dp - 1.0) < 0.01

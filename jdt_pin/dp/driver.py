@@ -63,6 +63,7 @@ import resource
 import time
 import zlib
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
@@ -130,12 +131,17 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     :func:`~jdt_pin.dp.seeds.fallback_seeds` — are polished from wherever they
     stand, a motion that breaks a constraint included.
 
-    For r = 1, where the DP's motion costs more than :data:`FOLD_RETRY` times its own
-    prediction — the sign of a landing next to a fold of the inverse kinematics,
-    where the dynamics grow faster than the lattice can tell — the solve is
-    repeated with those landings closed (``close_folds`` of
-    :func:`~jdt_pin.dp.stage.position_edges`), and the lower valid objective of
-    the two is returned (``meta.fold_retry`` reports both).
+    For r = 1 the DP's motion is held against the DP's own prediction. Where it
+    costs more than :data:`RETRY` times the prediction — the sign of a landing
+    next to a fold of the inverse kinematics, where the dynamics grow faster
+    than the lattice can tell — the solve is repeated with those landings
+    closed (``close_folds`` of :func:`~jdt_pin.dp.stage.position_edges`);
+    where it costs less than the prediction / :data:`RETRY` — values that curve
+    within a cell, which the interpolation overestimates — with the grid's
+    position step halved. The second DP's motion is polished only where it is
+    below the first's, and the lower valid objective of the two is returned
+    (``meta.retry`` reports both; the result's ``meta.grid`` is the grid of the
+    one returned, ``meta.timings["retry"]`` the time of the solves not returned).
 
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
@@ -149,26 +155,43 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             the polish.
     """
     result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds)
-    before = _dp_motion_objective(result)
-    if not (problem.redundancy.r == 1 and before is not None and result.meta.objective_dp is not None
-            and before > FOLD_RETRY * max(result.meta.objective_dp, 0.0)):  # (r >= 2 lands without edges)
+    before, predicted = _dp_motion_objective(result), result.meta.objective_dp
+    if problem.redundancy.r != 1 or before is None or predicted is None:  # (r >= 2 lands without edges)
         return result
-    retry = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, close_folds=True)
-    chosen = "closed" if _best([result, retry]) == 1 else "open"
-    report = {"open": {"status": result.status.value, "objective": float(result.objective)},
-              "closed": {"status": retry.status.value, "objective": float(retry.objective)}, "chosen": chosen}
-    returned = retry if chosen == "closed" else result
+    if before > RETRY * max(predicted, 0.0):
+        kind, again = "close_folds", (preset, True)
+    elif RETRY * before < predicted:
+        grid = problem.grid(preset)
+        finer = replace(grid, joints={name: replace(joint, position=replace(joint.position,
+                                                                              step=joint.position.step / 2))
+                                      for name, joint in grid.joints.items()})
+        kind, again = "finer_positions", (finer, False)
+    else:
+        return result
+    # the DP again, without the polish; polished only where its motion beats the first DP motion
+    runs = [_solve_once(problem, again[0], False, False, max_memory, candidates, seeds, close_folds=again[1])]
+    second = _dp_motion_objective(runs[0]) if runs[0].ok else None
+    better = second is not None and second < before
+    if better and polish:
+        runs.append(_solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
+                                close_folds=again[1]))
+    retry = runs[-1]
+    chosen = "second" if better and _best([result, retry]) == 1 else "first"
+    returned = retry if chosen == "second" else result
+    report = {"kind": kind, "chosen": chosen, **{
+        name: {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
+               "objective_before": _dp_motion_objective(r)} for name, r in (("first", result), ("second", retry))}}
     timings = dict(returned.meta.timings)
-    other = result if chosen == "closed" else retry
-    timings["fold_retry"] = float(sum(v for key, v in other.meta.timings.items() if key != "total"))
-    return returned.with_meta(fold_retry=report, timings=timings)
+    timings["retry"] = float(sum(sum(r.meta.timings.values()) for r in [result, *runs] if r is not returned))
+    return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset)
 
 
-#: The driver repeats a solve with the landings towards a fold closed where its DP motion's objective exceeds
-#: FOLD_RETRY times the DP's prediction (:func:`solve`). The prediction and the motion agree within a few per
-#: cent wherever the lattice resolves the dynamics (docs/benchmarks.md); next to a fold they were measured
-#: 1.5 to 50 times apart.
-FOLD_RETRY = 1.25
+#: r = 1: where the DP's motion costs more than RETRY times the DP's prediction, the solve is repeated with the
+#: landings towards a fold closed; where it costs less than the prediction / RETRY, with the position step halved
+#: (:func:`solve`). The two agree within a few per cent wherever the lattice resolves the dynamics; measured on
+#: random arms: 1.5 to 50 times apart next to a fold, 0.3 to 0.7 where the values curve within a cell
+#: (docs/benchmarks.md).
+RETRY = 1.25
 
 
 def _dp_motion_objective(result: Result) -> float | None:

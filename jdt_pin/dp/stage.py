@@ -127,7 +127,7 @@ def position_edges(problem: Problem, table: DynamicsTable, t: float, positions: 
     With ``close_folds`` a cell whose boundary is a fold of the inverse kinematics (past it the table has
     no solution, rather than a rule failing) is closed past its feasible node: towards a fold the dynamics
     grow without bound, which that node's value cannot tell, and a DP landing there may cost far more
-    than the DP predicts (the driver's retry, :data:`~jdt_pin.dp.driver.FOLD_RETRY`).
+    than the DP predicts (the driver's retry, :data:`~jdt_pin.dp.driver.RETRY`).
     """
     x = np.asarray(positions, dtype=float).reshape(-1)
     at_time = table.at_time(t)

@@ -27,11 +27,13 @@ key                  content (SI units)
 ``guarded_steps``    forward-pass steps whose interpolated acceleration would have
                      landed where no solve may stand, replaced by the guard (DP
                      results whose stage values were kept; :func:`jdt_pin.dp.driver._guarded`)
-``fold_retry``       present where the DP's motion cost more than :data:`~jdt_pin.dp.driver.FOLD_RETRY` times
-                     its prediction and the solve was repeated with the landings towards a fold of
-                     the inverse kinematics closed (:func:`jdt_pin.dp.stage.position_edges`):
-                     ``open`` and ``closed``, each solve's status and objective, and ``chosen``
-                     (``"open"`` or ``"closed"``: the one returned, the lower valid objective)
+``retry``            present where (r = 1) the DP's motion and its prediction disagreed by more than
+                     :data:`~jdt_pin.dp.driver.RETRY` and the solve was repeated: ``kind``
+                     (``"close_folds"``: the motion cost more, the landings towards a fold of the
+                     inverse kinematics closed; ``"finer_positions"``: it cost less, the position
+                     step halved), ``first`` and ``second``, each solve's ``status``,
+                     ``objective``, ``objective_dp`` and ``objective_before`` (its DP motion's), and
+                     ``chosen`` (``"first"`` or ``"second"``: the lower valid objective)
 ``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
                      :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
                      the DP's own end's ``status``, ``objective``, ``objective_dp`` (its
@@ -366,7 +368,7 @@ class ResultMeta(_Section):
     policy_bytes: int | None = None
     policy_compressed: bool | None = None
     guarded_steps: int | None = None
-    fold_retry: dict | None = None
+    retry: dict | None = None
     candidates: dict | None = None
     method: str | None = None
     integration_step: float | None = None

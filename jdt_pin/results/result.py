@@ -141,6 +141,12 @@ class Result:
             if m.guarded_steps:
                 lines.append(f"forward pass: {m.guarded_steps} steps guarded (the interpolated policy would have "
                              "landed past a constraint boundary; the DP's motion can pay for that in peaks)")
+            if m.retry:
+                first, second = m.retry["first"], m.retry["second"]
+                how = "the cells past a fold closed" if m.retry["kind"] == "close_folds" else "the position step halved"
+                lines.append(f"retry: the DP's motion {first['objective_before']:.6g} against its prediction "
+                             f"{first['objective_dp']:.6g}; solved again with {how}: {second['objective']:.6g} "
+                             f"against {first['objective']:.6g}, the {m.retry['chosen']} returned")
             if m.polish is not None:
                 po = m.polish
                 seed = (m.candidates or {}).get("chosen_seed")
