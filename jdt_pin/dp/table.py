@@ -26,6 +26,12 @@ the *edge band*, within :data:`EDGE_KNOTS` knot steps of a feasible knot —
 are solved exactly instead (:meth:`DynamicsTable.nodes`): inverse kinematics
 walked from the nearest known solution on the initial branch, then the exact
 node polynomials. A start that lies next to the fold is then a DP node.
+
+Closer to a fold the dynamics change on a scale shorter than a knot step, and a
+cubic through a knot there overshoots by orders of magnitude between knots.
+:meth:`DynamicsTable.mark_rough` finds those knots (a leave-one-out estimate of
+the interpolation error of the quantities the DP weighs); next to them
+:meth:`DynamicsTable.nodes` interpolates linearly, which cannot overshoot.
 """
 
 from __future__ import annotations
@@ -244,7 +250,7 @@ class DynamicsTable:
         self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
         self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
         self._fill(np.asarray(q0, dtype=float), progress)
-        self.rough = np.zeros(shape, dtype=bool)  # knots whose neighbourhood is solved exactly (mark_rough)
+        self.rough = np.zeros(shape, dtype=bool)  # knots next to which nodes are linear (mark_rough)
 
     @property
     def knot_count(self) -> int:
@@ -389,7 +395,9 @@ class DynamicsTable:
         A knot is rough where that estimate exceeds ``tolerance`` times the values' median size over the
         feasible knots and ``relative`` times their size at the knot: next to a fold of the inverse
         kinematics, where the dynamics change on a scale shorter than a knot step. :meth:`nodes` then
-        solves every node whose stencil holds a rough knot exactly, as it does the edge band.
+        interpolates every node whose stencil holds a rough knot (multi)linearly in space and linearly in
+        time, from the knots around it: that cannot overshoot them, where a cubic through a rough knot
+        overshoots by orders of magnitude (docs/benchmarks.md). :meth:`points` (the polish) is unchanged.
         """
         rough = np.zeros(self.ok.shape, dtype=bool)
         if self.ok.any():
