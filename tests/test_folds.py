@@ -53,6 +53,9 @@ def test_a_motion_far_below_its_prediction_is_solved_again_on_finer_positions(tm
     assert result.meta.grid["joints"]["joint3"]["position"][2] == step / 2  # the grid of the motion returned
     assert result.meta.preset.startswith("auto") and result.ok  # the preset asked for
     assert "retry: the DP's motion" in result.summary() and "position step halved" in result.summary()
+    from jdt_pin.results.result import load_result
+
+    assert load_result(result.save(tmp_path / "retried.npz")).meta.retry == retry  # kept in the results file
 
 
 def test_a_motion_that_keeps_its_prediction_is_not_solved_again():
@@ -61,3 +64,20 @@ def test_a_motion_that_keeps_its_prediction_is_not_solved_again():
     result = solve(load_problem("planar3"), polish=False)
     assert result.meta.retry is None
     assert abs(result.objective / result.meta.objective_dp - 1.0) < 0.01
+
+
+def test_a_retry_that_would_not_fit_in_memory_is_skipped_and_the_first_solve_stands(tmp_path):
+    from dataclasses import replace
+
+    from jdt_pin.dp.resources import estimate
+
+    problem = curved_values_arm(tmp_path, "disturbance")
+    grid = problem.grid("auto")
+    joint = grid.joints["joint3"]
+    finer = replace(grid, joints={"joint3": replace(joint, position=replace(joint.position,
+                                                                            step=joint.position.step / 2))})
+    first, second = estimate(problem, grid).total_memory, estimate(problem, finer).total_memory
+    assert first < second
+    result = solve(problem, grid, polish=False, max_memory=0.5 * (first + second))
+    assert result.ok and result.meta.retry["kind"] == "finer_positions" and result.meta.retry["chosen"] == "first"
+    assert "max_memory" in result.meta.retry["skipped"] and "retry: not run" in result.summary()

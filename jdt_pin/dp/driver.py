@@ -67,7 +67,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..errors import ArgumentError, InternalError, format_choices
+from ..errors import ArgumentError, InternalError, ResourceError, format_choices
 from ..model.dynamics import serial_blas
 from ..problem.grid import Grid
 from ..problem.problem import Problem
@@ -169,7 +169,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     else:
         return result
     # the DP again, without the polish; polished only where its motion beats the first DP motion
-    runs = [_solve_once(problem, again[0], False, False, max_memory, candidates, seeds, close_folds=again[1])]
+    try:
+        runs = [_solve_once(problem, again[0], False, False, max_memory, candidates, seeds, close_folds=again[1])]
+    except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
+        return result.with_meta(retry={"kind": kind, "chosen": "first", "skipped": str(exc)})
     second = _dp_motion_objective(runs[0]) if runs[0].ok else None
     better = second is not None and second < before
     if better and polish:

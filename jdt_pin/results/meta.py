@@ -33,7 +33,8 @@ key                  content (SI units)
                      inverse kinematics closed; ``"finer_positions"``: it cost less, the position
                      step halved), ``first`` and ``second``, each solve's ``status``,
                      ``objective``, ``objective_dp`` and ``objective_before`` (its DP motion's), and
-                     ``chosen`` (``"first"`` or ``"second"``: the lower valid objective)
+                     ``chosen`` (``"first"`` or ``"second"``: the lower valid objective); where the
+                     finer grid would not fit in memory, ``skipped`` (why) instead of ``second``
 ``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
                      :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
                      the DP's own end's ``status``, ``objective``, ``objective_dp`` (its

@@ -141,7 +141,9 @@ class Result:
             if m.guarded_steps:
                 lines.append(f"forward pass: {m.guarded_steps} steps guarded (the interpolated policy would have "
                              "landed past a constraint boundary; the DP's motion can pay for that in peaks)")
-            if m.retry:
+            if m.retry and "skipped" in m.retry:
+                lines.append(f"retry: not run ({m.retry['skipped']})")
+            elif m.retry:
                 first, second = m.retry["first"], m.retry["second"]
                 how = "the cells past a fold closed" if m.retry["kind"] == "close_folds" else "the position step halved"
                 lines.append(f"retry: the DP's motion {first['objective_before']:.6g} against its prediction "
