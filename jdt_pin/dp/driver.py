@@ -154,7 +154,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             ``candidates`` that is not a non-negative integer, an unknown seed, or seeds asked for without
             the polish.
     """
-    result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds)
+    tables: dict = {}
+    result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, tables=tables)
     before, predicted = _dp_motion_objective(result), result.meta.objective_dp
     if problem.redundancy.r != 1 or before is None or predicted is None:  # (r >= 2 lands without edges)
         return result
@@ -168,24 +169,22 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
         kind, again = "finer_positions", (finer, False)
     else:
         return result
-    # the DP again, without the polish; polished only where its motion beats the first DP motion
+    # the DP again (on the same knot table where its range is the same), polished only where its motion is
+    # valid and beats the first DP motion
     try:
-        runs = [_solve_once(problem, again[0], False, False, max_memory, candidates, seeds, close_folds=again[1])]
+        retry = _solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
+                            close_folds=again[1], polish_below=before, tables=tables)
     except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
         return result.with_meta(retry={"kind": kind, "chosen": "first", "skipped": str(exc)})
-    second = _dp_motion_objective(runs[0]) if runs[0].ok else None
+    second = _dp_motion_objective(retry)
     better = second is not None and second < before
-    if better and polish:
-        runs.append(_solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
-                                close_folds=again[1]))
-    retry = runs[-1]
     chosen = "second" if better and _best([result, retry]) == 1 else "first"
     returned = retry if chosen == "second" else result
     report = {"kind": kind, "chosen": chosen, **{
         name: {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
                "objective_before": _dp_motion_objective(r)} for name, r in (("first", result), ("second", retry))}}
     timings = dict(returned.meta.timings)
-    timings["retry"] = float(sum(sum(r.meta.timings.values()) for r in [result, *runs] if r is not returned))
+    timings["retry"] = float(sum((retry if returned is result else result).meta.timings.values()))
     return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset)
 
 
@@ -208,8 +207,12 @@ def _dp_motion_objective(result: Result) -> float | None:
 
 
 def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds,
-                close_folds: bool = False) -> Result:
-    """:func:`solve` once; ``close_folds``: :func:`~jdt_pin.dp.stage.position_edges`'s."""
+                close_folds: bool = False, polish_below: float = math.inf, tables: dict | None = None) -> Result:
+    """:func:`solve` once; ``close_folds``: :func:`~jdt_pin.dp.stage.position_edges`'s.
+
+    With a finite ``polish_below`` nothing is polished unless the DP's own motion is valid and its objective
+    below it. ``tables``: knot tables of earlier solves of the problem, by range and speeds (read and filled).
+    """
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
     if max_memory is not None and (isinstance(max_memory, bool) or not isinstance(max_memory, (int, float))
@@ -228,20 +231,25 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
 
     # 1. precompute -------------------------------------------------------
     start = time.perf_counter()
-    bar = progress_bar(progress, 1, "IK/dynamics knots")
-    done = [0]
-
-    def report(n_done, total):
-        bar.total = total
-        bar.update(n_done - done[0])
-        done[0] = n_done
-
-    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid),
-                          problem.task.duration, grid.knot_position_step, grid.knot_dt, report,
-                          clearance=problem.clearance)
+    bounds = table_bounds(problem, grid)
     speeds = np.max(np.abs(lattice.velocities), axis=0)  # (r,)
-    table.mark_rough(weighted_torques(problem, speeds, problem.task.duration))
-    bar.close()
+    key = (tuple(map(tuple, bounds)), tuple(speeds.tolist()))
+    table = (tables or {}).get(key)
+    if table is None:
+        bar = progress_bar(progress, 1, "IK/dynamics knots")
+        done = [0]
+
+        def report(n_done, total):
+            bar.total = total
+            bar.update(n_done - done[0])
+            done[0] = n_done
+
+        table = DynamicsTable(problem.redundancy, problem.q0, bounds, problem.task.duration,
+                              grid.knot_position_step, grid.knot_dt, report, clearance=problem.clearance)
+        table.mark_rough(weighted_torques(problem, speeds, problem.task.duration))
+        bar.close()
+        if tables is not None:
+            tables[key] = table
     timings["precompute"] = time.perf_counter() - start
 
     # 2. backward (the DP's own end, and each candidate end) -------------
@@ -351,10 +359,12 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
         elif np.isfinite(prediction):
             record(_motion(problem, table, lattice, backend, grid, policies[c], values[c], edges,
                            meta.updated(objective_dp=prediction), polish, timings,
-                           REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins), row)
+                           REPAIRABLE if c == 0 else CANDIDATE_REPAIRABLE, basins, polish_below), row)
             owners.append(None if row is None else ("end", len(rows) - 1))
             bar.update(1)
         policies[c] = values[c] = None  # each end's policy is freed once its motion is built
+        if c == 0 and math.isfinite(polish_below) and results[0].meta.polish is None:
+            polish, seed_list, fallback = False, (), ()  # the own motion is not below polish_below: none
     seed_statuses = (Status.OK,)
     if fallback and not any(result.status == Status.OK for result in results):
         seed_list, seed_statuses = fallback, CANDIDATE_REPAIRABLE
@@ -398,7 +408,7 @@ CANDIDATE_REPAIRABLE = (Status.OK, Status.CONSTRAINT_VIOLATION)
 
 def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend, grid: Grid, policy: Policy,
             values: Values | None, edges: list, meta, polish, timings: dict, repairable=REPAIRABLE,
-            basins=()) -> Result:
+            basins=(), polish_below: float = math.inf) -> Result:
     """One end's result: its forward pass, then :func:`_evaluated` (evaluation, and polish when asked).
 
     ``edges``: each stage's position edges (r = 1; None entries otherwise), as in the backward pass.
@@ -408,11 +418,11 @@ def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend,
     timings["forward"] = timings.get("forward", 0.0) + time.perf_counter() - start
     meta = meta.updated(guarded_steps=guarded if values is not None and values.kept else None)
     return _evaluated(problem, table, grid, lattice.times, (xs, ws, accels), meta, polish, timings, repairable,
-                      basins)
+                      basins, polish_below)
 
 
 def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion, meta, polish, timings: dict,
-               repairable, basins) -> Result:
+               repairable, basins, polish_below: float = math.inf) -> Result:
     """The result of an independent motion (x, w, a) at ``times``: evaluated, then polished (when asked).
 
     The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``. A motion that
@@ -420,7 +430,8 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
     ``constraint_violation``.
 
     ``basins``: the (independent positions, objective) of the optima earlier polishes converged to (the polish
-    stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). Adds each phase's time to ``timings``.
+    stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). With a finite ``polish_below`` only a valid
+    motion whose objective is below it is polished. Adds each phase's time to ``timings``.
     """
     start = time.perf_counter()
     result = evaluate_motion(problem, times, *motion, meta)
@@ -428,7 +439,8 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
     if violation:  # the grid's control range, which the evaluator does not know (a seed can leave it)
         result = result.with_meta(status=Status.CONSTRAINT_VIOLATION, reason=violation)
     timings["evaluate"] = timings.get("evaluate", 0.0) + time.perf_counter() - start
-    if polish and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
+    below = result.ok and result.objective < polish_below if math.isfinite(polish_below) else True
+    if polish and below and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()
         result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish,
                                basins=basins)
