@@ -15,7 +15,8 @@ elbow independent instead; ``--control acceleration``). Both criteria are solved
   and its velocity range scaled by 1.01 s / T);
 * ``dp+polish``: the result of ``jdt_pin.solve`` (the DP, then the local polish; for r = 2 also its
   other ends and its seeds, :mod:`jdt_pin.dp.seeds`, each polished), and ``returned``: which of them
-  the solve returned (``own``, ``end k`` or ``seed NAME``). The seeds are three of the local starts
+  the solve returned (``own``, ``end k``, ``other end`` (r = 1: the end its cost-to-come ranks lower,
+  ``own (other tried)`` where that one lost) or ``seed NAME``). The seeds are three of the local starts
   below (the held start and the two schemes' motions), so a row a seed wins ties with them by
   construction: the summary also counts the rows a DP motion (own or end) wins alone;
 * ``local``: the same local SQP (:func:`jdt_pin.dp.polish.polish`) started
@@ -180,10 +181,17 @@ def ipopt_best(problem, grid):
 
 
 def returned(result):
-    """Which motion the solve returned: the DP's own end, another end ("end k") or a seed ("seed NAME")."""
+    """Which motion the solve returned: the DP's own end, another end ("end k") or a seed ("seed NAME").
+
+    r = 1: "other end" where the cost-to-come check's end was returned, "own (other tried)" where it was
+    solved and lost (``meta.other_end``).
+    """
     info = result.meta.candidates or {}
     if info.get("chosen_seed"):
         return f"seed {info['chosen_seed']}"
+    check = result.meta.other_end or {}
+    if check.get("other"):
+        return "other end" if check["chosen"] == "other" else "own (other tried)"
     return "own" if info.get("chosen") is None else f"end {info['chosen'] + 1}"
 
 

@@ -94,6 +94,20 @@ def curved_values_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
 
 
+def other_basin_arm(folder: Path, criterion: str):
+    """A 3R arm whose DP's own motion ends in a worse basin than the one its cost-to-come ranks lowest.
+
+    ``scripts/bench_local.py`` seed 9, case 2 (wrist independent): on its ``auto`` grid the DP's own motion
+    ends at 1.22 rad and polishes to P1 2550; the lowest valley of the cost-to-come at rest is at -1.92 rad
+    (the elbow at its limit, next to a fold), whose motion polishes to 1581.8, a local optimiser's best.
+    """
+    lengths = [1.1276812315096212, 0.7317215119741971, 1.0130507527105834]
+    masses = [10.452958269132012, 6.988076049640224, 3.2908454350189045]
+    q0 = [1.4543041230540723, 1.9096389130164018, -0.5277056113912674]
+    end, duration = [-0.23512715025832143, 1.188329707803265], 0.5225292743047272
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

@@ -183,7 +183,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
     solve.add_argument("--candidates", type=int, default=None, metavar="K",
                        help="also solve the DP with its end restricted to K other rest positions (the local "
                             "minima of its cost-to-come) and keep the best polished motion [default: 3 for two or "
-                            "more independent joints, 0 for one]")
+                            "more independent joints; for one, the returned motion's end is checked against the "
+                            "cost-to-come and the DP solved again only to a lower valley; 0: neither]")
     solve.add_argument("--seeds", default=None, metavar="NAMES",
                        help="also polish these motions that need no global search and keep the best: a "
                             "comma-separated list of held, min_velocity, local_disturbance, local_torque, or none "
@@ -505,7 +506,7 @@ def _cmd_solve(args) -> int:
     if not args.quiet:
         print(f"solving {problem.name} ({problem.criterion.name}, preset {args.preset!r}) ...", file=sys.stderr)
     result = solve(problem, args.preset, progress=not args.quiet, polish=polish, max_memory=max_memory,
-                   candidates=candidates, seeds=seeds)
+                   candidates=args.candidates, seeds=seeds)  # None: the defaults (r = 1: the end's check)
     path = result.save(output)
     if not args.refine:  # every output is written: a Ctrl-C from here on does not undo the command
         args.completed = EXIT_OK if result.ok else EXIT_INFEASIBLE

@@ -34,8 +34,9 @@ from .discretisation import StateGrid
 from .stage import build_stage
 from .table import DynamicsTable
 
-#: Other ends polished besides the DP's own for r >= 2 when a solve does not say (r = 1: none; its grid
-#: is fine enough that the DP's own motion reaches the best optimum measured).
+#: Other ends polished besides the DP's own for r >= 2 when a solve does not say (r = 1: none in the same
+#: backward pass; the returned motion's end is checked against the cost-to-come afterwards, and the DP solved
+#: to another end only where a lower valley calls for it: :func:`other_valley`, ``jdt_pin.dp.driver``).
 CANDIDATES_ND = 3
 
 
@@ -93,3 +94,27 @@ def near(lattice: StateGrid, end: np.ndarray) -> np.ndarray:
     """The position nodes (n_pos,) within one grid step of ``end`` (r,) along every axis."""
     steps = np.array([a[1] - a[0] if len(a) > 1 else np.inf for a in lattice.position_axes])
     return np.all(np.abs(lattice.positions - end) <= steps * (1 + 1e-9), axis=1)
+
+
+def other_valley(come: np.ndarray, positions: np.ndarray, end: float) -> tuple[int | None, int | None]:
+    """The valley of the cost-to-come at rest (r = 1) that a motion's end lies in, and the lowest one below it.
+
+    ``come`` (n_pos,): C_N at rest (inf: unreachable or no rest); ``positions`` (n_pos,): the position nodes
+    [rad or m], ascending; ``end``: the motion's end position. A node's valley is the local minimum that a
+    descent from it reaches (to the lower neighbour while one is lower). Returns the index of the end's valley
+    (the nearest finite node's; None: no node is reachable) and of the lowest local minimum strictly below it
+    (None: there is none, the end's valley is the lowest).
+    """
+    finite = np.isfinite(come)
+    if not finite.any():
+        return None, None
+    i = int(np.argmin(np.where(finite, np.abs(positions - end), np.inf)))
+    while True:
+        lower = [j for j in (i - 1, i + 1) if 0 <= j < len(come) and come[j] < come[i]]
+        if not lower:
+            break
+        i = min(lower, key=lambda j: come[j])
+    padded = np.concatenate([[np.inf], come, [np.inf]])
+    minima = np.flatnonzero(finite & (come <= padded[:-2]) & (come <= padded[2:]))
+    below = minima[come[minima] < come[i]]
+    return i, (int(below[np.argmin(come[below])]) if len(below) else None)

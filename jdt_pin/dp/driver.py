@@ -34,6 +34,10 @@ number r of independent joints:
    discretised problem, started from the DP's motion
    (:mod:`jdt_pin.dp.polish`).
 
+For r = 1 the returned motion's end is checked against the DP's
+cost-to-come at rest (a pass forward in time): where another valley of it is
+lower, the DP is solved again to that end (:func:`_other_end`).
+
 With other ends (``candidates``, by default 3 for r >= 2), a pass forward
 in time first finds where the DP's cost-to-come has local minima at rest
 (:mod:`jdt_pin.dp.candidates`); the backward pass then also solves the DP
@@ -77,7 +81,7 @@ from ..results.meta import Discretisation, Status
 from ..results.result import Result
 from .backend_nd import NDBackend
 from .backend_r1 import R1Backend
-from .candidates import candidate_count, candidate_ends, near
+from .candidates import candidate_count, candidate_ends, cost_to_come, near, other_valley
 from .diagnose import NO_JOIN, infeasibility_reason
 from .discretisation import StateGrid, discretise, table_bounds
 from .lattice import STOP
@@ -108,7 +112,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     result's status says why.
 
     With ``candidates`` K > 0 (None: :data:`~jdt_pin.dp.candidates.CANDIDATES_ND`
-    for r >= 2, none for r = 1) the DP is also solved with its end restricted
+    for r >= 2; for r = 1 the check below) the DP is also solved with its end restricted
     to each of K other rest positions — the local minima of its cost-to-come
     (:mod:`jdt_pin.dp.candidates`) — in the same backward pass, and each
     motion is evaluated and polished like the DP's own. The result is the
@@ -143,6 +147,16 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     (``meta.retry`` reports both; the result's ``meta.grid`` is the grid of the
     one returned, ``meta.timings["retry"]`` the time of the solves not returned).
 
+    For r = 1 with ``candidates`` None the returned motion's end is then held
+    against the DP's cost-to-come at rest (the lattice run forward in time, an
+    independent ranking of the ends): where its lowest valley is another than
+    the one the motion ends in, the DP is solved again with its end there
+    (checked against its prediction the same way) and polished, and the lower
+    ok objective is returned (``meta.other_end``; ``meta.timings["other_end"]``:
+    the check and the solve not returned). A coarse lattice can rank the basins
+    of the discretised problem wrongly next to a constraint boundary
+    (docs/benchmarks.md); the two passes rarely agree on a wrong one.
+
     Before anything is allocated, the memory the solve needs is estimated
     from the grid's sizes (:mod:`jdt_pin.dp.resources`) and compared with
     ``max_memory`` [bytes] or, when None, the memory available on the machine.
@@ -156,8 +170,22 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     """
     tables: dict = {}
     result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, tables=tables)
+    if problem.redundancy.r != 1:
+        return result
+    result = _retried(problem, preset, progress, polish, max_memory, candidates, seeds, result, tables)
+    if candidates is None:
+        result = _other_end(problem, preset, progress, polish, max_memory, result, tables)
+    return result
+
+
+def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds, result: Result,
+             tables: dict, end: np.ndarray | None = None) -> Result:
+    """``result`` (r = 1), or the solve repeated where its DP motion and its prediction disagree (:func:`solve`).
+
+    ``end``: the end the solve of ``result`` was restricted to (:func:`_solve_once`), kept in the repeat.
+    """
     before, predicted = _dp_motion_objective(result), result.meta.objective_dp
-    if problem.redundancy.r != 1 or before is None or predicted is None:  # (r >= 2 lands without edges)
+    if before is None or predicted is None:
         return result
     if before > RETRY * max(predicted, 0.0):
         kind, again = "close_folds", (preset, True)
@@ -173,7 +201,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     # valid and beats the first DP motion
     try:
         retry = _solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
-                            close_folds=again[1], polish_below=before, tables=tables)
+                            close_folds=again[1], polish_below=before, tables=tables, end=end)
     except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
         return result.with_meta(retry={"kind": kind, "chosen": "first", "skipped": str(exc)})
     second = _dp_motion_objective(retry)
@@ -186,6 +214,49 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     timings = dict(returned.meta.timings)
     timings["retry"] = float(sum((retry if returned is result else result).meta.timings.values()))
     return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset)
+
+
+def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, result: Result,
+               tables: dict) -> Result:
+    """``result`` (r = 1), or the DP's motion to another end where its cost-to-come says that end is lower.
+
+    The DP's cost-to-come at rest (:func:`~jdt_pin.dp.candidates.cost_to_come`: the same lattice run forward
+    in time) ranks the ends independently of the backward pass's values. Where the lowest valley of it is not
+    the one the returned motion ends in (:func:`~jdt_pin.dp.candidates.other_valley`), the DP is solved again
+    with its end there, polished, and the lower ok objective is returned. ``meta.other_end`` reports the check.
+    """
+    if not len(result.t) or result.meta.objective_dp is None:  # no DP motion to hold against
+        return result
+    begin = time.perf_counter()
+    grid = problem.grid(preset)
+    lattice = discretise(problem, grid)
+    backend = (R1Backend if lattice.continuous_control else NDBackend)(problem, lattice)
+    table = _knot_table(problem, grid, lattice, progress, tables)
+    land = _landing_positions(problem, grid, lattice, backend, table)
+    come = np.where(land, cost_to_come(problem, lattice, backend, table, progress), np.inf)
+    x_end = float(problem.robot.coordinates(result.q[-1])[problem.redundancy.independent_index][0])
+    own, other = other_valley(come, lattice.positions[:, 0], x_end)
+    report = {"end": x_end, "objective": float(result.objective),
+              "valley": None if own is None else {"end": float(lattice.positions[own, 0]),
+                                                  "cost_to_come": float(come[own])},
+              "other": None, "chosen": "own"}
+    check = time.perf_counter() - begin
+    if other is None:
+        return result.with_meta(other_end=report, timings={**result.meta.timings, "other_end": check})
+    end = lattice.positions[other]
+    second = _solve_once(problem, preset, progress, polish, max_memory, 0, (), tables=tables, end=end)
+    second = _retried(problem, preset, progress, polish, max_memory, 0, (), second, tables, end)
+    report["other"] = {"end": float(end[0]), "cost_to_come": float(come[other]), "status": second.status.value,
+                       "objective": float(second.objective) if len(second.t) else None,
+                       "objective_dp": second.meta.objective_dp, "objective_before": _dp_motion_objective(second)}
+    chosen = len(second.t) and _best([result, second]) == 1
+    report["chosen"] = "other" if chosen else "own"
+    returned, other_solve = (second, result) if chosen else (result, second)
+    timings = {**returned.meta.timings, "other_end": check + float(sum(other_solve.meta.timings.values()))}
+    if chosen:
+        return second.with_meta(other_end=report, timings=timings, preset=result.meta.preset,
+                                retry=result.meta.retry)
+    return result.with_meta(other_end=report, timings=timings)
 
 
 #: r = 1: where the DP's motion costs more than RETRY times the DP's prediction, the solve is repeated with the
@@ -207,11 +278,14 @@ def _dp_motion_objective(result: Result) -> float | None:
 
 
 def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds,
-                close_folds: bool = False, polish_below: float = math.inf, tables: dict | None = None) -> Result:
+                close_folds: bool = False, polish_below: float = math.inf, tables: dict | None = None,
+                end: np.ndarray | None = None) -> Result:
     """:func:`solve` once; ``close_folds``: :func:`~jdt_pin.dp.stage.position_edges`'s.
 
     With a finite ``polish_below`` nothing is polished unless the DP's own motion is valid and its objective
     below it. ``tables``: knot tables of earlier solves of the problem, by range and speeds (read and filled).
+    With ``end`` (r,) the DP's own end is restricted to the position nodes within a grid step of it
+    (:func:`~jdt_pin.dp.candidates.near`).
     """
     if polish not in (True, False, *OBJECTIVES):
         raise ArgumentError(f"polish must be True, False or one of {format_choices(OBJECTIVES)}, got {polish!r}")
@@ -231,31 +305,15 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
 
     # 1. precompute -------------------------------------------------------
     start = time.perf_counter()
-    bounds = table_bounds(problem, grid)
-    speeds = np.max(np.abs(lattice.velocities), axis=0)  # (r,)
-    key = (tuple(map(tuple, bounds)), tuple(speeds.tolist()))
-    table = (tables or {}).get(key)
-    if table is None:
-        bar = progress_bar(progress, 1, "IK/dynamics knots")
-        done = [0]
-
-        def report(n_done, total):
-            bar.total = total
-            bar.update(n_done - done[0])
-            done[0] = n_done
-
-        table = DynamicsTable(problem.redundancy, problem.q0, bounds, problem.task.duration,
-                              grid.knot_position_step, grid.knot_dt, report, clearance=problem.clearance)
-        table.mark_rough(weighted_torques(problem, speeds, problem.task.duration))
-        bar.close()
-        if tables is not None:
-            tables[key] = table
+    table = _knot_table(problem, grid, lattice, progress, tables)
     timings["precompute"] = time.perf_counter() - start
 
     # 2. backward (the DP's own end, and each candidate end) -------------
     start = time.perf_counter()
     positions, velocities = lattice.positions, lattice.velocities
     land = _landing_positions(problem, grid, lattice, backend, table)
+    if end is not None:
+        land &= near(lattice, end)
     if n_candidates:
         begin = time.perf_counter()
         ends, come = candidate_ends(problem, lattice, backend, table, land, n_candidates, progress)
@@ -464,6 +522,31 @@ def _best(results: list[Result]) -> int:
 
 #: Objectives closer than this (relative) are the same optimum (:func:`_best`).
 SAME_OBJECTIVE = 1e-9
+
+
+def _knot_table(problem: Problem, grid: Grid, lattice: StateGrid, progress: bool,
+                tables: dict | None) -> DynamicsTable:
+    """The knot table of a solve on ``grid``: from ``tables`` (by range and speeds) where an earlier solve built it."""
+    bounds = table_bounds(problem, grid)
+    speeds = np.max(np.abs(lattice.velocities), axis=0)  # (r,)
+    key = (tuple(map(tuple, bounds)), tuple(speeds.tolist()))
+    table = (tables or {}).get(key)
+    if table is None:
+        bar = progress_bar(progress, 1, "IK/dynamics knots")
+        done = [0]
+
+        def report(n_done, total):
+            bar.total = total
+            bar.update(n_done - done[0])
+            done[0] = n_done
+
+        table = DynamicsTable(problem.redundancy, problem.q0, bounds, problem.task.duration,
+                              grid.knot_position_step, grid.knot_dt, report, clearance=problem.clearance)
+        table.mark_rough(weighted_torques(problem, speeds, problem.task.duration))
+        bar.close()
+        if tables is not None:
+            tables[key] = table
+    return table
 
 
 def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):

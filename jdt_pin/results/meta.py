@@ -35,6 +35,12 @@ key                  content (SI units)
                      ``objective``, ``objective_dp`` and ``objective_before`` (its DP motion's), and
                      ``chosen`` (``"first"`` or ``"second"``: the lower valid objective); where the
                      finer grid would not fit in memory, ``skipped`` (why) instead of ``second``
+``other_end``        (r = 1, ``candidates`` None) the check of the returned motion's end against the DP's
+                     cost-to-come at rest (:func:`jdt_pin.dp.driver._other_end`): ``end`` and ``objective``
+                     (the motion's end position and objective), ``valley`` (the ``end`` node and ``cost_to_come`` of the valley it
+                     lies in), ``other`` (None: no lower valley; else its ``end``, ``cost_to_come``,
+                     and the DP solved to it: ``status``, ``objective``, ``objective_dp``,
+                     ``objective_before``), ``chosen`` (``"own"`` or ``"other"``)
 ``candidates``       the other ends and the seeds a DP solve polished (:mod:`jdt_pin.dp.candidates`,
                      :mod:`jdt_pin.dp.seeds`): ``count`` (other ends asked for); ``own``:
                      the DP's own end's ``status``, ``objective``, ``objective_dp`` (its
@@ -370,6 +376,7 @@ class ResultMeta(_Section):
     policy_compressed: bool | None = None
     guarded_steps: int | None = None
     retry: dict | None = None
+    other_end: dict | None = None
     candidates: dict | None = None
     method: str | None = None
     integration_step: float | None = None

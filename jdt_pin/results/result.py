@@ -149,6 +149,13 @@ class Result:
                 lines.append(f"retry: the DP's motion {first['objective_before']:.6g} against its prediction "
                              f"{first['objective_dp']:.6g}; solved again with {how}: {second['objective']:.6g} "
                              f"against {first['objective']:.6g}, the {m.retry['chosen']} returned")
+            other = (m.other_end or {}).get("other")
+            if other:
+                lines.append(f"other end: the cost-to-come is lower at {other['end']:.4g} "
+                             f"({other['cost_to_come']:.6g} against {m.other_end['valley']['cost_to_come']:.6g} "
+                             f"in the valley of the end {m.other_end['end']:.4g}); the DP solved to it: "
+                             f"{other['objective'] if other['objective'] is not None else other['status']}, "
+                             f"the {m.other_end['chosen']} end returned")
             if m.polish is not None:
                 po = m.polish
                 seed = (m.candidates or {}).get("chosen_seed")
