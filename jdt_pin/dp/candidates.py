@@ -55,10 +55,11 @@ def candidate_count(problem: Problem, candidates: int | None) -> int:
 
 
 def cost_to_come(problem: Problem, lattice: StateGrid, backend, table: DynamicsTable,
-                 progress: bool = False) -> np.ndarray:
+                 progress: bool = False, kept=None) -> np.ndarray:
     """C_N at rest (n_pos,): the DP's least cost from the start to rest at each position node at T (inf: none).
 
-    The backward kernel run forward in time on the negated velocities (module docstring); ``progress``: a bar.
+    The backward kernel run forward in time on the negated velocities (module docstring); ``progress``: a bar;
+    ``kept(k)``: the position nodes' data at ``lattice.times[k]`` where a backward pass kept it (else None).
     """
     N, times = lattice.n_steps, lattice.times
     bar = progress_bar(progress, N, "cost-to-come (other ends)")
@@ -66,8 +67,9 @@ def cost_to_come(problem: Problem, lattice: StateGrid, backend, table: DynamicsT
     C[lattice.start, lattice.rest] = 0.0
     unused = np.zeros(lattice.shape[0], dtype=bool)
     for k in range(N):
-        nodes = backend.prepare(build_stage(problem, table.nodes(times[k + 1], lattice.positions),
-                                            -lattice.velocities))
+        data = kept(k + 1) if kept is not None else None
+        data = table.nodes(times[k + 1], lattice.positions) if data is None else data
+        nodes = backend.prepare(build_stage(problem, data, -lattice.velocities))
         C, _, _ = backend.backward(nodes, C, False, unused)
         bar.update(1)
     bar.close()

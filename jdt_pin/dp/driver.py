@@ -233,7 +233,10 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     backend = (R1Backend if lattice.continuous_control else NDBackend)(problem, lattice)
     table = _knot_table(problem, grid, lattice, progress, tables)
     land = _landing_positions(problem, grid, lattice, backend, table)
-    come = np.where(land, cost_to_come(problem, lattice, backend, table, progress), np.inf)
+    kept = _kept_nodes(tables, table, lattice) or {}
+    if len(kept) < lattice.n_steps:  # not kept (too large, or the first solve was not on this lattice)
+        kept = {}
+    come = np.where(land, cost_to_come(problem, lattice, backend, table, progress, kept.get), np.inf)
     x_end = float(problem.robot.coordinates(result.q[-1])[problem.redundancy.independent_index][0])
     own, other = other_valley(come, lattice.positions[:, 0], x_end)
     report = {"end": x_end, "objective": float(result.objective),
@@ -334,8 +337,11 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
     bar = progress_bar(progress, N, "backward pass" if len(lands) == 1 else f"backward pass ({len(lands)} ends)")
     infeasible_stage = None
     transitions = 0
+    kept = _kept_nodes(tables, table, lattice)  # the stages' node data for the end's check, where it is small
     for k in range(N - 1, -1, -1):
         data = table.nodes(times[k], positions)
+        if kept is not None and _size(data) * N <= KEEP_NODES:
+            kept[k] = _read_only(data)
         nodes = backend.prepare(build_stage(problem, data, velocities))
         if backend.uses_edges:
             edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data),
@@ -547,6 +553,32 @@ def _knot_table(problem: Problem, grid: Grid, lattice: StateGrid, progress: bool
         if tables is not None:
             tables[key] = table
     return table
+
+
+#: The backward pass keeps its stages' node data (r = 1) for the check of the end (:func:`_other_end`, whose
+#: cost-to-come pass asks the same positions at the same times) while they take at most this many bytes.
+KEEP_NODES = 32 * 2**20
+
+
+def _kept_nodes(tables: dict | None, table: DynamicsTable, lattice: StateGrid) -> dict | None:
+    """The dict of kept node data (stage index -> NodeData) of ``lattice`` on ``table`` in ``tables``, or None."""
+    if tables is None or lattice.r != 1:
+        return None
+    key = ("nodes", id(table), lattice.positions.tobytes(), lattice.times.tobytes())
+    return tables.setdefault(key, {})
+
+
+def _read_only(data):
+    """``data`` (a NodeData) with its arrays read-only: kept data cannot be changed by a later user."""
+    for array in (data.ok, data.coords, data.slack, *data.poly):
+        if isinstance(array, np.ndarray):
+            array.flags.writeable = False
+    return data
+
+
+def _size(data) -> int:
+    """Bytes of a NodeData's arrays."""
+    return sum(a.nbytes for a in (data.ok, data.coords, data.slack, *data.poly) if isinstance(a, np.ndarray))
 
 
 def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):
