@@ -108,6 +108,21 @@ def other_basin_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
 
 
+def coarse_basin_arm(folder: Path, criterion: str):
+    """A 3R arm whose best motion the ``auto`` lattice does not resolve: the polish gains 14 % in a worse basin.
+
+    ``scripts/bench_local.py`` seed 17, case 1 (wrist independent): P2 of the DP's motion 790.4, polished
+    681.2; the best motion stretches the elbow to 0.19 rad of its fold. With the position step halved the
+    DP's motion costs 657.2 and polishes to 598.244, a local optimiser's best (from the minimum-velocity
+    scheme's motion).
+    """
+    lengths = [0.780816238149959, 0.6422130895232815, 0.750827876960752]
+    masses = [10.62035036237367, 5.488155545829247, 11.910656220413976]
+    q0 = [0.4132378060641648, 1.5856551490921258, 0.4486342305077733]
+    end, duration = [0.3508612999354538, 0.36654305221960626], 1.2187862355096568
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
+
+
 def planar3_spec(**grid):
     """The paper's problem file as plain data; with ``grid`` given, its only preset is ``test``."""
     spec = tomllib.loads(PLANAR3_TOML.read_text())

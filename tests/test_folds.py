@@ -1,12 +1,12 @@
-"""The driver's retries where the DP's motion and its prediction disagree: folds closed, or positions refined."""
+"""The driver's retries: the DP's motion against its prediction (folds closed, positions refined), the polish's gain."""
 
 from __future__ import annotations
 
 import numpy as np
-from conftest import curved_values_arm, fold_landing_arm
+from conftest import coarse_basin_arm, curved_values_arm, fold_landing_arm
 
 from jdt_pin import solve
-from jdt_pin.dp.driver import RETRY
+from jdt_pin.dp.driver import POLISH_GAIN, RETRY
 from jdt_pin.dp.polish import polish
 from jdt_pin.dp.seeds import seed_motion
 from jdt_pin.dp.table import DynamicsTable
@@ -81,3 +81,28 @@ def test_a_retry_that_would_not_fit_in_memory_is_skipped_and_the_first_solve_sta
     result = solve(problem, grid, polish=False, max_memory=0.5 * (first + second))
     assert result.ok and result.meta.retry["kind"] == "finer_positions" and result.meta.retry["chosen"] == "first"
     assert "max_memory" in result.meta.retry["skipped"] and "retry: not run" in result.summary()
+
+
+def test_a_motion_the_polish_lowers_much_is_solved_again_on_finer_positions_and_may_change_basin(tmp_path):
+    problem = coarse_basin_arm(tmp_path, "torque")
+    grid = problem.grid("auto")
+    result = solve(problem, grid)
+    retry = result.meta.retry
+    assert retry is not None and retry["kind"] == "finer_positions" and retry["cause"] == "polish"
+    first, second = retry["first"], retry["second"]
+    # the prediction alone would not have asked for it; the polish's gain did
+    assert first["objective_before"] * RETRY > first["objective_dp"] > first["objective_before"] / RETRY
+    assert first["objective"] < (1 - POLISH_GAIN) * first["objective_before"]
+    assert retry["chosen"] == "second" and result.ok and result.objective == second["objective"]
+    assert result.objective < 0.9 * first["objective"]  # another basin, not the same optimum polished again
+    # an independent local optimum: the SQP polish from the minimum-velocity scheme's motion
+    rmap = problem.redundancy
+    N, dt = grid.stages(problem.task.duration)
+    times = dt * np.arange(N + 1)
+    ranges = [[grid.joints[n].position.lower, grid.joints[n].position.upper] for n in rmap.independent_joints]
+    table = DynamicsTable(rmap, problem.q0, ranges, problem.task.duration, grid.knot_position_step, grid.knot_dt)
+    start = evaluate_motion(problem, times, *seed_motion(problem, times, "min_velocity"),
+                            problem_meta(problem, "local-start"))
+    local = polish(problem, start, grid, table)
+    assert local.ok and result.objective <= local.objective * 1.005
+    assert "the polish took the DP's motion from" in result.summary()

@@ -187,28 +187,31 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     before, predicted = _dp_motion_objective(result), result.meta.objective_dp
     if before is None or predicted is None:
         return result
+    polished = result.meta.polish is not None and result.ok and result.objective < (1.0 - POLISH_GAIN) * before
     if before > RETRY * max(predicted, 0.0):
-        kind, again = "close_folds", (preset, True)
-    elif RETRY * before < predicted:
+        kind, cause, again = "close_folds", "prediction", (preset, True)
+    elif RETRY * before < predicted or polished:
         grid = problem.grid(preset)
         finer = replace(grid, joints={name: replace(joint, position=replace(joint.position,
                                                                               step=joint.position.step / 2))
                                       for name, joint in grid.joints.items()})
+        cause = "prediction" if RETRY * before < predicted else "polish"
         kind, again = "finer_positions", (finer, False)
     else:
         return result
-    # the DP again (on the same knot table where its range is the same), polished only where its motion is
-    # valid and beats the first DP motion
+    # the DP again (on the same knot table where its range is the same); after a prediction's miss polished only
+    # where its motion is valid and beats the first DP motion, after a polish's gain always (the basin may differ)
+    below = before if cause == "prediction" else math.inf
     try:
         retry = _solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
-                            close_folds=again[1], polish_below=before, tables=tables, end=end)
+                            close_folds=again[1], polish_below=below, tables=tables, end=end)
     except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
-        return result.with_meta(retry={"kind": kind, "chosen": "first", "skipped": str(exc)})
+        return result.with_meta(retry={"kind": kind, "cause": cause, "chosen": "first", "skipped": str(exc)})
     second = _dp_motion_objective(retry)
-    better = second is not None and second < before
+    better = second is not None and second < below
     chosen = "second" if better and _best([result, retry]) == 1 else "first"
     returned = retry if chosen == "second" else result
-    report = {"kind": kind, "chosen": chosen, **{
+    report = {"kind": kind, "cause": cause, "chosen": chosen, **{
         name: {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
                "objective_before": _dp_motion_objective(r)} for name, r in (("first", result), ("second", retry))}}
     timings = dict(returned.meta.timings)
@@ -268,6 +271,11 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
 #: random arms: 1.5 to 50 times apart next to a fold, 0.3 to 0.7 where the values curve within a cell
 #: (docs/benchmarks.md).
 RETRY = 1.25
+#: r = 1: where the polish lowers the DP's motion's objective by more than this fraction, the lattice does not
+#: resolve the problem's optimum: the solve is repeated with the position step halved (:func:`solve`), and the
+#: lower objective returned. On planar3's ``default`` grid the polish gains 0.06 %; on random arms' ``auto``
+#: grids a third of the rows gain more than 5 %, and there a finer DP can find another basin (docs/benchmarks.md).
+POLISH_GAIN = 0.05
 
 
 def _dp_motion_objective(result: Result) -> float | None:

@@ -28,10 +28,12 @@ key                  content (SI units)
                      landed where no solve may stand, replaced by the guard (DP
                      results whose stage values were kept; :func:`jdt_pin.dp.driver._guarded`)
 ``retry``            present where (r = 1) the DP's motion and its prediction disagreed by more than
-                     :data:`~jdt_pin.dp.driver.RETRY` and the solve was repeated: ``kind``
-                     (``"close_folds"``: the motion cost more, the landings towards a fold of the
-                     inverse kinematics closed; ``"finer_positions"``: it cost less, the position
-                     step halved), ``first`` and ``second``, each solve's ``status``,
+                     :data:`~jdt_pin.dp.driver.RETRY`, or the polish lowered the motion's objective by
+                     more than :data:`~jdt_pin.dp.driver.POLISH_GAIN`, and the solve was repeated:
+                     ``kind`` (``"close_folds"``: the motion cost more, the landings towards a fold of
+                     the inverse kinematics closed; ``"finer_positions"``: it cost less or the polish
+                     gained, the position step halved), ``cause`` (``"prediction"`` or ``"polish"``),
+                     ``first`` and ``second``, each solve's ``status``,
                      ``objective``, ``objective_dp`` and ``objective_before`` (its DP motion's), and
                      ``chosen`` (``"first"`` or ``"second"``: the lower valid objective); where the
                      finer grid would not fit in memory, ``skipped`` (why) instead of ``second``

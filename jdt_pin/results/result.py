@@ -146,8 +146,11 @@ class Result:
             elif m.retry:
                 first, second = m.retry["first"], m.retry["second"]
                 how = "the cells past a fold closed" if m.retry["kind"] == "close_folds" else "the position step halved"
-                lines.append(f"retry: the DP's motion {first['objective_before']:.6g} against its prediction "
-                             f"{first['objective_dp']:.6g}; solved again with {how}: {second['objective']:.6g} "
+                why = (f"the polish took the DP's motion from {first['objective_before']:.6g} to "
+                       f"{first['objective']:.6g}" if m.retry.get("cause") == "polish" else
+                       f"the DP's motion {first['objective_before']:.6g} against its prediction "
+                       f"{first['objective_dp']:.6g}")
+                lines.append(f"retry: {why}; solved again with {how}: {second['objective']:.6g} "
                              f"against {first['objective']:.6g}, the {m.retry['chosen']} returned")
             other = (m.other_end or {}).get("other")
             if other:
