@@ -142,7 +142,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     closed (``close_folds`` of :func:`~jdt_pin.dp.stage.position_edges`);
     where it costs less than the prediction / :data:`RETRY` — values that curve
     within a cell, which the interpolation overestimates — with the grid's
-    position step halved. The second DP's motion is polished only where it is
+    position step halved; so it is where the polish lowers the DP's motion's
+    objective by more than :data:`POLISH_GAIN` (the lattice does not resolve
+    the optimum; the finer DP's motion is then polished whatever its DP
+    objective). The second DP's motion is polished only where it is
     below the first's, and the lower valid objective of the two is returned
     (``meta.retry`` reports both; the result's ``meta.grid`` is the grid of the
     one returned, ``meta.timings["retry"]`` the time of the solves not returned).
@@ -255,7 +258,7 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     report["other"] = {"end": float(end[0]), "cost_to_come": float(come[other]), "status": second.status.value,
                        "objective": float(second.objective) if len(second.t) else None,
                        "objective_dp": second.meta.objective_dp, "objective_before": _dp_motion_objective(second)}
-    chosen = len(second.t) and _best([result, second]) == 1
+    chosen = bool(len(second.t)) and _best([result, second]) == 1
     report["chosen"] = "other" if chosen else "own"
     returned, other_solve = (second, result) if chosen else (result, second)
     timings = {**returned.meta.timings, "other_end": check + float(sum(other_solve.meta.timings.values()))}
