@@ -145,8 +145,8 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     position step halved; so it is where the polish lowers the DP's motion's
     objective by more than :data:`POLISH_GAIN` (the lattice does not resolve
     the optimum; the finer DP's motion is then polished whatever its DP
-    objective). The second DP's motion is polished only where it is
-    below the first's, and the lower valid objective of the two is returned
+    objective). After a miss of the prediction the second DP's motion is
+    polished only where it is below the first's; the lower valid objective of the two is returned
     (``meta.retry`` reports both; the result's ``meta.grid`` is the grid of the
     one returned, ``meta.timings["retry"]`` the time of the solves not returned).
 
