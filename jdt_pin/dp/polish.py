@@ -100,6 +100,14 @@ CLEARANCE_SCALE = 0.1
 ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
+#: A round that lowers the objective by less than this (relative) at a point that meets every row ends the
+#: run: the next round starts from the same point with a fresh frame and has been measured to gain no more (on
+#: planar3_pillar P1, 9 rounds on exact node data, 85 s, changed the objective by nothing).
+STALLED = 1e-9
+#: A round that ends outside the rows with an objective above this many times its start's has diverged (SLSQP's
+#: linearisation failed there: on planar3_pillar P1's exact node data the objective went from 1278 to 1.6e5,
+#: then to 5e19 over 8 more rounds, 85 s): the run ends at that round's start.
+DIVERGED = 10.0
 #: Re-centrings of the corridors at most, while one of their bounds holds the polished motion back.
 CORRIDOR_ROUNDS = 4
 #: On exact node data a corridor is widened by up to this many of its steps (a quarter knot step each: two
@@ -419,6 +427,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
                 raise StopIteration
     v = a0.ravel().copy()
     rounds, iterations, message, success, kkt = 0, 0, "", False, None
+    J_round = J0  # the objective at the start of the round
     while rounds < MAX_ROUNDS:
         rounds += 1
         _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
@@ -438,6 +447,13 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
         v = frame["origin"] + frame["T"] @ res.x
         a = v.reshape(N, r)
         J, G, dJ, dG, _, ok = model.evaluate(a)
+        if np.any(G < -MARGIN) and J > DIVERGED * max(abs(J_round), 1e-300):
+            v = frame["origin"]
+            a = v.reshape(N, r)
+            J, G, dJ, dG, _, ok = model.evaluate(a)
+            message, success = f"diverged: a round ended outside the rows at {DIVERGED:g}x its start's objective", False
+            kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
+            break
         kkt = None
         if moved and joined[0] is None and np.any(G[~working] < 0.0):
             continue  # rows outside the working set were violated: add them and go on
@@ -446,6 +462,10 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
             success, message = True, f"first-order conditions met (residual {kkt:.2g} < {CONVERGED:g})"
         if success or iterations >= maxiter or not moved or joined[0] is not None:
             break  # a round that did not move would be repeated exactly: same point, frame and working set
+        if np.all(G > -MARGIN) and J_round - J < STALLED * max(abs(J_round), 1e-300):
+            message = f"stalled: a round lowered the objective by less than {STALLED:g} (relative)"
+            break
+        J_round = J
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
     return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0])
