@@ -514,3 +514,19 @@ def test_a_first_solve_with_an_empty_cache_compiles_and_a_second_loads(tmp_path)
     assert int(misses1) >= 1 and int(hits2) >= 1 and int(misses2) == 0
     assert any((tmp_path / "numba").glob("jdt_pin-*/**/*.nbi"))
     assert runs[1][0] < runs[0][0]  # loading is faster than compiling
+
+
+def test_a_round_that_diverges_on_exact_node_data_ends_the_run_at_its_start():
+    # planar3_pillar P1: the table's optimum is not the exact model's (first-order residual 0.68), and SLSQP
+    # on exact data diverged (1278 -> 1.6e5 -> 5e19 over 9 rounds, 85 s) before the guard
+    problem = load_problem("planar3_pillar").with_criterion("disturbance")
+    dp = solve(problem, polish=False, candidates=0)
+    grid = problem.grid("default")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt, clearance=problem.clearance)
+    polished = polish_module.polish(problem, dp, grid, table)
+    report = polished.meta.polish.optimizer
+    assert report["exact_kkt_residual"] > polish_module.EXACT_KKT  # the exact phase ran
+    assert report["exact_rounds"] == 1  # and ended after the round that diverged
+    assert polished.ok and polished.meta.polish.accepted and polished.objective < 0.99 * dp.objective
+    assert report["success"]  # the table phase's converged optimum is returned
