@@ -239,9 +239,7 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     backend = (R1Backend if lattice.continuous_control else NDBackend)(problem, lattice)
     table = _knot_table(problem, grid, lattice, progress, tables)
     land = _landing_positions(problem, grid, lattice, backend, table)
-    kept = _kept_nodes(tables, table, lattice) or {}
-    if len(kept) < lattice.n_steps:  # not kept (too large, or the first solve was not on this lattice)
-        kept = {}
+    kept = _kept_nodes(tables, table, lattice) or {}  # stages not kept (too large, another lattice) are computed
     come = np.where(land, cost_to_come(problem, lattice, backend, table, progress, kept.get), np.inf)
     x_end = float(problem.robot.coordinates(result.q[-1])[problem.redundancy.independent_index][0])
     own, other = other_valley(come, lattice.positions[:, 0], x_end)
@@ -579,17 +577,21 @@ def _kept_nodes(tables: dict | None, table: DynamicsTable, lattice: StateGrid) -
     return tables.setdefault(key, {})
 
 
+def _arrays(data) -> list:
+    """The arrays of a NodeData (its slack may be None)."""
+    return [a for a in (data.ok, data.coords, data.slack, *data.poly) if isinstance(a, np.ndarray)]
+
+
 def _read_only(data):
     """``data`` (a NodeData) with its arrays read-only: kept data cannot be changed by a later user."""
-    for array in (data.ok, data.coords, data.slack, *data.poly):
-        if isinstance(array, np.ndarray):
-            array.flags.writeable = False
+    for array in _arrays(data):
+        array.flags.writeable = False
     return data
 
 
 def _size(data) -> int:
     """Bytes of a NodeData's arrays."""
-    return sum(a.nbytes for a in (data.ok, data.coords, data.slack, *data.poly) if isinstance(a, np.ndarray))
+    return sum(a.nbytes for a in _arrays(data))
 
 
 def _landing_positions(problem: Problem, grid: Grid, lattice: StateGrid, backend, table: DynamicsTable):

@@ -101,8 +101,8 @@ ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
 #: A round that lowers the objective by less than this (relative) at a point that meets every row ends the
-#: run: the next round starts from the same point with a fresh frame and has been measured to gain no more (on
-#: planar3_pillar P1, 9 rounds on exact node data, 85 s, changed the objective by nothing).
+#: run: the next round would start from the same point with a fresh frame only. (A safeguard: on the shipped
+#: problems and 108 random-arm rows it changed no objective; planar3_pillar P1's 85 s were ended by DIVERGED.)
 STALLED = 1e-9
 #: A round that ends outside the rows with an objective above this many times its start's has diverged (SLSQP's
 #: linearisation failed there: on planar3_pillar P1's exact node data the objective went from 1278 to 1.6e5,
