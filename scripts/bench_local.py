@@ -230,6 +230,9 @@ def main(argv=None) -> int:
                         help="only the DP + polish (no local starts, no IPOPT): to compare two versions of the solver")
     parser.add_argument("--candidates", type=int, default=None,
                         help="other ends the solve polishes (default: the solve's own, 3 for r >= 2, 0 for r = 1)")
+    parser.add_argument("--seeds", default=None,
+                        help="local seeds the solve polishes beside the DP's motion (comma-separated names, or "
+                             "'none'; default: the solve's own)")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     use_ipopt = not args.no_ipopt and not args.solve_only and args.objective == "samples"
@@ -249,9 +252,9 @@ def main(argv=None) -> int:
                 problem = base.with_criterion(criterion)
                 grid = problem.grid("auto") if args.preset == "auto" else scaled_default(problem)
                 start = time.perf_counter()
-                result = solve(problem, grid, polish=args.objective, candidates=args.candidates)
+                result = solve(problem, grid, polish=args.objective, candidates=args.candidates, seeds=args.seeds)
                 elapsed = time.perf_counter() - start
-                dp = (solve(problem, grid, polish=False, candidates=args.candidates)
+                dp = (solve(problem, grid, polish=False, candidates=args.candidates, seeds=args.seeds)
                       if args.objective == "continuous" else None)
                 own = (result.meta.candidates or {}).get("own")
                 dp = measure(problem, dp, "continuous") if dp is not None and dp.ok else (

@@ -534,11 +534,12 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             return found
         return _widened(m.table, times, x, _containing(m.table, times, x, found), x_range, step)
 
-    def exact_model(a, warm):  # the model on exact node data, warm-started from configurations ``warm``
+    def exact_model(a, warm, widen=True):  # the model on exact node data, warm-started from configurations ``warm``
         exact = copy.copy(model)
         exact.table = ExactNodes(rmap, times, warm, clearance=problem.clearance)
         if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
-            exact.corridor = corridor(exact, model.states(a)[0], True)
+            exact.corridor = corridor(exact, model.states(a)[0], True) if widen else \
+                np.broadcast_to(x_range, (len(times), *x_range.shape))
         return exact
 
     def in_corridors(m, a, shift):  # _sqp on m; where a corridor bound holds the motion, re-centred there
@@ -599,11 +600,18 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         J0 = run.J_start
         broken = False  # a constraint the table's model meets that the evaluator finds broken
         if run.joined is None:  # a run that joined an optimum found before stops there
-            exact = exact_model(run.a, _configurations(problem, model, run.a))
+            # the exact model's objective does not depend on its corridor; its first-order residual over the
+            # grid's range alone is at least the one within the (narrower) widened corridor, which is built
+            # (exact inverse kinematics at many points) only where the range's residual fails or the exact
+            # phase runs
+            exact = exact_model(run.a, _configurations(problem, model, run.a), widen=False)
             J_exact = exact.evaluate(run.a, derivatives=False)[0]
             broken = motion(run.a).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
+            if partial and (exact_kkt > EXACT_KKT or model_error > EXACT_MODEL_ERROR or broken):
+                exact.corridor = corridor(exact, model.states(run.a)[0], True)
+                exact_kkt = _first_order_residual(exact, run.a, terminal, tol)
         if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
                                                     or broken):
             # the knot table's interpolation error moves the optimum (or puts it past a bound): finish on
