@@ -234,10 +234,10 @@ def test_the_curvature_corrections_interpolate_a_quadratic_exactly(rng):
     for _ in range(300):
         i, j = int(rng.integers(0, len(x) - 1)), int(rng.integers(0, len(w) - 1))
         fx, fw = rng.random(2)
-        value = K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw)
+        value = K._landing_value(V, K.binary_margins(V), C, E, i, fx, j, fw, 0.5)
         # the curvatures are stored in float32: the correction (at most C / 4) is exact to 2^-24 of it
         assert value == pytest.approx(bowl(x[i] + fx * dx, w[j] + fw * dw), rel=0, abs=1e-7 * float(np.abs(C).max()))
-        assert K._landing_value(V, K.binary_margins(V), C, E, i, 0.0, j, 0.0) == V[i, j]
+        assert K._landing_value(V, K.binary_margins(V), C, E, i, 0.0, j, 0.0, 0.5) == V[i, j]
     holed = V.copy()
     holed[5, :] = np.inf  # an infeasible row: the cells of rows 3-4 take the difference of rows 2, 3, 4
     assert K.curvatures(holed)[3, 4, 0] == pytest.approx(K.curvatures(V)[3, 4, 0], rel=1e-6)
@@ -263,16 +263,16 @@ def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
         for _ in range(500):  # on a position node's row: the correction along velocity alone
             row, j, fw = int(rng.integers(0, len(x))), int(rng.integers(0, len(w) - 1)), rng.random()
             cell, fx = (row, 0.0) if row < len(x) - 1 else (row - 1, 1.0)
-            value = K._landing_value(V, K.binary_margins(V), C, E, cell, fx, j, fw)
+            value = K._landing_value(V, K.binary_margins(V), C, E, cell, fx, j, fw, 0.5)
             assert min(V[row, j], V[row, j + 1]) - 1e-9 <= value <= max(V[row, j], V[row, j + 1]) + 1e-9
-    floor = K._landing_value(valley, K.binary_margins(valley), K.curvatures(valley), E, 3, 0.0, 5, 0.5)
+    floor = K._landing_value(valley, K.binary_margins(valley), K.curvatures(valley), E, 3, 0.0, 5, 0.5, 0.5)
     assert floor >= valley[3, 5:7].min()
 
 
-def _plain_landing(V, *args):
+def _plain_landing(V, i, fx, j, fw, min_weight=0.5):
     """_landing_value on a 2 x 2 ``V`` without curvature corrections and with its one cell open."""
     return K._landing_value(V, K.binary_margins(V), np.zeros((2, 2, 2), dtype=np.float32),
-                            np.array([[0.0, 1.0], [1.0, 0.0]]), *args)
+                            np.array([[0.0, 1.0], [1.0, 0.0]]), i, fx, j, fw, min_weight)
 
 
 def test_the_partial_cell_rule_is_the_same_in_both_kernels():

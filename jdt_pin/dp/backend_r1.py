@@ -185,7 +185,7 @@ def _margin_at(Phi, i, fx, j, fw):
 
 
 @njit(cache=True)
-def _landing_value(V, Phi, C, E, i, fx, j, fw, min_weight=0.5):
+def _landing_value(V, Phi, C, E, i, fx, j, fw, min_weight):
     """Cost-to-go at a landing point (cell (i, j), fractions fx, fw) by the rule of :func:`best_control`.
 
     With every corner of non-zero weight feasible: bilinear, less the
@@ -201,7 +201,8 @@ def _landing_value(V, Phi, C, E, i, fx, j, fw, min_weight=0.5):
     below 1/2, a relaxed rule instead: where the feasible corners carry at
     least ``min_weight`` of the weight) and fx lies where the position rules
     hold in the cell's row, ``E[i]`` = [lo, hi]
-    (:func:`jdt_pin.dp.stage.position_edges`).
+    (:func:`jdt_pin.dp.stage.position_edges`). ``min_weight`` is always passed
+    (0.5: the DP's rule), so that the kernel compiles once, not once per call form.
     """
     total = 0.0
     weight = 0.0
@@ -623,7 +624,7 @@ def best_control(x, w, dt, a_lo, a_hi, alpha, beta, u_lo, u_hi, x_min, dx, n_x, 
     fx, fw = fx0 + fx1 * best_u, fw0 + fw1 * best_u
     xi = min(max(math.floor(fx), 0), n_x - 2)
     wj = min(max(math.floor(fw), 0), n_w - 2)
-    best = _landing_value(V_next, Phi, C, E, xi, fx - xi, wj, fw - wj) + s0_ + (s1_ + s2 * best_u) * best_u
+    best = _landing_value(V_next, Phi, C, E, xi, fx - xi, wj, fw - wj, 0.5) + s0_ + (s1_ + s2 * best_u) * best_u
     if curved and best < np.inf:
         reach = _reach(best - low - s_free, s2)
         t0, t1 = max(t0, u_free - reach), min(t1, u_free + reach)
@@ -932,7 +933,7 @@ def backward_stage_reference(axes, controls, nodes, V_next, margins, edges, last
                 wj, fw = cell(w + a * dt, w_min, dw, n_w)
                 if wj < 0:
                     continue
-                value = _landing_value(V_next, margins, C, edges, xi, fx, wj, fw)
+                value = _landing_value(V_next, margins, C, edges, xi, fx, wj, fw, 0.5)
                 if value == np.inf:
                     continue
                 value += (p0[i, j] + p1[i, j] * a + p2[i, j] * a * a) * dt
