@@ -797,9 +797,12 @@ def _lattice_constants(axes, controls):
 
 
 @njit(cache=True, nogil=True)
-def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans, last, land_ok, first, stride, V, Phi,
-                   policy, counts):
-    """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, Phi, policy, counts)."""
+def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans, last, land_ok, with_margins, first,
+                   stride, V, Phi, policy, counts):
+    """:func:`backward_stage` on the position rows first, first + stride, ... (writes V, Phi, policy, counts).
+
+    Without ``with_margins`` Phi holds 1 at feasible nodes and -1 elsewhere (no :func:`node_margin` search).
+    """
     x_grid, w_grid, dt = axes.x, axes.w, axes.dt
     ok, a_lo, a_hi, p0, p1, p2, c_ind, b_ind = nodes
     u_lo, u_step, n_u, torque_control = controls
@@ -830,6 +833,12 @@ def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans
                                             x_min, dx, n_x, w_min, dw, n_w, V_next, Phi_next, C, E, row_low, p0[i, j],
                                             p1[i, j], p2[i, j])
             counts[i] += pieces
+            if not with_margins:
+                if value < np.inf:
+                    V[i, j] = value
+                    Phi[i, j] = 1.0
+                    policy[i, j] = min(max(round((u - u_lo) / u_step), 0), n_u - 1)
+                continue
             margin = node_margin(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min,
                                  dw, n_w, V_next, Phi_next, E, spans, u)
             # a node is feasible exactly where its margin is at least 0 (the two searches agree up to rounding)
@@ -850,7 +859,7 @@ def _threads() -> int:
 
 
 def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads: int | None = None,
-                   margins: np.ndarray | None = None):
+                   margins: np.ndarray | None = None, with_margins: bool = True):
     """One backward step: values, policy codes (n_x, n_w) of stage k, the pieces evaluated, and the margins.
 
     The control is real-valued in [lower, lower + (count - 1) step] of
@@ -861,7 +870,9 @@ def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads:
     :class:`Nodes`. ``V_next``: values of stage k+1 (ignored when ``last``);
     ``margins``: its viability margins (:func:`node_margin`; None:
     :func:`binary_margins` of ``V_next``, the half-weight rule). The margins
-    returned are stage k's (n_x, n_w), for the step before.
+    returned are stage k's (n_x, n_w), for the step before; without ``with_margins`` they only tell
+    feasible (1) from infeasible (-1) nodes, and the values and policy are the same (the margins' search,
+    :func:`node_margin`, is a second sweep of every node's landing line).
     ``land_ok`` (n_x): for the last step, the stage-N positions where the arm
     may come to rest. The rows are shared, interleaved, among ``threads``
     threads (default :func:`_threads`): the compiled kernel releases the GIL,
@@ -878,7 +889,7 @@ def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads:
     C = curvatures(V_next)
     row_low = row_minima(cell_lows(V_next, C))
     spans = margin_spans(Phi_next)
-    args = (axes, controls, nodes, V_next, Phi_next, C, edges, row_low, spans, last, land_ok)
+    args = (axes, controls, nodes, V_next, Phi_next, C, edges, row_low, spans, last, land_ok, bool(with_margins))
     if threads == 1:
         _backward_rows(*args, 0, 1, V, Phi, policy, counts)
     else:
@@ -1035,7 +1046,7 @@ class R1Backend:
         ``margins``: its viability margins (:func:`node_margin`; None: the half-weight rule).
         """
         return backward_stage(self.axes, self.controls, nodes, V_next, self._edges(edges), last, land,
-                              margins=margins)[:3]
+                              margins=margins, with_margins=False)[:3]
 
     def backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges: np.ndarray | None = None,
                       margins: list | None = None):
