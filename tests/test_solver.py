@@ -338,6 +338,20 @@ def test_the_margins_agree_with_the_values():
     assert np.all((M >= -1.0) & (M <= 1.0))
 
 
+def test_a_step_without_margins_gives_the_same_values_and_policy():
+    """``with_margins=False`` (the cost-to-come's step) skips the margins' search, and changes nothing else."""
+    rng = np.random.default_rng(11)
+    x, w, V_next, nodes = _random_stage(rng, 37, 23, True)
+    axes, controls = K.Axes(x, w, 0.03), K.Controls(-10.0, 20.0 / (K.CODES - 1), K.CODES, True)
+    args = (axes, controls, nodes, V_next, _random_edges(rng, len(x), True), False, np.ones(len(x), bool))
+    margins = _soft_margins(rng, V_next)
+    V, policy, pieces, M = K.backward_stage(*args, margins=margins)
+    V_fast, policy_fast, pieces_fast, flags = K.backward_stage(*args, margins=margins, with_margins=False)
+    assert np.isfinite(V).any() and not np.isfinite(V).all()
+    assert np.array_equal(V, V_fast) and np.array_equal(policy, policy_fast) and pieces == pieces_fast
+    assert np.array_equal(flags, np.where(np.isfinite(V), 1.0, -1.0))
+    assert not np.array_equal(M, flags)  # the margins' search does run otherwise
+
 def test_a_slowly_moving_feasible_boundary_is_carried_through_the_cells():
     """The viability margins move the feasible boundary at the speed of the motion, not a cell or nothing.
 
