@@ -351,6 +351,11 @@ class NDBackend:
         return ([v.reshape(shape) for v in V], [c.reshape(shape) for c in policy],
                 evaluated * len(V_next), [None] * len(V_next))
 
+    def start_backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list, edges=None, margins=None):
+        """:meth:`backward_ends`, run now (its kernel is numba-parallel): a function that returns its outputs."""
+        outputs = self.backward_ends(nodes, V_next, last, lands, edges, margins)
+        return lambda: outputs
+
     def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray, edges=None,
                           margins=None):
         """The DP's own minimiser at local node 0 of ``nodes``, the actual state (x, w): its acceleration (r,).

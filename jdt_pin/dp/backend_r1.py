@@ -879,33 +879,67 @@ def backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads:
     and a serial kernel compiles in a fraction of the time of numba's
     ``parallel=True`` (measured in docs/benchmarks.md).
     """
+    threads = min(threads or _threads(), axes.x.shape[0])
+    if threads > 1:
+        return start_backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads, margins,
+                                    with_margins)()
+    args, outputs = _stage_arguments(axes, controls, nodes, V_next, edges, last, land_ok, margins, with_margins)
+    _backward_rows(*args, 0, 1, *outputs)
+    V, Phi, policy, counts = outputs
+    return V, policy, int(counts.sum()), Phi
+
+
+def _stage_arguments(axes, controls, nodes, V_next, edges, last, land_ok, margins, with_margins):
+    """:func:`_backward_rows`' inputs (but its rows) and its outputs (V, Phi, policy, counts), unfilled."""
     n_x, n_w = axes.x.shape[0], axes.w.shape[0]
-    V = np.full((n_x, n_w), np.inf)
-    Phi = np.full((n_x, n_w), -1.0)
-    policy = np.full((n_x, n_w), NONE, dtype=np.uint16)
-    counts = np.zeros(n_x, dtype=np.int64)
-    threads = min(threads or _threads(), n_x)
+    outputs = (np.full((n_x, n_w), np.inf), np.full((n_x, n_w), -1.0), np.full((n_x, n_w), NONE, dtype=np.uint16),
+               np.zeros(n_x, dtype=np.int64))
     Phi_next = binary_margins(V_next) if margins is None else np.ascontiguousarray(margins, dtype=float)
     C = curvatures(V_next)
     row_low = row_minima(cell_lows(V_next, C))
     spans = margin_spans(Phi_next)
-    args = (axes, controls, nodes, V_next, Phi_next, C, edges, row_low, spans, last, land_ok, bool(with_margins))
-    if threads == 1:
-        _backward_rows(*args, 0, 1, V, Phi, policy, counts)
-    else:
-        if not _POOL:
-            _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
+    return (axes, controls, nodes, V_next, Phi_next, C, edges, row_low, spans, last, land_ok, bool(with_margins)), \
+        outputs
+
+
+def start_backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, threads: int | None = None,
+                         margins: np.ndarray | None = None, with_margins: bool = True):
+    """:func:`backward_stage` started on the pool's threads: a function that waits for it and returns its outputs.
+
+    The kernel releases the GIL, so the caller can build the next stage's node data meanwhile (the driver's
+    backward pass does). ``threads``: the kernel's threads (default :func:`_threads`), even 1.
+    """
+    threads = min(threads or _threads(), axes.x.shape[0])
+    args, outputs = _stage_arguments(axes, controls, nodes, V_next, edges, last, land_ok, margins, with_margins)
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=max(threads, 2), thread_name_prefix="jdt_pin-dp"))
+    try:
+        jobs = [_POOL[0].submit(_backward_rows, *args, t, threads, *outputs) for t in range(threads)]
+    except BaseException:
+        _shut_down_pool()
+        raise
+
+    def finish():
         try:
-            jobs = [_POOL[0].submit(_backward_rows, *args, t, threads, V, Phi, policy, counts) for t in range(threads)]
             for job in jobs:
                 job.result()
         except BaseException:
-            # an interrupt, possibly inside Thread.start() of a worker the pool has not yet registered (it
-            # would then never be told to exit, and Python's exit would wait on it for ever): shut the pool
-            # down, which tells every worker, and start a fresh one next time
-            _POOL.pop().shutdown(wait=False, cancel_futures=True)
+            _shut_down_pool()
             raise
-    return V, policy, int(counts.sum()), Phi
+        V, Phi, policy, counts = outputs
+        return V, policy, int(counts.sum()), Phi
+
+    return finish
+
+
+def _shut_down_pool() -> None:
+    """The pool shut down after an interrupt (a fresh one is started next time).
+
+    The interrupt may have landed inside Thread.start() of a worker the pool has not yet registered, which would
+    then never be told to exit (Python's exit would wait on it for ever); the shutdown tells every worker.
+    """
+    if _POOL:
+        _POOL.pop().shutdown(wait=False, cancel_futures=True)
 
 
 @njit(cache=True)
@@ -1057,10 +1091,20 @@ class R1Backend:
         next call. (One kernel call per end: the real-valued control's branch
         and bound is per value function.)
         """
+        return self.start_backward_ends(nodes, V_next, last, lands, edges, margins)()
+
+    def start_backward_ends(self, nodes: Nodes, V_next: list, last: bool, lands: list,
+                            edges: np.ndarray | None = None, margins: list | None = None):
+        """:meth:`backward_ends` started (:func:`start_backward_stage`): a function that waits, returns its outputs."""
         margins = margins or [None] * len(V_next)
-        steps = [backward_stage(self.axes, self.controls, nodes, values, self._edges(edges), last, land,
-                                margins=phi) for values, land, phi in zip(V_next, lands, margins)]
-        return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps), [s[3] for s in steps]
+        started = [start_backward_stage(self.axes, self.controls, nodes, values, self._edges(edges), last, land,
+                                        margins=phi) for values, land, phi in zip(V_next, lands, margins)]
+
+        def finish():
+            steps = [step() for step in started]
+            return [s[0] for s in steps], [s[1] for s in steps], sum(s[2] for s in steps), [s[3] for s in steps]
+
+        return finish
 
     def best_acceleration(self, nodes: Nodes, V_next: np.ndarray, x: np.ndarray, w: np.ndarray,
                           edges: np.ndarray | None = None, margins: np.ndarray | None = None):

@@ -347,25 +347,31 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
     infeasible_stage = None
     transitions = 0
     kept = _kept_nodes(tables, table, lattice)  # the stages' node data for the end's check, where it is small
-    for k in range(N - 1, -1, -1):
+
+    def stage_nodes(k):  # stage k's kernel arrays, and its position edges (for the landings from stage k - 1)
         data = table.nodes(times[k], positions)
         if kept is not None and _size(data) * N <= KEEP_NODES:
             kept[k] = _read_only(data)
-        nodes = backend.prepare(build_stage(problem, data, velocities))
         if backend.uses_edges:
             edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data),
-                                      close_folds).astype(
-                np.float16)
-        del data
-        V_next, codes, covered, margins = backend.backward_ends(nodes, V_next, k == N - 1, lands,
-                                                                 _edges_at(edges, k + 1), margins)
+                                      close_folds).astype(np.float16)
+        return backend.prepare(build_stage(problem, data, velocities))
+
+    nodes = stage_nodes(N - 1)
+    for k in range(N - 1, -1, -1):
+        # stage k's kernel (GIL-free, r = 1) runs while this thread builds stage k - 1's node data; two stages'
+        # node arrays are alive at a time, none beyond
+        finish = backend.start_backward_ends(nodes, V_next, k == N - 1, lands, _edges_at(edges, k + 1), margins)
+        try:
+            nodes = stage_nodes(k - 1) if k > 0 else None
+        finally:
+            V_next, codes, covered, margins = finish()
         for c in range(len(lands)):
             policies[c].store(k, codes[c])
             if values[c] is not None:
                 values[c].store(k, V_next[c], margins[c])
         del codes
         transitions += int(covered)
-        del nodes  # this stage's node arrays are not kept
         if infeasible_stage is None and not np.isfinite(V_next[0]).any():
             infeasible_stage = k
         bar.update(1)
