@@ -221,3 +221,19 @@ def test_nodes_next_to_rough_knots_are_interpolated_linearly(paper):
         assert inside  # linear: within its four knots (a cubic may overshoot them)
         assert table.rough[max(0, k - 2):k + 4, max(0, lower[i] - 2):lower[i] + 4].any()  # a stencil's rough knot
     assert changed > 0
+
+
+def test_the_last_time_slice_is_kept_read_only_and_follows_the_roughness(paper):
+    """at_time keeps the slice of the last time asked (read-only); a new roughness or another time recomputes it."""
+    task, rmap, q0 = paper
+    table = DynamicsTable(rmap, q0, [[-1.5, 1.5]], task.duration, 0.1, 0.1)
+    first = table.at_time(0.37)
+    assert table.at_time(0.37) is first
+    assert all(not a.flags.writeable for a in first)
+    fresh = table._at_time(0.37)
+    for kept, computed in zip(first, fresh):
+        np.testing.assert_array_equal(kept, computed)
+    assert table.at_time(0.41) is not first
+    table.at_time(0.37)
+    table.rough = table.ok.copy()
+    assert table.at_time(0.37).rough.sum() > first.rough.sum()

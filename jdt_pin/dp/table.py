@@ -249,6 +249,7 @@ class DynamicsTable:
         self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> configuration, or None (no solution)
         self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
         self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
+        self._slice_at = None  # (t, TimeSlice) of the last time asked (at_time; read-only arrays)
         self._fill(np.asarray(q0, dtype=float), progress)
         self.rough = np.zeros(shape, dtype=bool)  # knots next to which nodes are linear (mark_rough)
 
@@ -484,8 +485,30 @@ class DynamicsTable:
             inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return space, w, good & inside
 
+    @property
+    def rough(self) -> np.ndarray:
+        """Knots (time, spatial...) next to which nodes are interpolated linearly (:meth:`mark_rough`)."""
+        return self._rough
+
+    @rough.setter
+    def rough(self, rough: np.ndarray) -> None:
+        self._rough = rough
+        self._slice_at = None  # the kept time slice's roughness is out of date
+
     def at_time(self, t: float) -> TimeSlice:
-        """Knot data, feasibility and roughness interpolated to time ``t`` [s]: a :class:`TimeSlice`."""
+        """Knot data, feasibility and roughness interpolated to time ``t`` [s]: a :class:`TimeSlice`.
+
+        Kept for the last time asked, read-only (a stage's nodes and its position edges ask at one time in turn).
+        """
+        if self._slice_at is None or self._slice_at[0] != float(t):
+            arrays = self._at_time(float(t))
+            for a in arrays:
+                a.setflags(write=False)
+            self._slice_at = (float(t), arrays)
+        return self._slice_at[1]
+
+    def _at_time(self, t: float) -> TimeSlice:
+        """:meth:`at_time`, computed."""
         firsts, weights, usable = self.time_axis.candidates(np.array([float(t)]))
         ok = np.zeros(self.ok.shape[1:], dtype=bool)
         rough = np.zeros(self.ok.shape[1:], dtype=bool)
