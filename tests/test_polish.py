@@ -347,9 +347,13 @@ def test_the_exact_phase_is_not_held_back_by_the_tables_corridors(tmp_path, monk
     q0 = [2.0987679208127856, -1.3320549859294226, -1.0399647585614857, 0.06998501687186742]
     end, duration = [0.5856708081667903, 1.4261088234667498], 1.1515968308367956
     problem, dp, table = _arm_dp(planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque"))
+    widenings = []
+    real_widened = polish_module._widened
+    monkeypatch.setattr(polish_module, "_widened", lambda *args: widenings.append(1) or real_widened(*args))
     widened = polish_module.polish(problem, dp, "auto", table)
     assert widened.ok and widened.meta.polish.accepted, widened.meta.polish.reason
     assert widened.meta.polish.optimizer["exact_rounds"] is not None
+    assert widenings  # built once a bound of the stretched corridors held the exact phase
     monkeypatch.setattr(polish_module, "WIDEN_STEPS", 0)
     held = polish_module.polish(problem, dp, "auto", table)
     assert widened.objective < 0.99 * held.objective
@@ -530,3 +534,19 @@ def test_a_round_that_diverges_on_exact_node_data_ends_the_run_at_its_start():
     assert report["exact_rounds"] == 1  # and ended after the round that diverged
     assert polished.ok and polished.meta.polish.accepted and polished.objective < 0.99 * dp.objective
     assert report["success"]  # the table phase's converged optimum is returned
+
+
+def test_the_exact_corridors_are_not_widened_where_no_bound_holds_the_polish(monkeypatch):
+    """planar3 (table phase only) and the Panda's P1 (exact data from the start, no corridor bound reached).
+
+    Widening probes exact inverse kinematics at many points (0.3-0.6 s on the Panda); it is built only
+    where a bound of the corridors stretched to hold the motion holds the polish back.
+    """
+    widenings = []
+    real_widened = polish_module._widened
+    monkeypatch.setattr(polish_module, "_widened", lambda *args: widenings.append(1) or real_widened(*args))
+    for name in ("planar3", "panda"):
+        result = solve(load_problem(name), "default")
+        assert result.ok and result.meta.polish.accepted, result.meta.polish.reason
+        assert widenings == [], name
+    assert result.meta.polish.optimizer["exact_rounds"] is not None  # the Panda's P1 ran on exact data
