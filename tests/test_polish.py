@@ -536,17 +536,17 @@ def test_a_round_that_diverges_on_exact_node_data_ends_the_run_at_its_start():
     assert report["success"]  # the table phase's converged optimum is returned
 
 
-def test_the_exact_corridors_are_not_widened_where_no_bound_holds_the_polish(monkeypatch):
-    """planar3 (table phase only) and the Panda's P1 (exact data from the start, no corridor bound reached).
+def test_the_exact_corridors_are_not_widened_where_the_table_phase_suffices(monkeypatch):
+    """planar3: the table's optimum passes the exact model's checks, so no corridor is widened on exact data.
 
-    Widening probes exact inverse kinematics at many points (0.3-0.6 s on the Panda); it is built only
-    where a bound of the corridors stretched to hold the motion holds the polish back.
+    Widening probes exact inverse kinematics at many points (0.15-0.4 s of planar3's polish); the exact
+    first-order check is taken within the grid's range first, whose residual is at least the widened corridor's.
     """
     widenings = []
     real_widened = polish_module._widened
     monkeypatch.setattr(polish_module, "_widened", lambda *args: widenings.append(1) or real_widened(*args))
-    for name in ("planar3", "panda"):
-        result = solve(load_problem(name), "default")
+    for criterion in ("disturbance", "torque"):
+        result = solve(load_problem("planar3").with_criterion(criterion), "default")
         assert result.ok and result.meta.polish.accepted, result.meta.polish.reason
-        assert widenings == [], name
-    assert result.meta.polish.optimizer["exact_rounds"] is not None  # the Panda's P1 ran on exact data
+        assert result.meta.polish.optimizer["exact_kkt_residual"] < polish_module.EXACT_KKT
+    assert widenings == []

@@ -37,9 +37,7 @@ polynomials solved at the points themselves); so it does from the start
 where the DP's motion lies outside the region the table's centred stencils
 cover (the table phase's model is not defined there). The motion is kept
 where the table is feasible by per-axis corridors (:func:`_corridor`; on
-exact node data stretched to hold the motion, and widened as far as exact
-inverse kinematics solves only once a bound of them holds the polish: the
-widening solves inverse kinematics at many points); for
+exact node data widened as far as exact inverse kinematics solves); for
 r >= 2 the box they span can hold infeasible corners, so a run that ends
 outside the feasible region is backtracked along its segment from its start
 (:func:`_backtrack`) and polished again from there (``restored`` in the
@@ -604,31 +602,31 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         J0 = run.J_start
         broken = False  # a constraint the table's model meets that the evaluator finds broken
         if run.joined is None:  # a run that joined an optimum found before stops there
-            # the exact model's objective does not depend on its corridor, and its first-order residual is taken
-            # within the grid's range alone (exact inverse kinematics at the corridors' many points costs more
-            # than the check)
+            # the exact model's objective does not depend on its corridor; its first-order residual within the
+            # grid's range alone is at least the one within the (narrower) widened corridor, which is built (exact
+            # inverse kinematics at many points) only where the range's residual fails or the exact phase runs
             exact = exact_model(run.a, _configurations(problem, model, run.a), bounds="range")
             J_exact = exact.evaluate(run.a, derivatives=False)[0]
             broken = motion(run.a).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
+            if partial and (exact_kkt > EXACT_KKT or model_error > EXACT_MODEL_ERROR or broken):
+                exact.corridor = corridor(exact, model.states(run.a)[0], True)
+                exact_kkt = _first_order_residual(exact, run.a, terminal, tol)
         if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
                                                     or broken):
             # the knot table's interpolation error moves the optimum (or puts it past a bound): finish on
-            # exact node data, in the table's corridors stretched to hold the motion (widened where exact IK
-            # solves only where a bound of them holds the polish: in_corridors)
-            if partial:
-                exact.corridor = corridor(exact, model.states(run.a)[0], True, widen=False)
+            # exact node data
             finish = in_corridors(exact, run.a, True)
             exact_rounds = finish.rounds
             if finish.ok.all() and (finish.J < J_exact or broken and _within(exact, finish.a)):
                 run = _chained(run, finish)
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
-        # region), where the table phase's smooth model is not defined: exact node data from the start, in the
-        # table's corridors stretched to hold the motion (widened where exact IK solves, at many points, only
-        # where a bound of them holds the polish: in_corridors)
-        exact = exact_model(a0, result.q, bounds="containing")
+        # region), where the table phase's smooth model is not defined: exact node data from the start (widened
+        # corridors from the start: stretched ones, widened only once a bound held the polish, led it into
+        # another basin on a random arm, +2.8 %, docs/benchmarks.md)
+        exact = exact_model(a0, result.q)
         run = restored(exact, a0, in_corridors(exact, a0, True), True)
         J0, exact_rounds = run.J_start, run.rounds
     a, J, ok = run.a, run.J, run.ok
