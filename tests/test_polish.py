@@ -335,6 +335,25 @@ def test_on_exact_data_a_corridor_widens_where_inverse_kinematics_solves(coarse_
     assert exact.points(result.t, out[:, :, 1]).ok.all()
 
 
+
+def test_exact_feasibility_probes_solve_the_same_configurations_without_dynamics(coarse_results, coarse_problem):
+    """``points(..., dynamics=False)``: the same ok flags and coordinates, no polynomials, nothing kept."""
+    from jdt_pin.dp.exact import ExactNodes
+
+    result, rmap = coarse_results["disturbance"], coarse_problem.redundancy
+    x = coarse_problem.robot.coordinates(result.q)[:, rmap.independent_index]
+    probes = x + np.linspace(-3.0, 3.0, len(x))[:, None]  # some past the reach of the inverse kinematics
+    full = ExactNodes(rmap, result.t, result.q).points(result.t, probes)
+    exact = ExactNodes(rmap, result.t, result.q)
+    exact.points(result.t, x)
+    fast = ExactNodes(rmap, result.t, result.q).points(result.t, probes, dynamics=False)
+    assert full.ok.any() and not full.ok.all()
+    np.testing.assert_array_equal(fast.ok, full.ok)
+    np.testing.assert_array_equal(fast.coords, full.coords)
+    assert fast.poly is None and fast.slack is None
+    exact.points(result.t, probes, dynamics=False)
+    assert exact._memo == {}  # a probe keeps no point for the next call
+
 def test_the_exact_phase_is_not_held_back_by_the_tables_corridors(tmp_path, monkeypatch):
     """On exact data the corridors widen where exact inverse kinematics solves.
 

@@ -54,7 +54,7 @@ class ExactNodes:
         self.max_jump = float(max_jump)
         self._memo: dict = {}  # the last call's points: (t, x) bytes -> (q, ok, packed polynomial)
 
-    def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True) -> NodeData:
+    def points(self, ts: np.ndarray, x: np.ndarray, shift: bool = True, dynamics: bool = True) -> NodeData:
         """Node data at n points, each with its own time: ``ts`` (n,) [s], ``x`` (n, r) [rad or m].
 
         ``shift`` is accepted for the knot table's interface and has no effect (nothing is interpolated).
@@ -62,7 +62,8 @@ class ExactNodes:
         Repeated points are solved once, and so are the points of the previous
         call (an optimiser evaluates a point, then its derivatives there). A point whose inverse kinematics fails
         (or leaves the initial branch) is not ``ok``; its data are those of the
-        last Newton iterate, finite but meaningless.
+        last Newton iterate, finite but meaningless. Without ``dynamics`` (feasibility probes) only ``ok`` and
+        the coordinates are computed (``poly`` and ``slack`` are None), and no point is kept for the next call.
         """
         ts = np.asarray(ts, dtype=float)
         x = np.atleast_2d(np.asarray(x, dtype=float)).reshape(len(ts), self.r)
@@ -90,6 +91,9 @@ class ExactNodes:
                 self.warm[k] = sol.q  # the next call starts from the latest solution at this sample
         self._step_along_tangents(unique, tangent, qs, ok)
         coords = rmap.robot.coordinates(qs)
+        if not dynamics:
+            self._memo = {}
+            return NodeData(ok[inverse], coords[inverse], None, None)
         nv = rmap.robot.nv
         packed = np.empty((n, NodePolynomial.width(nv, self.r)))
         for i in np.flatnonzero(known):

@@ -778,7 +778,7 @@ def _containing(exact: ExactNodes, times: np.ndarray, x: np.ndarray, corridor: n
     (``bench_local.py --family r2-stops`` seed 1, case 1, P1): the seeds' polishes ended at 1102 and
     1698 against the bound of such a corridor, and at 796 and 741 with it stretched.
     """
-    solved = exact.points(times, x).ok
+    solved = exact.points(times, x, dynamics=False).ok
     out = corridor.copy()
     out[solved, :, 0] = np.minimum(out[solved, :, 0], x[solved])
     out[solved, :, 1] = np.maximum(out[solved, :, 1], x[solved])
@@ -808,7 +808,7 @@ def _widened(exact: ExactNodes, times: np.ndarray, x: np.ndarray, corridor: np.n
                     break
                 points = x[rows].copy()
                 points[:, d] = edge[rows]
-                ok = exact.points(times[rows], points).ok
+                ok = exact.points(times[rows], points, dynamics=False).ok
                 out[rows[ok], d, side] = edge[rows[ok]]
                 going[rows[~ok]] = False
     exact.warm[:] = warm
