@@ -912,7 +912,8 @@ def start_backward_stage(axes, controls, nodes, V_next, edges, last, land_ok, th
     threads = min(threads or _threads(), axes.x.shape[0])
     args, outputs = _stage_arguments(axes, controls, nodes, V_next, edges, last, land_ok, margins, with_margins)
     if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=max(threads, 2), thread_name_prefix="jdt_pin-dp"))
+        # as many workers as the kernel's threads (numba's count, fixed per process): a thread limit holds
+        _POOL.append(ThreadPoolExecutor(max_workers=threads, thread_name_prefix="jdt_pin-dp"))
     try:
         jobs = [_POOL[0].submit(_backward_rows, *args, t, threads, *outputs) for t in range(threads)]
     except BaseException:
