@@ -833,14 +833,11 @@ def _backward_rows(axes, controls, nodes, V_next, Phi_next, C, E, row_low, spans
                                             x_min, dx, n_x, w_min, dw, n_w, V_next, Phi_next, C, E, row_low, p0[i, j],
                                             p1[i, j], p2[i, j])
             counts[i] += pieces
-            if not with_margins:
-                if value < np.inf:
-                    V[i, j] = value
-                    Phi[i, j] = 1.0
-                    policy[i, j] = min(max(round((u - u_lo) / u_step), 0), n_u - 1)
-                continue
-            margin = node_margin(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi, x_min, dx, n_x, w_min,
-                                 dw, n_w, V_next, Phi_next, E, spans, u)
+            if with_margins:
+                margin = node_margin(x, w, dt, a_lo[i, j], a_hi[i, j], alpha, beta, u_lo, u_hi, x_min, dx, n_x,
+                                     w_min, dw, n_w, V_next, Phi_next, E, spans, u)
+            else:
+                margin = 1.0 if value < np.inf else -1.0
             # a node is feasible exactly where its margin is at least 0 (the two searches agree up to rounding)
             if value < np.inf:
                 V[i, j] = value

@@ -529,19 +529,18 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
     partial = not table.ok.all()  # some knots failed: keep the motion where the table is feasible
     terminal, tol = problem.terminal_position, problem.terminal_window(grid)
 
-    def corridor(m, x, shift, widen=True):  # the table's corridors around x; on exact data, widened where exact
-        found = _corridor(table, times, x, x_range, step, shift)  # IK solves (or only stretched to hold x)
+    def corridor(m, x, shift):  # the table's corridors around x; on exact data, widened where exact IK solves
+        found = _corridor(table, times, x, x_range, step, shift)
         if not isinstance(m.table, ExactNodes):
             return found
-        found = _containing(m.table, times, x, found)
-        return _widened(m.table, times, x, found, x_range, step) if widen else found
+        return _widened(m.table, times, x, _containing(m.table, times, x, found), x_range, step)
 
-    def exact_model(a, warm, bounds="widened"):  # the model on exact node data, warm-started from ``warm``
+    def exact_model(a, warm, widen=True):  # the model on exact node data, warm-started from configurations ``warm``
         exact = copy.copy(model)
         exact.table = ExactNodes(rmap, times, warm, clearance=problem.clearance)
-        if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor
-            exact.corridor = np.broadcast_to(x_range, (len(times), *x_range.shape)) if bounds == "range" else \
-                corridor(exact, model.states(a)[0], True, widen=bounds == "widened")
+        if partial:  # exact data are smooth up to the table's last feasible knots: the wider corridor (or the range)
+            exact.corridor = corridor(exact, model.states(a)[0], True) if widen else \
+                np.broadcast_to(x_range, (len(times), *x_range.shape))
         return exact
 
     def in_corridors(m, a, shift):  # _sqp on m; where a corridor bound holds the motion, re-centred there
@@ -605,7 +604,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             # the exact model's objective does not depend on its corridor; its first-order residual within the
             # grid's range alone is at least the one within the (narrower) widened corridor, which is built (exact
             # inverse kinematics at many points) only where the range's residual fails or the exact phase runs
-            exact = exact_model(run.a, _configurations(problem, model, run.a), bounds="range")
+            exact = exact_model(run.a, _configurations(problem, model, run.a), widen=False)
             J_exact = exact.evaluate(run.a, derivatives=False)[0]
             broken = motion(run.a).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
@@ -623,9 +622,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                 run = _chained(run, finish)
     else:
         # the DP's motion runs where only the table's shifted stencils reach (next to the edge of its feasible
-        # region), where the table phase's smooth model is not defined: exact node data from the start (widened
-        # corridors from the start: stretched ones, widened only once a bound held the polish, led it into
-        # another basin on a random arm, +2.8 %, docs/benchmarks.md)
+        # region), where the table phase's smooth model is not defined: exact node data from the start, in widened
+        # corridors (widened only once a bound held the polish, they led a random arm into another basin: +2.8 %)
         exact = exact_model(a0, result.q)
         run = restored(exact, a0, in_corridors(exact, a0, True), True)
         J0, exact_rounds = run.J_start, run.rounds
