@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import fold_start_arm, planar_arm_problem
 
+import jdt_pin.dp.driver as driver
 import jdt_pin.dp.table as table_module
 from jdt_pin import ArgumentError, load_problem, solve
 from jdt_pin.dp.polish import control_violation
@@ -19,7 +20,7 @@ from jdt_pin.schemes.local import run_baseline
 
 def test_seed_names_default_per_r_and_reject_unknown_names():
     planar3, planar4 = load_problem("planar3"), load_problem("planar4")
-    assert seed_names(planar3, None) == SEEDS_R1 == () and seed_names(planar4, None) == SEEDS_ND
+    assert seed_names(planar3, None) == SEEDS_R1 == ("local_disturbance",) and seed_names(planar4, None) == SEEDS_ND
     assert seed_names(planar4, "none") == () and seed_names(planar4, ()) == ()
     assert seed_names(planar3, "held, min_velocity,held") == ("held", "min_velocity")
     with pytest.raises(ArgumentError, match="unknown seed.*'hold'.*valid choices"):
@@ -171,7 +172,8 @@ def test_a_dp_motion_past_a_joint_stop_is_repaired_by_its_own_polish(tmp_path):
     dp = solve(problem, grid, seeds="none", polish=False)
     assert dp.status == "constraint_violation" and "joint position limits" in dp.meta.reason
     result = solve(problem, grid)
-    assert result.ok and result.meta.candidates is None  # the DP's own end: no seed was needed
+    info = result.meta.candidates  # the DP's own end: the seed did not beat it
+    assert result.ok and info["chosen_seed"] is None and info["chosen"] is None
     assert result.objective < 1.001 * 2349.93
 
 
@@ -184,3 +186,31 @@ def test_a_start_next_to_the_fold_is_a_node_of_the_dps_lattice(tmp_path):
     result = solve(problem, "auto", candidates=0, seeds=())
     assert result.ok and result.meta.polish is not None
     assert result.meta.polish.objective_before > result.objective  # the DP's motion, polished
+
+
+def test_for_r1_a_seed_competes_after_the_checks_of_the_dps_motion(tmp_path, monkeypatch):
+    """A 3R arm with its shoulder independent (``bench_local.py --independent 1 --seed 21``, case 3, P2).
+
+    The DP's own motion, once checked against its prediction and its end's cost-to-come, polishes to 121.85;
+    the motion of local disturbance minimisation polishes to 87.30. The seed is polished once, after those
+    checks (a seed's win used to stand in for the end's check, and a retried solve polished it twice).
+    """
+    lengths = [0.7871621375758501, 0.518987998707087, 0.5082145912829485]
+    masses = [2.104070601717452, 10.80124132286718, 6.1485767337244965]
+    q0 = [2.616976015608085, -1.2635882153745421, 0.16546079791063573]
+    end, duration = [0.11171990007704724, 1.2475217720203156], 1.7116496321676735
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque", independent=("joint1",))
+    calls = []
+    monkeypatch.setattr(driver, "seed_motion", lambda *args: calls.append(args[2]) or seed_motion(*args))
+    result = solve(problem, "auto", seeds="local_disturbance")
+    assert calls == ["local_disturbance"]
+    info = result.meta.candidates
+    assert result.ok and info["chosen_seed"] == "local_disturbance" and info["chosen"] is None
+    (seed,) = info["seeds"]
+    assert seed["status"] == "ok" and result.objective == pytest.approx(seed["objective"], rel=1e-12)
+    own = info["own"]  # the DP's motion after its checks: the end's check ran on it, not on the seed's
+    assert own["status"] == "ok" and own["objective"] == pytest.approx(result.meta.other_end["objective"], rel=1e-12)
+    assert result.objective < 0.8 * own["objective"]
+    assert result.objective < 1.001 * 87.30
+    assert result.meta.timings["seeds"] > 0.0 and result.meta.objective_dp is None
+    assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info

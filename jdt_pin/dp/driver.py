@@ -123,9 +123,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     With ``seeds`` (names from :data:`~jdt_pin.dp.seeds.SEEDS`, or a
     comma-separated string; None: :data:`~jdt_pin.dp.seeds.SEEDS_ND` for
-    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (none) for r = 1; ``()``: none) the motions a local optimiser
-    would start from (the held joints, local schemes) are polished too, after
-    the DP's, and compete the same way (:mod:`jdt_pin.dp.seeds`):
+    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (local disturbance minimisation) for r = 1; ``()``: none) the
+    motions a local optimiser would start from (the held joints, local schemes) are polished too, after
+    the DP's (for r = 1 once, after the checks below, each polish stopping in the returned motion's basin),
+    and compete the same way (:mod:`jdt_pin.dp.seeds`):
     ``meta.candidates["seeds"]`` lists each one's status and objective, and
     ``chosen_seed`` names the seed returned (None: a DP motion). Seeds need
     the polish; without it (or for a peak criterion) the default is none.
@@ -172,13 +173,15 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
             the polish.
     """
     tables: dict = {}
-    result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, tables=tables)
-    if problem.redundancy.r != 1:
+    r1 = problem.redundancy.r == 1
+    result = _solve_once(problem, preset, progress, polish, max_memory, candidates, seeds, tables=tables,
+                         defer_seeds=r1)
+    if not r1:
         return result
     result = _retried(problem, preset, progress, polish, max_memory, candidates, seeds, result, tables)
     if candidates is None:
         result = _other_end(problem, preset, progress, polish, max_memory, result, tables)
-    return result
+    return _seeded(problem, preset, progress, polish, seeds, result, tables)
 
 
 def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds, result: Result,
@@ -207,7 +210,7 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     below = before if cause == "prediction" else math.inf
     try:
         retry = _solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
-                            close_folds=again[1], polish_below=below, tables=tables, end=end)
+                            close_folds=again[1], polish_below=below, tables=tables, end=end, defer_seeds=True)
     except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
         return result.with_meta(retry={"kind": kind, "cause": cause, "chosen": "first", "skipped": str(exc)})
     second = _dp_motion_objective(retry)
@@ -266,6 +269,62 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     return result.with_meta(other_end=report, timings=timings)
 
 
+def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Result, tables: dict) -> Result:
+    """``result`` (r = 1, after the checks of its DP motion), or the best seed's polish where one is lower.
+
+    The seeds (:func:`~jdt_pin.dp.seeds.seeds_to_polish`) are polished once, after the prediction's and the
+    end's checks, so that a seed's win cannot stand in for those checks (it would end where the DP's own
+    motion, checked, ends lower), and a retried solve does not polish them twice. Each seed's polish stops in
+    the returned motion's basin (:func:`~jdt_pin.dp.polish.polish`'s ``basins``). Where no DP motion was valid
+    the seeds already ran as the fallback (:func:`_solve_once`): ``result`` is returned as it is.
+    """
+    names = seeds_to_polish(problem, seeds, polish)
+    info = dict(result.meta.candidates or {})
+    if not names or not result.ok or info.get("seeds"):
+        return result
+    begin = time.perf_counter()
+    grid = problem.grid(preset)
+    lattice = discretise(problem, grid)
+    table = _knot_table(problem, grid, lattice, progress, tables)
+    times = result.t
+    ind = problem.redundancy.independent_index
+    x = problem.robot.coordinates(result.q)[:, ind]
+    basins, basin_ends = [(x, float(result.objective))], [x[-1].tolist()]
+    meta = result.meta.updated(objective_dp=None, polish=None, retry=None, other_end=None, candidates=None,
+                               guarded_steps=None, continuous=None, torque_jumps=None, status=Status.UNKNOWN,
+                               reason="", timings={}, grid=grid.to_dict())
+    seed_results, rows, timings = [result], [], {}
+    bar = progress_bar(progress, len(names), f"seeds: evaluate, polish ({len(names)})")
+    for name in names:
+        motion = seed_motion(problem, times, name)
+        row = {"seed": name, "status": Status.DIVERGED.value, "objective": None, "joined": None}
+        rows.append(row)
+        if motion is not None:
+            seeded = _evaluated(problem, table, grid, times, motion, meta, polish, timings, (Status.OK,), basins)
+            joined = (seeded.meta.polish.optimizer if seeded.meta.polish else {}).get("joined")
+            row.update(status=seeded.status.value, objective=float(seeded.objective),
+                       joined=None if joined is None else basin_ends[joined])
+            seed_results.append(seeded)
+        else:
+            seed_results.append(empty_result(problem, meta.updated(status=Status.DIVERGED,
+                                                                   reason=f"the {name} scheme diverged")))
+        bar.update(1)
+    bar.close()
+    best = _best(seed_results)
+    elapsed = time.perf_counter() - begin
+    own = {"status": result.status.value, "objective": float(result.objective),
+           "objective_dp": result.meta.objective_dp, "objective_before": _dp_motion_objective(result),
+           "reason": info.get("own", {}).get("reason")}
+    info.update(count=info.get("count", 0), ends=info.get("ends", []), seeds=rows, own=info.get("own", own),
+                chosen=info.get("chosen") if best == 0 else None,
+                chosen_seed=rows[best - 1]["seed"] if best else None)
+    # the solve's phases, and the seeds' time (their evaluations and polishes)
+    timings = {**result.meta.timings, "seeds": result.meta.timings.get("seeds", 0.0) + elapsed}
+    # the returned seed keeps the reports of the DP's checks (what the solve did before the seeds)
+    return _finish(seed_results[best].with_meta(candidates=info, retry=result.meta.retry,
+                                                 other_end=result.meta.other_end), timings)
+
+
 #: r = 1: where the DP's motion costs more than RETRY times the DP's prediction, the solve is repeated with the
 #: landings towards a fold closed; where it costs less than the prediction / RETRY, with the position step halved
 #: (:func:`solve`). The two agree within a few per cent wherever the lattice resolves the dynamics; measured on
@@ -291,9 +350,11 @@ def _dp_motion_objective(result: Result) -> float | None:
 
 def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds,
                 close_folds: bool = False, polish_below: float = math.inf, tables: dict | None = None,
-                end: np.ndarray | None = None) -> Result:
+                end: np.ndarray | None = None, defer_seeds: bool = False) -> Result:
     """:func:`solve` once; ``close_folds``: :func:`~jdt_pin.dp.stage.position_edges`'s.
 
+    With ``defer_seeds`` (r = 1) the seeds are left to :func:`_seeded`, after the checks of the DP's motion;
+    the fallback seeds (where no DP motion is valid) still run here.
     With a finite ``polish_below`` nothing is polished unless the DP's own motion is valid and its objective
     below it. ``tables``: knot tables of earlier solves of the problem, by range and speeds (read and filled).
     With ``end`` (r,) the DP's own end is restricted to the position nodes within a grid step of it
@@ -305,7 +366,7 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
                                    or not math.isfinite(max_memory) or max_memory <= 0):
         raise ArgumentError(f"max_memory must be a positive number of bytes, got {max_memory!r}")
     n_candidates = candidate_count(problem, candidates)
-    seed_list = seeds_to_polish(problem, seeds, polish)
+    seed_list = () if defer_seeds else seeds_to_polish(problem, seeds, polish)
     fallback = fallback_seeds(problem, seeds, polish)  # where no DP motion turns out valid (below)
     grid = problem.grid(preset)
     require_memory(estimate(problem, grid, n_candidates), max_memory)

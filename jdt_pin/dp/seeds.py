@@ -10,7 +10,10 @@ local optimiser started from the held wrist finds and the DP does not, on
 any grid measured. So the solve also polishes a few *seeds* — the
 motions a user without a global method would start a local optimiser from —
 and keeps the best (:func:`jdt_pin.dp.driver.solve`; ``meta.candidates``
-says which won, so a seed's win is never mistaken for the DP's):
+says which won, so a seed's win is never mistaken for the DP's). For r = 1
+the default is one seed (:data:`SEEDS_R1`), polished after the DP's motion
+has been checked against its prediction and its end against the cost-to-come,
+so that a seed's win never stands in for those checks:
 
 * ``"held"``: the independent joints held at their start values;
 * ``"min_velocity"``, ``"local_disturbance"``, ``"local_torque"``: the
@@ -44,9 +47,12 @@ SEEDS = ("held", "min_velocity", "local_disturbance", "local_torque")
 #: The seeds a solve polishes when it does not say, for r >= 2 (measured on random 4R arms: two of 24 rows won
 #: by a seed, docs/benchmarks.md).
 SEEDS_ND = ("held", "min_velocity", "local_disturbance")
-#: The same for r = 1: none. Its DP's own motion reached the best optimum measured on random 3R arms (24 of 24
-#: rows, the held seed on or off), and the held seed's polish costs 0.1 s on planar3 and 0.4-1.0 s on the Panda.
-SEEDS_R1 = ()
+#: The same for r = 1: the motion of local disturbance minimisation, polished after the checks of the DP's own
+#: motion (:func:`jdt_pin.dp.driver.solve`). Measured on random 3R arms (``scripts/bench_local.py``, seed 21):
+#: with the shoulder independent it wins one row of 12 (case 3 P2: 121.85 -> 87.30, the best local start's),
+#: and none of 24 with the elbow independent or in a vertical plane; its polish stops in the DP's basin on
+#: planar3 (0.1-0.2 s with its motion).
+SEEDS_R1 = ("local_disturbance",)
 #: The seeds a solve polishes, from any complete motion, where no DP motion is valid and it does not say
 #: (:func:`fallback_seeds`): the held joints. Measured on random 3R arms with elbow stops and the planar3 preset
 #: scaled to their duration (``scripts/bench_local.py --family stops --seed 12`` and ``--seed 13``,
@@ -54,10 +60,14 @@ SEEDS_R1 = ()
 #: cannot be repaired costs its polish 1.5-4 s, so each seed more is a few seconds more before a problem
 #: without a motion is reported infeasible.
 FALLBACK = ("held",)
-#: Largest integration step of a local scheme's seed [s]: a fifth of the schemes' own default. The seed is only
-#: a start; on planar3, planar4 and the Panda its velocities agree with 1 ms steps to 1.4e-6 rad/s, at a third
-#: to a fifth of the time (feedback gains 400 / 40: RK4 is stable to steps of about 0.1 s).
-SEED_STEP = 5e-3
+#: Largest integration step of a local scheme's seed [s]: an eightieth of a second (one step per sample on
+#: planar3's 10 ms samples). The seed is only a start; on planar3, planar4 and the Panda its velocities agree
+#: with 1 ms steps to 5.6e-5 rad/s (5 ms steps: 1.4e-6), at 0.4 to 0.5 of the time of 5 ms steps (feedback
+#: gains 400 / 40: RK4 is stable to steps of about 0.1 s).
+SEED_STEP = 0.0125
+#: The same for ``"local_torque"`` [s], whose null-space velocities grow (the scheme is unstable on long
+#: paths): its integration error grows with them (2.1e-4 rad/s on planar4 with 12.5 ms steps, 1.4e-6 with 5 ms).
+UNSTABLE_SEED_STEP = 5e-3
 
 
 def seed_names(problem: Problem, seeds) -> tuple[str, ...]:
@@ -108,12 +118,12 @@ def fallback_seeds(problem: Problem, seeds, polish) -> tuple[str, ...]:
     need to leave (a fast wrist on a short task), and the lattice may then hold no motion where one
     exists, or only motions whose polishes still break a constraint; the seeds are then the only
     starts left, and are polished even where they break a constraint (:func:`jdt_pin.dp.driver.solve`).
-    They are :func:`seeds_to_polish`'s, or :data:`FALLBACK` where those are none by default (r = 1);
+    They are :func:`seeds_to_polish`'s, or :data:`FALLBACK` where those are the default of r = 1;
     asked-for seeds (``seeds`` not None) are kept as they are, ``()`` or ``"none"`` included. Without
     the polish, or for a peak criterion: none.
     """
     names = seeds_to_polish(problem, seeds, polish)
-    if seeds is not None or names or not polish or problem.criterion.peak:
+    if seeds is not None or not polish or problem.criterion.peak or problem.redundancy.r >= 2:
         return names
     return FALLBACK
 
@@ -146,7 +156,7 @@ def seed_motion(problem: Problem, times: np.ndarray, name: str):
         return np.tile(x0, (n, 1)), np.zeros((n, r)), np.zeros((n, r))
     from ..schemes.local import run_baseline
 
-    baseline = run_baseline(problem, name, n_samples=n, dt=SEED_STEP)
+    baseline = run_baseline(problem, name, n_samples=n, dt=UNSTABLE_SEED_STEP if name == "local_torque" else SEED_STEP)
     if len(baseline.t) != n or not np.allclose(baseline.t, times, rtol=0.0, atol=1e-9 * times[-1]):
         return None
     return motion_from_velocities(x0, baseline.qd[:, rmap.independent_index], float(times[1] - times[0]))

@@ -35,6 +35,8 @@ from .integrate import rk4_step
 METHODS = ("min_velocity", "local_torque", "local_disturbance")
 #: Task-error feedback of the local schemes [1/s^2, 1/s].
 KP, KD = 400.0, 40.0
+#: Singular values of the task Jacobian below this fraction of the largest are dropped (numpy's ``pinv``).
+PINV_RCOND = 1e-15
 
 
 def _task_state(task, q, v, t):
@@ -60,10 +62,13 @@ def local_acceleration(problem: Problem, weight: str):
         if weight == "disturbance" and robot.gravity_feedforward:  # g(q) is fed forward: no disturbance
             h = h - pin.computeGeneralizedGravity(model, data, q)
         E = M - np.diag(d_hat) if weight == "disturbance" else M
-        J_pinv = np.linalg.pinv(J)
-        particular = J_pinv @ b
-        _, _, vt = np.linalg.svd(J)
-        N = vt[J.shape[0]:].T  # null-space basis (n, r)
+        # one SVD gives both the minimum-norm solution (J⁺ b, singular values below numpy's pinv cut-off
+        # dropped) and the null-space basis N (n, r)
+        U, S, vt = np.linalg.svd(J)
+        m = J.shape[0]
+        S_inv = np.divide(1.0, S, out=np.zeros_like(S), where=S > PINV_RCOND * S.max(initial=0.0))
+        particular = vt[:m].T @ (S_inv * (U.T @ b))
+        N = vt[m:].T
         z = -np.linalg.lstsq(E @ N, E @ particular + h, rcond=None)[0]
         return particular + N @ z
 
