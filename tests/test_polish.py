@@ -569,3 +569,35 @@ def test_the_exact_corridors_are_not_widened_where_the_table_phase_suffices(monk
         assert result.ok and result.meta.polish.accepted, result.meta.polish.reason
         assert result.meta.polish.optimizer["exact_kkt_residual"] < polish_module.EXACT_KKT
     assert widenings == []
+
+
+def test_a_start_bound_for_a_higher_optimum_than_one_found_before_is_not_refined_on_exact_data():
+    """A seed bound for a higher optimum than one found before is not refined on exact node data.
+
+    The Panda's default seed (local disturbance minimisation): its knot-table optimum fails the first-order
+    conditions on exact node data, so its polish goes on there — unless ``above`` (the objective of a motion
+    found before) is at or below the exact objective at that optimum, where the table's model is accurate
+    (1e-4 here): the exact phase would refine a start bound for a higher optimum, and is left out.
+    """
+    from jdt_pin.dp import driver
+    from jdt_pin.dp.discretisation import discretise
+
+    problem = load_problem("panda")
+    grid = problem.grid("default")
+    lattice = discretise(problem, grid)
+    table = driver._knot_table(problem, grid, lattice, False, None)
+    times = lattice.times
+    seed = evaluate_motion(problem, times, *seed_motion(problem, times, "local_disturbance"),
+                           problem_meta(problem, "seed"))
+    full = polish_module.polish(problem, seed, grid, table)
+    report = full.meta.polish.optimizer
+    assert full.meta.polish.accepted and report["exact_rounds"] and "exact_skipped" not in report
+    cut = polish_module.polish(problem, seed, grid, table, above=full.objective)
+    cut_report = cut.meta.polish.optimizer
+    assert cut.meta.polish.accepted and cut_report["exact_skipped"] and cut_report["exact_rounds"] is None
+    assert cut_report["kkt_residual"] < KKT  # the table phase itself converged
+    assert cut_report["model_error"] <= polish_module.EXACT_MODEL_ERROR
+    assert full.objective <= cut.objective
+    higher = polish_module.polish(problem, seed, grid, table, above=2.0 * cut.objective)  # not bound higher
+    assert "exact_skipped" not in higher.meta.polish.optimizer
+    assert higher.objective == pytest.approx(full.objective, rel=1e-12)

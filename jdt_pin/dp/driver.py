@@ -290,6 +290,9 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
     ind = problem.redundancy.independent_index
     x = problem.robot.coordinates(result.q)[:, ind]
     basins, basin_ends = [(x, float(result.objective))], [x[-1].tolist()]
+    # a seed whose table optimum is not below the returned motion on exact data is not refined there (the polish's
+    # ``above``; the continuous objective is another quantity than the result's)
+    above = float(result.objective) if polish in (True, "samples") else math.inf
     meta = result.meta.updated(objective_dp=None, polish=None, retry=None, other_end=None, candidates=None,
                                guarded_steps=None, continuous=None, torque_jumps=None, status=Status.UNKNOWN,
                                reason="", timings={}, grid=grid.to_dict())
@@ -300,7 +303,8 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
         row = {"seed": name, "status": Status.DIVERGED.value, "objective": None, "joined": None}
         rows.append(row)
         if motion is not None:
-            seeded = _evaluated(problem, table, grid, times, motion, meta, polish, timings, (Status.OK,), basins)
+            seeded = _evaluated(problem, table, grid, times, motion, meta, polish, timings, (Status.OK,), basins,
+                                above=above)
             joined = (seeded.meta.polish.optimizer if seeded.meta.polish else {}).get("joined")
             row.update(status=seeded.status.value, objective=float(seeded.objective),
                        joined=None if joined is None else basin_ends[joined])
@@ -562,7 +566,7 @@ def _motion(problem: Problem, table: DynamicsTable, lattice: StateGrid, backend,
 
 
 def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion, meta, polish, timings: dict,
-               repairable, basins, polish_below: float = math.inf) -> Result:
+               repairable, basins, polish_below: float = math.inf, above: float = math.inf) -> Result:
     """The result of an independent motion (x, w, a) at ``times``: evaluated, then polished (when asked).
 
     The polish runs when ``polish`` is on and the evaluated status is one of ``repairable``. A motion that
@@ -571,7 +575,8 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
 
     ``basins``: the (independent positions, objective) of the optima earlier polishes converged to (the polish
     stops once it reaches one: :func:`~jdt_pin.dp.polish.polish`). With a finite ``polish_below`` only a valid
-    motion whose objective is below it is polished. Adds each phase's time to ``timings``.
+    motion whose objective is below it is polished; ``above``: the polish's (an objective found before). Adds
+    each phase's time to ``timings``.
     """
     start = time.perf_counter()
     result = evaluate_motion(problem, times, *motion, meta)
@@ -583,7 +588,7 @@ def _evaluated(problem: Problem, table: DynamicsTable, grid: Grid, times, motion
     if polish and below and result.status in repairable and not problem.criterion.peak:  # max_k P is not smooth
         start = time.perf_counter()
         result = polish_result(problem, result, grid, table, objective="samples" if polish is True else polish,
-                               basins=basins)
+                               basins=basins, above=above)
         timings["polish"] = timings.get("polish", 0.0) + time.perf_counter() - start
     return result
 

@@ -474,7 +474,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
 
 @serial_blas
 def polish(problem: Problem, result: Result, preset: str | Grid = "default", table: DynamicsTable | None = None,
-           maxiter: int = 160, objective: str = "samples", basins=()) -> Result:
+           maxiter: int = 160, objective: str = "samples", basins=(), above: float = math.inf) -> Result:
     """Polish ``result`` (a DP solution of ``problem`` on grid ``preset``) locally; see the module docstring.
 
     Args:
@@ -496,6 +496,12 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             it has reached that optimum's basin, and would end there. An iterate already lower than
             that optimum (by more than :data:`BELOW_BASIN`) goes on: it is not bound for it.
             ``optimizer["joined"]`` is that basin's index (None: it ran to its end).
+        above: The objective of a motion found before (a seed's: the solve's returned motion). Where the
+            knot table's optimum is not below it on exact node data and the table's model error there is
+            within :data:`EXACT_MODEL_ERROR`, the exact phase is left out (``optimizer["exact_skipped"]``):
+            it would refine a start bound for a higher (or the same) optimum. The Panda's default seed:
+            the exact phase took its objective 0.24 % lower (2156.12 -> 2151.04, the DP's own optimum),
+            at 0.3-0.4 s.
 
     Returns:
         The polished result (re-evaluated with Pinocchio; ``meta.polish`` holds
@@ -593,7 +599,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             evaluated[key] = evaluate_motion(problem, times, x, w, np.vstack([a, np.zeros((1, r))]), meta)
         return evaluated[key]
 
-    exact_rounds, model_error, exact_kkt, restores = None, None, None, [0]
+    exact_rounds, model_error, exact_kkt, restores, skipped = None, None, None, [0], False
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
@@ -609,11 +615,14 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             broken = motion(run.a).status == Status.CONSTRAINT_VIOLATION
             model_error = abs(run.J - J_exact) / max(abs(J_exact), 1e-300)  # the table's, at its optimum
             exact_kkt = _first_order_residual(exact, run.a, terminal, tol)  # is it the exact model's optimum too?
-            if partial and (exact_kkt > EXACT_KKT or model_error > EXACT_MODEL_ERROR or broken):
+            # a start bound for a higher optimum than one found before is not refined on exact data, where the
+            # table's model is accurate there (its first-order residual, not its value, calls for the exact phase)
+            skipped = not broken and J_exact >= above and model_error <= EXACT_MODEL_ERROR
+            if partial and not skipped and (exact_kkt > EXACT_KKT or model_error > EXACT_MODEL_ERROR or broken):
                 exact.corridor = corridor(exact, model.states(run.a)[0], True)
                 exact_kkt = _first_order_residual(exact, run.a, terminal, tol)
-        if run.joined is None and run.ok.all() and (model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT
-                                                    or broken):
+        if run.joined is None and run.ok.all() and not skipped and (model_error > EXACT_MODEL_ERROR
+                                                                    or exact_kkt > EXACT_KKT or broken):
             # the knot table's interpolation error moves the optimum (or puts it past a bound): finish on
             # exact node data
             finish = in_corridors(exact, run.a, True)
@@ -633,6 +642,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                  "kkt_residual": run.kkt, "objective_model": J, "objective_model_before": J0,
                  "model_error": model_error, "exact_kkt_residual": exact_kkt, "exact_rounds": exact_rounds,
                  "restored": restores[0], "joined": run.joined}
+    if skipped:
+        optimizer["exact_skipped"] = True
     reason = ""
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
     # evaluation can flag points the node data do not solve that are not the motion's own (the exact

@@ -97,7 +97,9 @@ def seeds_to_polish(problem: Problem, seeds, polish) -> tuple[str, ...]:
     """The seeds a solve with ``polish`` (its ``polish`` argument) polishes: :func:`seed_names`, or none.
 
     Seeds are polished: without the polish, or for a peak criterion (which is not polished), there are
-    none; asking for some there is an error.
+    none; asking for some there is an error. With the continuous polish the default for r = 1 is none: the
+    motions compete on the reported objective (the samples' left-rectangle sum), not on the integral that
+    polish lowers.
 
     Raises:
         ArgumentError: As :func:`seed_names`, or seeds asked for (``seeds`` not None) that would not be polished.
@@ -108,6 +110,8 @@ def seeds_to_polish(problem: Problem, seeds, polish) -> tuple[str, ...]:
             raise ArgumentError("seeds are polished: they need the polish on and an integral criterion "
                                 f"(got polish={polish!r}, criterion {problem.criterion.name!r})")
         return ()
+    if seeds is None and polish == "continuous" and problem.redundancy.r == 1:
+        return ()  # motions compete on the reported objective (the samples' sum), which this polish does not lower
     return names
 
 
