@@ -81,6 +81,20 @@ def fold_landing_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
 
 
+def limit_riding_arm(folder: Path, criterion: str):
+    """A 3R arm, shoulder independent, whose optimum rides the shoulder's limit -π and leaves it again.
+
+    ``scripts/bench_local.py --independent 1 --seed 41``, case 3: on its ``auto`` grid (range to 0.03 rad past
+    the limit) the DP predicts P2 1014.6, its motion costs 1674.8 and ends on the limit; with the landings
+    towards a fold closed 1729.3; a local optimiser's best (a quintic move of -0.5 rad, polished) 1167.45.
+    """
+    lengths = [0.7897719136641617, 0.9129579555941013, 1.0956368129318494]
+    masses = [9.699673347675311, 4.547023013985812, 5.320773407614692]
+    q0 = [-2.5658033259321753, 0.8849752272111733, 1.048038636360257]
+    end, duration = [-0.8010784114114233, -0.45401847558503006], 1.7321688928344885
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint1",))
+
+
 def curved_values_arm(folder: Path, criterion: str):
     """A 3R arm whose DP values curve within a position cell: its prediction is twice its motion's objective.
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import coarse_basin_arm, curved_values_arm, fold_landing_arm
+from conftest import coarse_basin_arm, curved_values_arm, fold_landing_arm, limit_riding_arm
 
 from jdt_pin import solve
 from jdt_pin.dp.driver import POLISH_GAIN, RETRY
@@ -56,6 +56,34 @@ def test_a_motion_far_below_its_prediction_is_solved_again_on_finer_positions(tm
     from jdt_pin.results.result import load_result
 
     assert load_result(result.save(tmp_path / "retried.npz")).meta.retry == retry  # kept in the results file
+
+
+def test_where_closing_the_folds_does_not_help_a_missed_prediction_the_positions_are_refined(tmp_path):
+    """A shoulder riding its limit: the lattice's prediction is 40 % below its own motion, not for a fold."""
+    from jdt_pin.analysis.local import start_motion
+    from jdt_pin.dp import driver
+    from jdt_pin.dp.discretisation import discretise
+
+    problem = limit_riding_arm(tmp_path, "torque")
+    grid = problem.grid("auto")
+    result = solve(problem, grid, seeds=())
+    retry = result.meta.retry
+    assert retry["kind"] == "finer_positions" and retry["cause"] == "prediction" and retry["chosen"] == "second"
+    first, second, (earlier,) = retry["first"], retry["second"], retry["earlier"]
+    assert first["objective_before"] > RETRY * first["objective_dp"]  # the miss that asks for the closed folds
+    assert earlier["kind"] == "close_folds" and earlier["objective_before"] >= first["objective_before"]
+    assert second["objective_before"] < first["objective_before"]  # the finer lattice's own motion is better
+    assert result.ok and result.objective == second["objective"] < first["objective"]
+    assert "cells past a fold closed (" in result.summary() and "then with the position step halved" in result.summary()
+    assert abs(result.q[-1, 0]) < np.pi - 0.1  # it ends off the limit
+    # an independent local optimum on the same samples: the SQP polish from a quintic shoulder move of -0.5 rad
+    lattice = discretise(problem, grid)
+    table = driver._knot_table(problem, grid, lattice, False, None)
+    x0 = problem.redundancy.independent_coordinates(problem.q0)
+    start = evaluate_motion(problem, lattice.times, *start_motion(lattice.times, x0, np.array([-0.5])),
+                            problem_meta(problem, "local-start"))
+    local = polish(problem, start, grid, table)
+    assert local.ok and result.objective <= local.objective * (1 + 1e-6)
 
 
 def test_a_motion_that_keeps_its_prediction_is_not_solved_again():

@@ -50,9 +50,9 @@ def _local_best(problem, grid) -> float:
 def test_a_motion_in_a_worse_basin_than_its_cost_to_come_ranks_lowest_is_solved_again_to_the_other_end(tmp_path):
     problem = other_basin_arm(tmp_path, "disturbance")
     grid = problem.grid("auto")
-    own = solve(problem, grid, candidates=0)  # the DP's own end only: no check
+    own = solve(problem, grid, candidates=0, seeds=())  # the DP's own end only: no check, no seed
     assert own.ok and own.meta.other_end is None
-    result = solve(problem, grid)
+    result = solve(problem, grid, seeds=())  # the check alone (the default seed comes after it: test_seeds.py)
     report = result.meta.other_end
     assert report["chosen"] == "other" and result.ok
     other = report["other"]

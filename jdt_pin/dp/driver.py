@@ -140,7 +140,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     costs more than :data:`RETRY` times the prediction — the sign of a landing
     next to a fold of the inverse kinematics, where the dynamics grow faster
     than the lattice can tell — the solve is repeated with those landings
-    closed (``close_folds`` of :func:`~jdt_pin.dp.stage.position_edges`);
+    closed (``close_folds`` of :func:`~jdt_pin.dp.stage.position_edges`), and
+    where that DP's motion is no better, with the grid's position step halved
+    (a joint limit at the end of the range: a random 3R arm whose shoulder
+    rides its limit, 1209.80 -> 1167.45, the best local start's);
     where it costs less than the prediction / :data:`RETRY` — values that curve
     within a cell, which the interpolation overestimates — with the grid's
     position step halved; so it is where the polish lowers the DP's motion's
@@ -194,34 +197,53 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     if before is None or predicted is None:
         return result
     polished = result.meta.polish is not None and result.ok and result.objective < (1.0 - POLISH_GAIN) * before
+    grid = problem.grid(preset)
+    finer = replace(grid, joints={name: replace(joint, position=replace(joint.position, step=joint.position.step / 2))
+                                  for name, joint in grid.joints.items()})
     if before > RETRY * max(predicted, 0.0):
-        kind, cause, again = "close_folds", "prediction", (preset, True)
+        # a landing next to a fold: those landings closed; where that DP motion is no better, the position step
+        # halved (a lattice that cannot resolve a limit at the end of its range also overestimates its motions)
+        cause, attempts = "prediction", (("close_folds", preset, True), ("finer_positions", finer, False))
     elif RETRY * before < predicted or polished:
-        grid = problem.grid(preset)
-        finer = replace(grid, joints={name: replace(joint, position=replace(joint.position,
-                                                                              step=joint.position.step / 2))
-                                      for name, joint in grid.joints.items()})
         cause = "prediction" if RETRY * before < predicted else "polish"
-        kind, again = "finer_positions", (finer, False)
+        attempts = (("finer_positions", finer, False),)
     else:
         return result
     # the DP again (on the same knot table where its range is the same); after a prediction's miss polished only
     # where its motion is valid and beats the first DP motion, after a polish's gain always (the basin may differ)
     below = before if cause == "prediction" else math.inf
-    try:
-        retry = _solve_once(problem, again[0], progress, polish, max_memory, candidates, seeds,
-                            close_folds=again[1], polish_below=below, tables=tables, end=end, defer_seeds=True)
-    except ResourceError as exc:  # the finer grid does not fit: the first solve stands, and says why
-        return result.with_meta(retry={"kind": kind, "cause": cause, "chosen": "first", "skipped": str(exc)})
+    runs, skipped = [], None  # (kind, result) of each attempt run, in order; why the next one was not
+    for kind, again, close in attempts:
+        try:
+            retry = _solve_once(problem, again, progress, polish, max_memory, candidates, seeds, close_folds=close,
+                                polish_below=below, tables=tables, end=end, defer_seeds=True)
+        except ResourceError as exc:  # the finer grid does not fit: the solves before stand, and say why
+            skipped = str(exc)
+            break
+        runs.append((kind, retry))
+        second = _dp_motion_objective(retry)
+        if second is not None and second < below:
+            break
+    if not runs:
+        return result.with_meta(retry={"kind": attempts[0][0], "cause": cause, "chosen": "first", "skipped": skipped})
+    (kind, retry), earlier = runs[-1], runs[:-1]
     second = _dp_motion_objective(retry)
     better = second is not None and second < below
     chosen = "second" if better and _best([result, retry]) == 1 else "first"
     returned = retry if chosen == "second" else result
-    report = {"kind": kind, "cause": cause, "chosen": chosen, **{
-        name: {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
-               "objective_before": _dp_motion_objective(r)} for name, r in (("first", result), ("second", retry))}}
+
+    def row(r):
+        return {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
+                "objective_before": _dp_motion_objective(r)}
+
+    report = {"kind": kind, "cause": cause, "chosen": chosen, "first": row(result), "second": row(retry)}
+    if earlier:
+        report["earlier"] = [{"kind": earlier_kind, **row(r)} for earlier_kind, r in earlier]
+    if skipped:  # an attempt after the last one run did not fit
+        report["then_skipped"] = skipped
     timings = dict(returned.meta.timings)
-    timings["retry"] = float(sum((retry if returned is result else result).meta.timings.values()))
+    timings["retry"] = float(sum(sum(r.meta.timings.values()) for r in [result, retry, *(r for _, r in earlier)]
+                                 if r is not returned))
     return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset)
 
 

@@ -36,7 +36,10 @@ key                  content (SI units)
                      ``first`` and ``second``, each solve's ``status``,
                      ``objective``, ``objective_dp`` and ``objective_before`` (its DP motion's), and
                      ``chosen`` (``"first"`` or ``"second"``: the lower valid objective); where the
-                     finer grid would not fit in memory, ``skipped`` (why) instead of ``second``
+                     finer grid would not fit in memory, ``skipped`` (why) instead of ``second``; after a
+                     ``"close_folds"`` solve whose DP motion was no better, the position step is halved
+                     too: ``kind`` and ``second`` are then that solve's, ``earlier`` lists the one before
+                     (its ``kind`` and figures), ``then_skipped`` says why a finer grid did not fit
 ``other_end``        (r = 1, ``candidates`` None) the check of the returned motion's end against the DP's
                      cost-to-come at rest (:func:`jdt_pin.dp.driver._other_end`): ``end`` and ``objective``
                      (the motion's end position and objective), ``valley`` (the ``end`` node and ``cost_to_come`` of the valley it

@@ -145,7 +145,9 @@ class Result:
                 lines.append(f"retry: not run ({m.retry['skipped']})")
             elif m.retry:
                 first, second = m.retry["first"], m.retry["second"]
-                how = "the cells past a fold closed" if m.retry["kind"] == "close_folds" else "the position step halved"
+                hows = {"close_folds": "the cells past a fold closed", "finer_positions": "the position step halved"}
+                how = "".join(f"{hows[row['kind']]} ({row['objective']:.6g}), then with "
+                              for row in m.retry.get("earlier", ())) + hows[m.retry["kind"]]
                 why = (f"the polish took the DP's motion from {first['objective_before']:.6g} to "
                        f"{first['objective']:.6g}" if m.retry.get("cause") == "polish" else
                        f"the DP's motion {first['objective_before']:.6g} against its prediction "
