@@ -134,7 +134,7 @@ class Result:
             task_error = m.max_task_error if m.max_task_error is not None else float("nan")
             lines += [
                 f"objective (Pinocchio re-evaluation): {m.objective:.6g}   DP prediction: {dp}",
-                f"integral P1 = {m.integral_P1:.6g} N^2 m^2 s, integral P2 = {m.integral_P2:.6g} N^2 m^2 s",
+                f"integral P1 = {_figure(m.integral_P1)} N^2 m^2 s, integral P2 = {_figure(m.integral_P2)} N^2 m^2 s",
                 f"peak P1 = {self.P1.max():.6g}, peak P2 = {self.P2.max():.6g} N^2 m^2",
                 f"max task error: {task_error:.3g} (m; rad)",
             ]
@@ -329,3 +329,8 @@ def _json_default(obj):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _figure(value) -> str:
+    """``value`` with 6 significant digits, or "?" where a results file leaves it out (None)."""
+    return "?" if value is None else f"{value:.6g}"
