@@ -172,8 +172,8 @@ def test_a_dp_motion_past_a_joint_stop_is_repaired_by_its_own_polish(tmp_path):
     dp = solve(problem, grid, seeds="none", polish=False)
     assert dp.status == "constraint_violation" and "joint position limits" in dp.meta.reason
     result = solve(problem, grid)
-    info = result.meta.candidates  # the DP's own end: the seed did not beat it
-    assert result.ok and info["chosen_seed"] is None and info["chosen"] is None
+    info = result.meta.candidates or {}  # the DP's own end (no seed, or one that did not beat it)
+    assert result.ok and info.get("chosen_seed") is None and info.get("chosen") is None
     assert result.objective < 1.001 * 2349.93
 
 
@@ -191,9 +191,10 @@ def test_a_start_next_to_the_fold_is_a_node_of_the_dps_lattice(tmp_path):
 def test_for_r1_a_seed_competes_after_the_checks_of_the_dps_motion(tmp_path, monkeypatch):
     """A 3R arm with its shoulder independent (``bench_local.py --independent 1 --seed 21``, case 3, P2).
 
-    The DP's own motion, once checked against its prediction and its end's cost-to-come, polishes to 121.85;
-    the motion of local disturbance minimisation polishes to 87.30. The seed is polished once, after those
-    checks (a seed's win used to stand in for the end's check, and a retried solve polished it twice).
+    The DP's own motion, once checked against its prediction (it missed it: the solve was repeated on finer
+    positions) and its end's cost-to-come, polishes to 121.85; the motion of local disturbance minimisation
+    polishes to 87.23. The seed is polished once, after those checks (a seed's win used to stand in for the
+    end's check, and a retried solve polished it twice).
     """
     lengths = [0.7871621375758501, 0.518987998707087, 0.5082145912829485]
     masses = [2.104070601717452, 10.80124132286718, 6.1485767337244965]
@@ -202,8 +203,8 @@ def test_for_r1_a_seed_competes_after_the_checks_of_the_dps_motion(tmp_path, mon
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque", independent=("joint1",))
     calls = []
     monkeypatch.setattr(driver, "seed_motion", lambda *args: calls.append(args[2]) or seed_motion(*args))
-    result = solve(problem, "auto", seeds="local_disturbance")
-    assert calls == ["local_disturbance"]
+    result = solve(problem, "auto")  # the default seed: the checks flagged the lattice (a retry ran)
+    assert calls == ["local_disturbance"] and driver.flagged(result) and result.meta.retry
     info = result.meta.candidates
     assert result.ok and info["chosen_seed"] == "local_disturbance" and info["chosen"] is None
     (seed,) = info["seeds"]
@@ -214,3 +215,16 @@ def test_for_r1_a_seed_competes_after_the_checks_of_the_dps_motion(tmp_path, mon
     assert result.objective < 1.001 * 87.30
     assert result.meta.timings["seeds"] > 0.0 and result.meta.objective_dp is None
     assert load_result(result.save(tmp_path / "r.npz")).meta.candidates == info
+
+
+def test_for_r1_the_default_seed_is_left_out_where_the_checks_find_the_lattice_resolves_the_problem(monkeypatch):
+    """planar3: the DP's motion keeps its prediction and ends in the lowest valley of its cost-to-come."""
+    calls = []
+    monkeypatch.setattr(driver, "seed_motion", lambda *args: calls.append(args[2]) or seed_motion(*args))
+    problem = load_problem("planar3")
+    result = solve(problem)
+    assert result.ok and not driver.flagged(result) and result.meta.candidates is None and calls == []
+    asked = solve(problem, seeds="local_disturbance")  # asked for, it runs: and stops in the DP's basin
+    (seed,) = asked.meta.candidates["seeds"]
+    assert calls == ["local_disturbance"] and seed["joined"] is not None
+    assert asked.meta.candidates["chosen_seed"] is None and asked.objective == result.objective

@@ -123,10 +123,10 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     With ``seeds`` (names from :data:`~jdt_pin.dp.seeds.SEEDS`, or a
     comma-separated string; None: :data:`~jdt_pin.dp.seeds.SEEDS_ND` for
-    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (local disturbance minimisation) for r = 1; ``()``: none) the
-    motions a local optimiser would start from (the held joints, local schemes) are polished too, after
-    the DP's (for r = 1 once, after the checks below, each polish stopping in the returned motion's basin),
-    and compete the same way (:mod:`jdt_pin.dp.seeds`):
+    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (local disturbance minimisation) for r = 1, where the checks
+    below flag the lattice (:func:`flagged`); ``()``: none) the motions a local optimiser would start from
+    (the held joints, local schemes) are polished too, after the DP's (for r = 1 once, after the checks below,
+    each polish stopping in the returned motion's basin), and compete the same way (:mod:`jdt_pin.dp.seeds`):
     ``meta.candidates["seeds"]`` lists each one's status and objective, and
     ``chosen_seed`` names the seed returned (None: a DP motion). Seeds need
     the polish; without it (or for a peak criterion) the default is none.
@@ -291,6 +291,17 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     return result.with_meta(other_end=report, timings=timings)
 
 
+def flagged(result: Result) -> bool:
+    """Whether the checks of an r = 1 solve found that its lattice does not resolve the problem.
+
+    The DP's motion missed its prediction by more than :data:`RETRY`, or its polish gained more than
+    :data:`POLISH_GAIN` (``meta.retry``: the solve was repeated, or would have been), or its end's cost-to-come
+    ranks another valley lower (``meta.other_end["other"]``). Where none of these holds, the lattice's values agree
+    with its own motion and its ranking of the ends; the default seed is left out (:func:`_seeded`).
+    """
+    return bool(result.meta.retry) or bool((result.meta.other_end or {}).get("other"))
+
+
 def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Result, tables: dict) -> Result:
     """``result`` (r = 1, after the checks of its DP motion), or the best seed's polish where one is lower.
 
@@ -299,10 +310,13 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
     motion, checked, ends lower), and a retried solve does not polish them twice. Each seed's polish stops in
     the returned motion's basin (:func:`~jdt_pin.dp.polish.polish`'s ``basins``). Where no DP motion was valid
     the seeds already ran as the fallback (:func:`_solve_once`): ``result`` is returned as it is.
+
+    The default seeds (``seeds`` None) run only where those checks found that the lattice does not resolve the
+    problem (:func:`flagged`); asked-for seeds always run.
     """
     names = seeds_to_polish(problem, seeds, polish)
     info = dict(result.meta.candidates or {})
-    if not names or not result.ok or info.get("seeds"):
+    if not names or not result.ok or info.get("seeds") or (seeds is None and not flagged(result)):
         return result
     begin = time.perf_counter()
     grid = problem.grid(preset)

@@ -12,8 +12,9 @@ motions a user without a global method would start a local optimiser from —
 and keeps the best (:func:`jdt_pin.dp.driver.solve`; ``meta.candidates``
 says which won, so a seed's win is never mistaken for the DP's). For r = 1
 the default is one seed (:data:`SEEDS_R1`), polished after the DP's motion
-has been checked against its prediction and its end against the cost-to-come,
-so that a seed's win never stands in for those checks:
+has been checked against its prediction and its end against the cost-to-come
+(so that a seed's win never stands in for those checks), where those checks
+found that the lattice does not resolve the problem:
 
 * ``"held"``: the independent joints held at their start values;
 * ``"min_velocity"``, ``"local_disturbance"``, ``"local_torque"``: the
@@ -48,10 +49,12 @@ SEEDS = ("held", "min_velocity", "local_disturbance", "local_torque")
 #: by a seed, docs/benchmarks.md).
 SEEDS_ND = ("held", "min_velocity", "local_disturbance")
 #: The same for r = 1: the motion of local disturbance minimisation, polished after the checks of the DP's own
-#: motion (:func:`jdt_pin.dp.driver.solve`). Measured on random 3R arms (``scripts/bench_local.py``, seed 21):
-#: with the shoulder independent it wins one row of 12 (case 3 P2: 121.85 -> 87.30, the best local start's),
-#: and none of 24 with the elbow independent or in a vertical plane; its polish stops in the DP's basin on
-#: planar3 (0.1-0.2 s with its motion).
+#: motion, and only where they found that the lattice does not resolve the problem
+#: (:func:`jdt_pin.dp.driver.flagged`: a missed prediction, a large polish gain, a lower valley of the
+#: cost-to-come). Measured on random 3R arms (``scripts/bench_local.py``, seed 21): with the shoulder independent
+#: it wins one row of 12 (case 3 P2, whose prediction missed: 121.85 -> 87.23, the best local start's), and none
+#: of 24 with the elbow independent or in a vertical plane. Run on every solve it would cost planar3 0.14 s and
+#: the Panda 0.65 s (its polish stops in the DP's basin there).
 SEEDS_R1 = ("local_disturbance",)
 #: The seeds a solve polishes, from any complete motion, where no DP motion is valid and it does not say
 #: (:func:`fallback_seeds`): the held joints. Measured on random 3R arms with elbow stops and the planar3 preset
