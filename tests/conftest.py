@@ -95,6 +95,20 @@ def limit_riding_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint1",))
 
 
+def start_on_fold_arm(folder: Path, criterion: str):
+    """A 3R arm, shoulder independent, whose start lies on a fold: the shoulder cannot move one way at t = 0.
+
+    ``scripts/bench_local.py --independent 1 --seed 43``, case 0: the start is half-way between two knots, and
+    the nearer one (by rounding) lies past the fold; a local optimiser's best (the minimum-velocity start,
+    polished): P1 192.077, P2 199.203.
+    """
+    lengths = [0.5236352580209873, 0.5829924214646428, 1.032839186583793]
+    masses = [3.26137468993306, 5.41842855118565, 5.00019289796472]
+    q0 = [0.3207257631969984, 1.2117466827895678, 0.1551663740517022]
+    end, duration = [-0.2590525931995671, 1.063897860115394], 0.9559476658585826
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint1",))
+
+
 def curved_values_arm(folder: Path, criterion: str):
     """A 3R arm whose DP values curve within a position cell: its prediction is twice its motion's objective.
 

@@ -237,3 +237,28 @@ def test_the_last_time_slice_is_kept_read_only_and_follows_the_roughness(paper):
     table.at_time(0.37)
     table.rough = table.ok.copy()
     assert table.at_time(0.37).rough.sum() > first.rough.sum()
+
+
+def test_a_start_on_a_fold_seeds_the_table_from_the_knot_on_its_feasible_side(tmp_path):
+    """The knot nearest the start lies past the fold; the table sweeps from the other knot of the start's cell.
+
+    Before, no knot of the first time knot solved (the sweep's seed failed, and every other knot was reached
+    through it), and the DP reported the start itself infeasible.
+    """
+    from conftest import start_on_fold_arm
+
+    from jdt_pin import solve
+    from jdt_pin.dp.discretisation import table_bounds
+
+    problem = start_on_fold_arm(tmp_path, "disturbance")
+    grid = problem.grid("auto")
+    rmap = problem.redundancy
+    table = DynamicsTable(rmap, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    axis, x0 = table.axes[0], rmap.independent_coordinates(problem.q0)[0]
+    nearest = axis.nearest(x0)
+    assert not table.ok[0, nearest] and table.ok[0].any()  # the nearest knot: past the fold; the others solved
+    assert rmap.solve([axis.knots[nearest]], 0.0, problem.q0, branch=table.branch).status != "ok"
+    assert table.nodes(0.0, np.array([[x0]])).ok[0]  # the start is a node (the edge band)
+    result = solve(problem, grid)
+    assert result.ok and result.objective < 1.005 * 192.077  # the best local start's (bench_local.py)

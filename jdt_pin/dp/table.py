@@ -293,6 +293,13 @@ class DynamicsTable:
                 if warm is None or not attempt(idx, self._predict(model, idx, parent, warm, solutions, previous,
                                                                   seed)):
                     unreached.append(idx)
+            if seed not in solutions:
+                # the knot nearest the start lies past a fold (a start on the edge of the feasible region): the
+                # other knots around the start, from the same warm start, seed the flood
+                for idx in self._around(x0, seed):
+                    if attempt(idx, guess):
+                        unreached.remove(idx)
+                        break
             self._flood(unreached, solutions, previous, attempt)
             if solutions:
                 keys = list(solutions)
@@ -306,6 +313,14 @@ class DynamicsTable:
             previous = solutions
             if progress is not None:
                 progress(done, total)
+
+    def _around(self, x: np.ndarray, seed: tuple) -> list[tuple]:
+        """The knots at the corners of the cell that holds ``x`` (r,), but ``seed``, nearest first (max norm)."""
+        lows = [int(np.clip(np.searchsorted(a.knots, xi, side="right") - 1, 0, len(a.knots) - 2))
+                for a, xi in zip(self.axes, x)]
+        corners = [tuple(lo + c for lo, c in zip(lows, offsets)) for offsets in np.ndindex(*(2,) * len(lows))]
+        corners = [idx for idx in corners if idx != seed]
+        return sorted(corners, key=lambda idx: max(abs(a.knots[i] - xi) / a.h for a, i, xi in zip(self.axes, idx, x)))
 
     def _predict(self, model, idx, parent, warm, solutions, previous, seed) -> np.ndarray:
         """Warm start for knot ``idx`` from its solved ``parent`` (``warm``).
