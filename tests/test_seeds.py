@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import fold_start_arm, planar_arm_problem
+from conftest import fold_start_arm, planar_arm_problem, start_on_fold_arm
 
 import jdt_pin.dp.driver as driver
 import jdt_pin.dp.table as table_module
@@ -20,7 +20,8 @@ from jdt_pin.schemes.local import run_baseline
 
 def test_seed_names_default_per_r_and_reject_unknown_names():
     planar3, planar4 = load_problem("planar3"), load_problem("planar4")
-    assert seed_names(planar3, None) == SEEDS_R1 == ("local_disturbance",) and seed_names(planar4, None) == SEEDS_ND
+    assert seed_names(planar3, None) == SEEDS_R1 == ("local_disturbance", "min_velocity")
+    assert seed_names(planar4, None) == SEEDS_ND
     assert seed_names(planar4, "none") == () and seed_names(planar4, ()) == ()
     assert seed_names(planar3, "held, min_velocity,held") == ("held", "min_velocity")
     with pytest.raises(ArgumentError, match="unknown seed.*'hold'.*valid choices"):
@@ -203,11 +204,11 @@ def test_for_r1_a_seed_competes_after_the_checks_of_the_dps_motion(tmp_path, mon
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque", independent=("joint1",))
     calls = []
     monkeypatch.setattr(driver, "seed_motion", lambda *args: calls.append(args[2]) or seed_motion(*args))
-    result = solve(problem, "auto")  # the default seed: the checks flagged the lattice (a retry ran)
-    assert calls == ["local_disturbance"] and driver.flagged(result) and result.meta.retry
+    result = solve(problem, "auto")  # the default seeds: the checks flagged the lattice (a retry ran)
+    assert calls == list(SEEDS_R1) and driver.flagged(result) and result.meta.retry
     info = result.meta.candidates
     assert result.ok and info["chosen_seed"] == "local_disturbance" and info["chosen"] is None
-    (seed,) = info["seeds"]
+    seed = info["seeds"][0]
     assert seed["status"] == "ok" and result.objective == pytest.approx(seed["objective"], rel=1e-12)
     own = info["own"]  # the DP's motion after its checks: the end's check ran on it, not on the seed's
     assert own["status"] == "ok" and own["objective"] == pytest.approx(result.meta.other_end["objective"], rel=1e-12)
@@ -228,3 +229,17 @@ def test_for_r1_the_default_seed_is_left_out_where_the_checks_find_the_lattice_r
     (seed,) = asked.meta.candidates["seeds"]
     assert calls == ["local_disturbance"] and seed["joined"] is not None
     assert asked.meta.candidates["chosen_seed"] is None and asked.objective == result.objective
+
+
+def test_for_r1_the_minimum_velocity_seed_wins_where_the_lattice_misses_its_basin(tmp_path):
+    """A shoulder starting on a fold (``bench_local.py --independent 1 --seed 43``, case 0, P2).
+
+    The DP's motion costs 5895.7 against its prediction 263.5 (flagged); its retried, polished motion 218.30,
+    the local-disturbance seed's polish stops in its basin; the minimum-velocity seed's reaches 199.20, the
+    best local start's.
+    """
+    result = solve(start_on_fold_arm(tmp_path, "torque"), "auto")
+    info = result.meta.candidates
+    assert result.ok and info["chosen_seed"] == "min_velocity" and result.meta.retry
+    assert result.objective < 0.95 * info["own"]["objective"]
+    assert result.objective < 1.001 * 199.203

@@ -189,7 +189,7 @@ def get_argument_parser() -> argparse.ArgumentParser:
                        help="also polish these motions that need no global search and keep the best: a "
                             "comma-separated list of held, min_velocity, local_disturbance, local_torque, or none "
                             "[default: held,min_velocity,local_disturbance for two or more independent joints, "
-                            "local_disturbance for one where the DP's checks flag its lattice (none with "
+                            "local_disturbance,min_velocity for one where the DP's checks flag its lattice (none with "
                             "--polish-objective continuous); where no DP "
                             "motion is valid though every stage has feasible nodes, held for one, polished even "
                             "from a motion that breaks a constraint]")

@@ -123,7 +123,7 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
 
     With ``seeds`` (names from :data:`~jdt_pin.dp.seeds.SEEDS`, or a
     comma-separated string; None: :data:`~jdt_pin.dp.seeds.SEEDS_ND` for
-    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (local disturbance minimisation) for r = 1, where the checks
+    r >= 2, :data:`~jdt_pin.dp.seeds.SEEDS_R1` (the local schemes' motions) for r = 1, where the checks
     below flag the lattice (:func:`flagged`); ``()``: none) the motions a local optimiser would start from
     (the held joints, local schemes) are polished too, after the DP's (for r = 1 once, after the checks below,
     each polish stopping in the returned motion's basin), and compete the same way (:mod:`jdt_pin.dp.seeds`):

@@ -11,7 +11,7 @@ any grid measured. So the solve also polishes a few *seeds* — the
 motions a user without a global method would start a local optimiser from —
 and keeps the best (:func:`jdt_pin.dp.driver.solve`; ``meta.candidates``
 says which won, so a seed's win is never mistaken for the DP's). For r = 1
-the default is one seed (:data:`SEEDS_R1`), polished after the DP's motion
+the default is two seeds (:data:`SEEDS_R1`), polished after the DP's motion
 has been checked against its prediction and its end against the cost-to-come
 (so that a seed's win never stands in for those checks), where those checks
 found that the lattice does not resolve the problem:
@@ -48,14 +48,15 @@ SEEDS = ("held", "min_velocity", "local_disturbance", "local_torque")
 #: The seeds a solve polishes when it does not say, for r >= 2 (measured on random 4R arms: two of 24 rows won
 #: by a seed, docs/benchmarks.md).
 SEEDS_ND = ("held", "min_velocity", "local_disturbance")
-#: The same for r = 1: the motion of local disturbance minimisation, polished after the checks of the DP's own
-#: motion, and only where they found that the lattice does not resolve the problem
+#: The same for r = 1: the motions of local disturbance minimisation and of minimum-norm velocity, polished after
+#: the checks of the DP's own motion, and only where they found that the lattice does not resolve the problem
 #: (:func:`jdt_pin.dp.driver.flagged`: a missed prediction, a large polish gain, a lower valley of the
-#: cost-to-come). Measured on random 3R arms (``scripts/bench_local.py``, seed 21): with the shoulder independent
-#: it wins one row of 12 (case 3 P2, whose prediction missed: 121.85 -> 87.23, the best local start's), and none
-#: of 24 with the elbow independent or in a vertical plane. Run on every solve it would cost planar3 0.14 s and
-#: the Panda 0.65 s (its polish stops in the DP's basin there).
-SEEDS_R1 = ("local_disturbance",)
+#: cost-to-come). Measured on random 3R arms with the shoulder independent (``scripts/bench_local.py
+#: --independent 1``): seed 21 case 3 P2 121.85 -> 87.23 (local disturbance), seed 43 case 0 P2 218.30 ->
+#: 199.20 (minimum velocity) and case 4 180.0 / 1372.5 (both the best local start's); the same objectives
+#: elsewhere (24 rows with the elbow independent or in a vertical plane, with the first seed). Run on every solve
+#: the first would cost planar3 0.14 s and the Panda 0.65 s (its polish stops in the DP's basin there).
+SEEDS_R1 = ("local_disturbance", "min_velocity")
 #: The seeds a solve polishes, from any complete motion, where no DP motion is valid and it does not say
 #: (:func:`fallback_seeds`): the held joints. Measured on random 3R arms with elbow stops and the planar3 preset
 #: scaled to their duration (``scripts/bench_local.py --family stops --seed 12`` and ``--seed 13``,
