@@ -341,10 +341,17 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
         if motion is not None:
             seeded = _evaluated(problem, table, grid, times, motion, meta, polish, timings, (Status.OK,), basins,
                                 above=above)
-            joined = (seeded.meta.polish.optimizer if seeded.meta.polish else {}).get("joined")
+            report = seeded.meta.polish.optimizer if seeded.meta.polish else {}
+            joined = report.get("joined")
             row.update(status=seeded.status.value, objective=float(seeded.objective),
                        joined=None if joined is None else basin_ends[joined])
             seed_results.append(seeded)
+            if seeded.ok and report.get("success") and seeded.meta.polish.accepted:  # a new optimum: the next
+                x_seed = problem.robot.coordinates(seeded.q)[:, ind]         # seed stops in its basin too
+                basins.append((x_seed, float(seeded.objective)))
+                basin_ends.append(x_seed[-1].tolist())
+                if polish in (True, "samples"):
+                    above = min(above, float(seeded.objective))
         else:
             seed_results.append(empty_result(problem, meta.updated(status=Status.DIVERGED,
                                                                    reason=f"the {name} scheme diverged")))
