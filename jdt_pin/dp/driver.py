@@ -197,18 +197,18 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     if before is None or predicted is None:
         return result
     polished = result.meta.polish is not None and result.ok and result.objective < (1.0 - POLISH_GAIN) * before
-    grid = problem.grid(preset)
-    finer = replace(grid, joints={name: replace(joint, position=replace(joint.position, step=joint.position.step / 2))
-                                  for name, joint in grid.joints.items()})
     if before > RETRY * max(predicted, 0.0):
         # a landing next to a fold: those landings closed; where that DP motion is no better, the position step
         # halved (a lattice that cannot resolve a limit at the end of its range also overestimates its motions)
-        cause, attempts = "prediction", (("close_folds", preset, True), ("finer_positions", finer, False))
+        cause, kinds = "prediction", ("close_folds", "finer_positions")
     elif RETRY * before < predicted or polished:
-        cause = "prediction" if RETRY * before < predicted else "polish"
-        attempts = (("finer_positions", finer, False),)
+        cause, kinds = "prediction" if RETRY * before < predicted else "polish", ("finer_positions",)
     else:
         return result
+    grid = problem.grid(preset)
+    finer = replace(grid, joints={name: replace(joint, position=replace(joint.position, step=joint.position.step / 2))
+                                  for name, joint in grid.joints.items()})
+    attempts = [(kind, preset, True) if kind == "close_folds" else (kind, finer, False) for kind in kinds]
     # the DP again (on the same knot table where its range is the same); after a prediction's miss polished only
     # where its motion is valid and beats the first DP motion, after a polish's gain always (the basin may differ)
     below = before if cause == "prediction" else math.inf
@@ -291,6 +291,26 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     return result.with_meta(other_end=report, timings=timings)
 
 
+def _record_polished(problem: Problem, result: Result, row: dict | None, basins: list, basin_ends: list) -> bool:
+    """A motion's ``row`` (status, objective, the end of the basin its polish joined) and its optimum.
+
+    Where the polish converged, the optimum (independent positions, objective) is added to ``basins`` (later
+    polishes stop in its basin) and its end to ``basin_ends``; returns whether it was.
+    """
+    polished = result.meta.polish
+    report = polished.optimizer if polished is not None else {}
+    joined = report.get("joined")
+    if row is not None:
+        row.update(status=result.status.value, objective=float(result.objective),
+                   joined=None if joined is None else basin_ends[joined])
+    if not (result.ok and polished is not None and polished.accepted and report.get("success")):
+        return False
+    x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
+    basins.append((x, float(result.objective)))
+    basin_ends.append(x[-1].tolist())
+    return True
+
+
 def flagged(result: Result) -> bool:
     """Whether the checks of an r = 1 solve found that its lattice does not resolve the problem.
 
@@ -341,17 +361,10 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
         if motion is not None:
             seeded = _evaluated(problem, table, grid, times, motion, meta, polish, timings, (Status.OK,), basins,
                                 above=above)
-            report = seeded.meta.polish.optimizer if seeded.meta.polish else {}
-            joined = report.get("joined")
-            row.update(status=seeded.status.value, objective=float(seeded.objective),
-                       joined=None if joined is None else basin_ends[joined])
             seed_results.append(seeded)
-            if seeded.ok and report.get("success") and seeded.meta.polish.accepted:  # a new optimum: the next
-                x_seed = problem.robot.coordinates(seeded.q)[:, ind]         # seed stops in its basin too
-                basins.append((x_seed, float(seeded.objective)))
-                basin_ends.append(x_seed[-1].tolist())
-                if polish in (True, "samples"):
-                    above = min(above, float(seeded.objective))
+            # a new optimum: the next seed stops in its basin too, and is bound below it
+            if _record_polished(problem, seeded, row, basins, basin_ends) and polish in (True, "samples"):
+                above = min(above, float(seeded.objective))
         else:
             seed_results.append(empty_result(problem, meta.updated(status=Status.DIVERGED,
                                                                    reason=f"the {name} scheme diverged")))
@@ -518,16 +531,7 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
     basins, basin_ends = [], []  # the converged polishes' (independent positions, objective), and each one's end
 
     def record(result: Result, row: dict | None):
-        polished = result.meta.polish
-        report = polished.optimizer if polished is not None else {}
-        joined = report.get("joined")
-        if row is not None:
-            row.update(status=result.status.value, objective=float(result.objective),
-                       joined=None if joined is None else basin_ends[joined])
-        if result.ok and polished is not None and polished.accepted and report.get("success"):
-            x = problem.robot.coordinates(result.q)[:, problem.redundancy.independent_index]
-            basins.append((x, float(result.objective)))
-            basin_ends.append(x[-1].tolist())
+        _record_polished(problem, result, row, basins, basin_ends)
         results.append(result)
 
     n_motions = int(np.isfinite(predictions).sum()) + len(seed_list)
