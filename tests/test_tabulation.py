@@ -262,3 +262,43 @@ def test_a_start_on_a_fold_seeds_the_table_from_the_knot_on_its_feasible_side(tm
     assert table.nodes(0.0, np.array([[x0]])).ok[0]  # the start is a node (the edge band)
     result = solve(problem, grid)
     assert result.ok and result.objective < 1.005 * 192.077  # the best local start's (bench_local.py)
+
+
+def test_a_sweep_round_an_infeasible_island_keeps_the_elbow_within_its_stops(tmp_path):
+    """The knot sweeps continue the elbow past its stop (-5.15 rad beyond the island); the table winds it back.
+
+    Every feasible knot's elbow lies within the elbow's limits, knots next to each other in time or position
+    differ by less than half a turn, and the DP reaches the local optimiser's corridor (before: "position limit
+    of joint2 ... every configuration that reaches the path violates it").
+    """
+    from conftest import wound_elbow_arm
+
+    from jdt_pin import solve
+    from jdt_pin.analysis.local import start_motion
+    from jdt_pin.dp.discretisation import discretise, table_bounds
+    from jdt_pin.dp.polish import polish
+    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
+
+    problem = wound_elbow_arm(tmp_path, "torque")
+    grid = problem.grid("auto")
+    rmap = problem.redundancy
+    table = DynamicsTable(rmap, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    assert table.wound > 100
+    lower, upper = problem.robot.position_limits()
+    elbow = table.data[..., 1]
+    assert np.all((elbow[table.ok] >= lower[1]) & (elbow[table.ok] <= upper[1]))
+    for axis in (0, 1):  # time, the shoulder
+        n = elbow.shape[axis] - 1
+        both = np.take(table.ok, range(n), axis) & np.take(table.ok, range(1, n + 1), axis)
+        apart = np.abs(np.take(elbow, range(n), axis) - np.take(elbow, range(1, n + 1), axis))
+        assert np.all(apart[both] < np.pi)
+    result = solve(problem, grid)
+    assert result.ok
+    # an independent local optimum on the same samples: the SQP polish from a quintic shoulder move of -1 rad
+    lattice = discretise(problem, grid)
+    x0 = rmap.independent_coordinates(problem.q0)
+    start = evaluate_motion(problem, lattice.times, *start_motion(lattice.times, x0, np.array([-1.0])),
+                            problem_meta(problem, "local-start"))
+    local = polish(problem, start, grid, table)
+    assert local.ok and result.objective <= local.objective * (1 + 1e-6)

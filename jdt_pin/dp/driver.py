@@ -73,6 +73,7 @@ import numpy as np
 
 from ..errors import ArgumentError, InternalError, ResourceError, format_choices
 from ..model.dynamics import serial_blas
+from ..problem.auto import auto_grid
 from ..problem.grid import Grid
 from ..problem.problem import Problem
 from ..progress import progress_bar
@@ -181,10 +182,70 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
                          defer_seeds=r1)
     if not r1:
         return result
+    result, preset = _widened(problem, preset, progress, polish, max_memory, candidates, seeds, result, tables)
     result = _retried(problem, preset, progress, polish, max_memory, candidates, seeds, result, tables)
     if candidates is None:
         result = _other_end(problem, preset, progress, polish, max_memory, result, tables)
     return _seeded(problem, preset, progress, polish, seeds, result, tables)
+
+
+def _row(result: Result) -> dict:
+    """A solve's figures in the reports of :func:`_retried` and :func:`_widened`."""
+    return {"status": result.status.value, "objective": float(result.objective),
+            "objective_dp": result.meta.objective_dp, "objective_before": _dp_motion_objective(result)}
+
+
+def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds, result: Result,
+             tables: dict) -> tuple[Result, object]:
+    """``result`` and ``preset`` (r = 1), or the DP solved on a wider position range where its range held it back.
+
+    The grid's position range is a discretisation, not a bound: the joint's own limits are. Where an end of it
+    lies more than a position step inside the independent joint's reach (the ``auto`` grid's range: its limits,
+    within a turn around the start, :mod:`jdt_pin.problem.auto`) and the DP met that end — its motion comes
+    within a position step of it, or the solve has no valid motion while the knot table has feasible knots
+    within a step of it (a path whose reachable positions drift out of the range) — that end is moved to the
+    reach, the steps kept, and the DP solved again. The lower valid objective is returned with the grid it came
+    from (the later checks run on it); ``meta.widened`` reports the ranges and both solves (``skipped``: the
+    wider grid does not fit in memory), ``meta.timings["widen"]`` the time of the solve not returned.
+    """
+    grid = problem.grid(preset)
+    (name,), (index,) = problem.redundancy.independent_joints, problem.redundancy.independent_index
+    joint = grid.joints[name]
+    position, step = joint.position, joint.position.step
+    reach = auto_grid(problem.robot, (name,), problem.redundancy.independent_coordinates(problem.q0),
+                      problem.task.duration, problem.control_type).joints[name].position
+    room = (position.lower > reach.lower + step, position.upper < reach.upper - step)
+    if not any(room):
+        return result, preset
+    if len(result.t) and result.ok:
+        x = problem.robot.coordinates(result.q)[:, index]
+        met = (x.min() < position.lower + step, x.max() > position.upper - step)
+    else:
+        lattice = discretise(problem, grid)
+        table = _knot_table(problem, grid, lattice, False, tables)
+        knots = table.axes[0].knots[np.any(table.ok.reshape(table.ok.shape[0], -1), axis=0)]
+        met = (bool(len(knots)) and knots.min() < position.lower + step,
+               bool(len(knots)) and knots.max() > position.upper - step)
+    sides = [bool(m and r) for m, r in zip(met, room)]
+    if not any(sides):
+        return result, preset
+    wider_range = replace(position, lower=reach.lower if sides[0] else position.lower,
+                          upper=reach.upper if sides[1] else position.upper)
+    wider = replace(grid, joints={**grid.joints, name: replace(joint, position=wider_range)})
+    report = {"cause": "motion" if len(result.t) and result.ok else "no_motion",
+              "range": [float(position.lower), float(position.upper)],
+              "widened": [float(wider_range.lower), float(wider_range.upper)], "first": _row(result)}
+    try:
+        second = _solve_once(problem, wider, progress, polish, max_memory, candidates, seeds, tables=tables,
+                             defer_seeds=True)
+    except ResourceError as exc:  # the wider grid does not fit: the first solve stands, and says why
+        return result.with_meta(widened={**report, "chosen": "first", "skipped": str(exc)}), preset
+    chosen = _best([result, second]) == 1
+    report.update(second=_row(second), chosen="second" if chosen else "first")
+    returned, other = (second, result) if chosen else (result, second)
+    timings = {**returned.meta.timings, "widen": float(sum(other.meta.timings.values()))}
+    returned = returned.with_meta(widened=report, timings=timings, preset=result.meta.preset)
+    return returned, (wider if chosen else preset)
 
 
 def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candidates, seeds, result: Result,
@@ -232,13 +293,9 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     chosen = "second" if better and _best([result, retry]) == 1 else "first"
     returned = retry if chosen == "second" else result
 
-    def row(r):
-        return {"status": r.status.value, "objective": float(r.objective), "objective_dp": r.meta.objective_dp,
-                "objective_before": _dp_motion_objective(r)}
-
-    report = {"kind": kind, "cause": cause, "chosen": chosen, "first": row(result), "second": row(retry)}
+    report = {"kind": kind, "cause": cause, "chosen": chosen, "first": _row(result), "second": _row(retry)}
     if earlier:
-        report["earlier"] = [{"kind": earlier_kind, **row(r)} for earlier_kind, r in earlier]
+        report["earlier"] = [{"kind": earlier_kind, **_row(r)} for earlier_kind, r in earlier]
     if skipped:  # an attempt after the last one run did not fit
         report["then_skipped"] = skipped
     timings = dict(returned.meta.timings)

@@ -251,6 +251,9 @@ class DynamicsTable:
         self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
         self._slice_at = None  # (t, TimeSlice) of the last time asked (at_time; read-only arrays)
         self._fill(np.asarray(q0, dtype=float), progress)
+        #: knots next to a stop of a joint whose angles were wound into its limits (:meth:`_wind_into_limits`)
+        self.stops = np.zeros(shape, dtype=bool)
+        self.wound = self._wind_into_limits()
         self.rough = np.zeros(shape, dtype=bool)  # knots next to which nodes are linear (mark_rough)
 
     @property
@@ -313,6 +316,94 @@ class DynamicsTable:
             previous = solutions
             if progress is not None:
                 progress(done, total)
+
+    def _wind_into_limits(self) -> int:
+        """Knot angles of limited revolute joints taken by whole turns onto the motions that stay within the limits.
+
+        The sweeps continue each joint angle from knot to knot, so where the feasible (t, x) region has a hole
+        (an island the inverse kinematics cannot reach), the angle beyond it depends on the way round: one
+        sweep may carry an elbow past its stop at -pi to -5.15 rad where a motion round the other side holds it
+        at +1.14 rad, the same configuration (a revolute joint's repeats every turn, 2 pi; its dynamics too).
+        Here the knots are walked again from the start's knot, neighbour to neighbour (in time and in every
+        independent coordinate), each one's angles taken by whole turns to those nearest its neighbour's — the
+        continuous motion — and only where they lie within the joints' limits [lower, upper] (spans below a
+        turn): the knots a motion reaches from the start without crossing a stop, each with the angles it has
+        there. A knot such a walk reaches with its angles outside the limits, or never, keeps the sweep's (past a
+        stop, it stays infeasible for the DP, as before). Where two knots reached from the start side by side
+        differ by more than half a turn (each reached round its own side of the hole, up to a stop), a stop lies
+        between them: both are made infeasible and marked (:attr:`stops`), so that no stencil interpolates
+        across it, and the edge band leaves every cell next to them alone (:meth:`nodes`). The independent
+        joints' coordinates are the table's axes and stay as they are. Returns the knots moved.
+        """
+        robot = self.rmap.robot
+        lower, upper = robot.position_limits()
+        model = robot.model
+        independent = set(self.rmap.independent_index.tolist())  # the table's own coordinates: never moved
+        joints = [model.joints[j].idx_v for j in range(1, model.njoints) if robot.joint_kinds[j - 1] == "revolute"]
+        joints = [j for j in joints if j not in independent and np.isfinite(lower[j]) and np.isfinite(upper[j])
+                  and upper[j] - lower[j] < 2.0 * math.pi]
+        if not joints:
+            return 0
+        lower, upper = lower[joints], upper[joints]
+        raw = self.data[..., joints].copy()
+        inside = np.all((raw >= lower) & (raw <= upper), axis=-1)
+        if np.all(inside[self.ok]):  # no sweep passed a stop: nothing to wind
+            return 0
+        starts = np.argwhere(self.ok[0] & inside[0])
+        if not len(starts):
+            return 0
+        x0 = self.rmap.independent_coordinates(self.rmap.robot.configuration(self.data[(0, *starts[0])][:self.nv]))
+        seed = tuple(a.nearest(x) for a, x in zip(self.axes, x0))
+        if not (self.ok[(0, *seed)] and inside[(0, *seed)]):
+            seed = tuple(starts[0])
+        angles = raw.copy()
+        reached = np.zeros(self.ok.shape, dtype=bool)
+        first = (0, *seed)
+        reached[first] = True
+        queue = deque([first])
+        shape = self.ok.shape
+        turn = 2.0 * math.pi
+        while queue:
+            idx = queue.popleft()
+            for d in range(len(idx)):
+                for step in (-1, 1):
+                    j = idx[d] + step
+                    if not 0 <= j < shape[d]:
+                        continue
+                    n = idx[:d] + (j,) + idx[d + 1:]
+                    if reached[n] or not self.ok[n]:
+                        continue
+                    wound = raw[n] + turn * np.round((angles[idx] - raw[n]) / turn)
+                    if np.all((wound >= lower) & (wound <= upper)):
+                        angles[n] = wound
+                        reached[n] = True
+                        queue.append(n)
+        for axis in range(self.ok.ndim):  # knots reached side by side, half a turn apart: a stop between them
+            a = [slice(None)] * self.ok.ndim
+            b = [slice(None)] * self.ok.ndim
+            a[axis], b[axis] = slice(None, -1), slice(1, None)
+            a, b = tuple(a), tuple(b)
+            stop = reached[a] & reached[b] & np.any(np.abs(angles[a] - angles[b]) > math.pi, axis=-1)
+            self.stops[a] |= stop
+            self.stops[b] |= stop
+        self.ok &= ~self.stops
+        moved = reached & np.any(angles != raw, axis=-1)
+        for k, j in enumerate(joints):
+            self.data[..., j] = np.where(moved, angles[..., k], self.data[..., j])
+        return int(moved.sum())
+
+    def _next_to_stop(self, t: float, x: np.ndarray) -> np.ndarray:
+        """Whether a knot of the cell around each point (n, r) at time ``t`` is one of the :attr:`stops` (n,)."""
+        if not self.stops.any():
+            return np.zeros(len(x), dtype=bool)
+        ta = self.time_axis
+        tk = int(np.clip(np.floor((t - ta.knots[0]) / ta.h + 1e-9), 0, len(ta.knots) - 2))
+        lows = [np.clip(np.searchsorted(a.knots, x[:, d], side="right") - 1, 0, len(a.knots) - 2)
+                for d, a in enumerate(self.axes)]
+        near = np.zeros(len(x), dtype=bool)
+        for corner in np.ndindex(*(2,) * (self.r + 1)):
+            near |= self.stops[(tk + corner[0], *(low + c for low, c in zip(lows, corner[1:])))]
+        return near
 
     def _around(self, x: np.ndarray, seed: tuple) -> list[tuple]:
         """The knots at the corners of the cell that holds ``x`` (r,), but ``seed``, nearest first (max norm)."""
@@ -618,7 +709,7 @@ class DynamicsTable:
         if len(self._edges) > EDGE_MEMO:
             self._edges.clear()
             self._edge_data.clear()
-        keys = {int(i): (t, x[i].tobytes()) for i in np.flatnonzero(~good & inside)}
+        keys = {int(i): (t, x[i].tobytes()) for i in np.flatnonzero(~good & inside & ~self._next_to_stop(t, x))}
         pending = np.array([i for i in keys if keys[i] not in self._edges], dtype=int)
         if len(pending):
             knots, knot_x, knot_tree = self._feasible_knots(t, ok, h)

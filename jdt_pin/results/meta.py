@@ -40,6 +40,12 @@ key                  content (SI units)
                      ``"close_folds"`` solve whose DP motion was no better, the position step is halved
                      too: ``kind`` and ``second`` are then that solve's, ``earlier`` lists the one before
                      (its ``kind`` and figures), ``then_skipped`` says why a finer grid did not fit
+``widened``          (r = 1) the grid's position range extended where the DP met an end of it inside the
+                     independent joint's reach (:func:`jdt_pin.dp.driver._widened`): ``cause``
+                     (``"motion"``: the motion came within a step of it; ``"no_motion"``: no valid motion,
+                     feasible knots there), ``range`` and ``widened`` ([lower, upper] before and after),
+                     ``first`` and ``second`` (each solve's figures, as in ``retry``), ``chosen``
+                     (``"first"`` or ``"second"``); ``skipped`` (why) where the wider grid does not fit
 ``other_end``        (r = 1, ``candidates`` None) the check of the returned motion's end against the DP's
                      cost-to-come at rest (:func:`jdt_pin.dp.driver._other_end`): ``end`` and ``objective``
                      (the motion's end position and objective), ``valley`` (the ``end`` node and ``cost_to_come`` of the valley it
@@ -382,6 +388,7 @@ class ResultMeta(_Section):
     guarded_steps: int | None = None
     retry: dict | None = None
     other_end: dict | None = None
+    widened: dict | None = None
     candidates: dict | None = None
     method: str | None = None
     integration_step: float | None = None

@@ -192,6 +192,14 @@ class Result:
                 lines.append(f"gravity share of the disturbance: sum |g|^2 / sum |tau_d|^2 = {m.gravity_share:.3g}")
             if m.robot is not None and m.robot.gravity_feedforward:
                 lines.append("the servos feed gravity forward: tau_d and P1 exclude g(q)")
+        if m.widened:
+            w = m.widened
+            after = (f"not run ({w['skipped']})" if "skipped" in w else
+                     f"{_outcome(w['second'])} against {_outcome(w['first'])}, the {w['chosen']} returned")
+            lines.append(f"position range: {w['range'][0]:.4g} .. {w['range'][1]:.4g} held the DP back ("
+                         + ("its motion reached an end" if w["cause"] == "motion" else
+                            "no valid motion, feasible knots at an end")
+                         + f"); solved again on {w['widened'][0]:.4g} .. {w['widened'][1]:.4g}: {after}")
         if m.timings:
             lines.append("wall time: " + ", ".join(f"{k} {v:.3g} s" for k, v in m.timings.items()))
         if m.peak_rss_bytes is not None:
@@ -329,6 +337,11 @@ def _json_default(obj):
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _outcome(row: dict) -> str:
+    """A solve's objective in a report's row (:attr:`ResultMeta.widened`), or its status where it has none."""
+    return f"{row['objective']:.6g}" if row["status"] == "ok" else row["status"]
 
 
 def _figure(value) -> str:
