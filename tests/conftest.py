@@ -24,18 +24,20 @@ MASSES = (10.0, 8.0, 5.0)
 
 # ------------------------------------------------------------------ helpers
 def planar_arm_problem(folder: Path, lengths, masses, q0, end, duration: float, criterion: str, limits=None,
-                       independent=("joint3", "joint4")):
+                       independent=("joint3", "joint4"), gravity: bool = False):
     """A random planar arm of ``scripts/bench_local.py`` as a problem (default: a 4R arm of ``--family r2``).
 
-    Horizontal plane, torque control, no effort limits, free end; ``end`` (2,) [m], ``duration`` [s];
-    ``limits``: optional (lower, upper) [rad] or None per joint (``--family r2-stops``: an elbow stop).
+    Horizontal plane (``gravity``: vertical, g = 9.81 m/s² along -y), torque control, no effort limits, free
+    end; ``end`` (2,) [m], ``duration`` [s]; ``limits``: optional (lower, upper) [rad] or None per joint
+    (``--family r2-stops``: an elbow stop).
     """
     sys.path.insert(0, str(ROOT / "scripts"))
     from make_planar_arm_urdf import planar_arm_urdf
 
     (folder / "arm.urdf").write_text(planar_arm_urdf("arm", list(lengths), list(masses), limits=limits))
     spec = {
-        "name": "r2arm", "robot": {"urdf": "arm.urdf", "ee_frame": "tool", "gravity": False},
+        "name": "r2arm", "robot": {"urdf": "arm.urdf", "ee_frame": "tool",
+                                   "gravity": [0.0, -9.81, 0.0] if gravity else False},
         "initial": {"unit": "rad", "joints": {f"joint{i + 1}": float(v) for i, v in enumerate(q0)}},
         "task": {"kind": "planar", "waypoints": ["initial", list(end)], "duration": duration, "scaling": "quintic"},
         "redundancy": {"independent_joints": list(independent)},
@@ -137,6 +139,21 @@ def drifting_arm(folder: Path, criterion: str):
     q0 = [0.2708633506532454, 2.0000871977301555, 0.9855026140691594]
     end, duration = [-0.0467514595407762, 0.4673562948659251], 1.4673919330108232
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
+
+
+def fold_crossing_arm(folder: Path, criterion: str):
+    """A 3R arm in a vertical plane, wrist independent, whose DP motion crosses a fold of the inverse kinematics.
+
+    ``scripts/bench_local.py --gravity --preset scaled --seed 53``, case 3: on the planar3 preset scaled to its
+    duration the DP's motion changes IK branch at t = 1.47 s, the widened range's too, and the held seed breaks
+    the limits; a local optimiser's best (a quintic wrist move of +0.5 rad, polished): P1 26385.1.
+    """
+    lengths = [0.7202181725365501, 0.948939698639554, 0.5710348564327726]
+    masses = [10.53951165537185, 6.871052241533666, 9.982102578189442]
+    q0 = [2.761566408078953, 1.5835960416244994, 0.5628591465996922]
+    end, duration = [-0.48678953411090087, -0.48272257333970015], 1.7119203885842165
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",),
+                              gravity=True)
 
 
 def curved_values_arm(folder: Path, criterion: str):

@@ -143,7 +143,7 @@ def test_where_the_lattice_holds_no_motion_the_held_joint_is_polished_from_where
     the DP has no motion and no constraint empties a stage, it is the start left, repaired by the polish.
     """
     problem, grid = fast_wrist_arm(tmp_path)
-    assert fallback_seeds(problem, None, True) == FALLBACK == ("held",)
+    assert fallback_seeds(problem, None, True) == FALLBACK == ("held", *SEEDS_R1)
     assert fallback_seeds(problem, "none", True) == () and fallback_seeds(problem, None, False) == ()
     alone = solve(problem, grid, seeds="none")
     assert alone.status == "infeasible" and "no motion joins the start to rest" in alone.meta.reason
@@ -243,3 +243,30 @@ def test_for_r1_the_minimum_velocity_seed_wins_where_the_lattice_misses_its_basi
     assert result.ok and info["chosen_seed"] == "min_velocity" and result.meta.retry
     assert result.objective < 0.95 * info["own"]["objective"]
     assert result.objective < 1.001 * 199.203
+
+
+def test_where_the_dps_motion_crosses_a_fold_the_schemes_motions_are_polished_from_where_they_stand(tmp_path):
+    """No DP motion is valid (it changes IK branch), and the held wrist breaks the limits: the schemes' seeds run."""
+    from conftest import fold_crossing_arm
+
+    from jdt_pin.analysis.local import start_motion
+    from jdt_pin.dp.discretisation import discretise
+    from jdt_pin.dp.driver import _knot_table
+    from jdt_pin.dp.polish import polish
+    from jdt_pin.results.evaluate import evaluate_motion, problem_meta
+
+    problem = fold_crossing_arm(tmp_path, "disturbance")
+    grid = scaled_preset(problem)
+    result = solve(problem, grid)
+    info = result.meta.candidates
+    assert info["own"]["status"] == "ik_failed"  # the DP's own motion
+    assert [row["seed"] for row in info["seeds"]] == list(FALLBACK)
+    assert result.ok and info["chosen_seed"] in SEEDS_R1
+    # an independent local optimum on the same samples: the SQP polish from a quintic wrist move of +0.5 rad
+    lattice = discretise(problem, grid)
+    table = _knot_table(problem, grid, lattice, False, None)
+    x0 = problem.redundancy.independent_coordinates(problem.q0)
+    start = evaluate_motion(problem, lattice.times, *start_motion(lattice.times, x0, np.array([0.5])),
+                            problem_meta(problem, "local-start"))
+    local = polish(problem, start, grid, table)
+    assert local.ok and result.objective <= local.objective * (1 + 1e-6)

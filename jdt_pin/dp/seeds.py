@@ -32,7 +32,7 @@ cost little. Except where no DP motion turns out valid while no constraint
 empties a stage (:func:`fallback_seeds`): the lattice holds no motion (the
 grid's velocity range, a discretisation and not a bound, may exclude every
 motion within the bounds), or its motions and their polishes all break a
-constraint. The seeds (for r = 1 the held joints, :data:`FALLBACK`) are then
+constraint. The seeds (for r = 1 the held joints and the local schemes' motions, :data:`FALLBACK`) are then
 the only starts left, polished from wherever they stand.
 """
 
@@ -58,12 +58,14 @@ SEEDS_ND = ("held", "min_velocity", "local_disturbance")
 #: the first would cost planar3 0.14 s and the Panda 0.65 s (its polish stops in the DP's basin there).
 SEEDS_R1 = ("local_disturbance", "min_velocity")
 #: The seeds a solve polishes, from any complete motion, where no DP motion is valid and it does not say
-#: (:func:`fallback_seeds`): the held joints. Measured on random 3R arms with elbow stops and the planar3 preset
-#: scaled to their duration (``scripts/bench_local.py --family stops --seed 12`` and ``--seed 13``,
-#: ``--preset scaled``): the held seed won each of the eight rows where no DP motion was valid; a start that
-#: cannot be repaired costs its polish 1.5-4 s, so each seed more is a few seconds more before a problem
-#: without a motion is reported infeasible.
-FALLBACK = ("held",)
+#: (:func:`fallback_seeds`): the held joints, then :data:`SEEDS_R1`. Measured on random 3R arms with elbow stops
+#: and the planar3 preset scaled to their duration (``scripts/bench_local.py --family stops --seed 12`` and
+#: ``--seed 13``, ``--preset scaled``): the held seed won each of the eight rows where no DP motion was valid; in
+#: a vertical plane (``--gravity --seed 53 --preset scaled``, case 3) the DP's motion crosses a fold, the held
+#: seed breaks the limits and the minimum-velocity seed polishes to the best local start's 26385.1. A start that
+#: cannot be repaired costs its polish 1.5-4 s: each seed is a few seconds more before a problem without a
+#: motion is reported infeasible (most such problems empty a stage, and then no seed runs).
+FALLBACK = ("held", *SEEDS_R1)
 #: Largest integration step of a local scheme's seed [s]: an eightieth of a second (one step per sample on
 #: planar3's 10 ms samples). The seed is only a start; on planar3, planar4 and the Panda its velocities agree
 #: with 1 ms steps to 5.6e-5 rad/s (5 ms steps: 1.4e-6), at 0.4 to 0.5 of the time of 5 ms steps (feedback
