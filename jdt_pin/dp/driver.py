@@ -137,6 +137,11 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     :func:`~jdt_pin.dp.seeds.fallback_seeds` — are polished from wherever they
     stand, a motion that breaks a constraint included.
 
+    For r = 1 the grid's position range is a discretisation, not a bound: where the DP meets an end of it
+    that lies inside the independent joint's reach (its motion comes within a step of it, or no valid motion
+    while feasible knots lie there), the DP is solved again with that end at the reach, and the lower valid
+    objective is returned; the checks below run on its grid (:func:`_widened`; ``meta.widened``).
+
     For r = 1 the DP's motion is held against the DP's own prediction. Where it
     costs more than :data:`RETRY` times the prediction — the sign of a landing
     next to a fold of the inverse kinematics, where the dynamics grow faster
