@@ -111,49 +111,40 @@ def start_on_fold_arm(folder: Path, criterion: str):
     return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint1",))
 
 
-def wound_elbow_arm(folder: Path, criterion: str):
-    """A 3R arm, shoulder independent, whose knot sweeps carry the elbow past its stop round an infeasible island.
+#: Random 3R arms of ``scripts/bench_local.py`` that tests solve, by name: link lengths [m], masses [kg], start
+#: configuration [rad], end point [m], duration [s], the independent joint, and whether they move in a vertical
+#: plane (g = 9.81 m/s² along -y).
+DRAWN_ARMS = {
+    # ``--independent 1 --seed 43``, case 3: at t = 0.54 s the knots the inverse kinematics reaches have a hole;
+    # beyond it the sweeps continue the elbow to -5.15 rad, where a motion round the other side holds it at
+    # +1.14 rad (the same configuration, within its limits ±π). Unwound, the DP reported every configuration past
+    # the stop; a local optimiser's best (a quintic shoulder move of -1 rad, polished): P1 63883.3, P2 69295.7.
+    "wound_elbow": ([0.9369349956952779, 0.7812331130532477, 0.7796547337948507],
+                    [6.863435379221745, 10.817298989466321, 8.415268388187773],
+                    [2.044956531431583, -1.3656377792431371, 0.5566202753963221],
+                    [-0.1330080801480012, 0.5043446733836505], 0.8370105245286044, "joint1", False),
+    # ``--preset scaled --seed 53``, case 4: the reachable wrist angles drift past +π/2 (the wrist's limit is π);
+    # on the shipped planar3 range ±π/2 no configuration reaches the path after t = 0.85 s, and the DP reported
+    # the problem infeasible; on its ``auto`` grid (the limits) P1 21.06.
+    "drifting": ([0.5481229422197169, 0.9032243171254576, 0.761236431032742],
+                 [4.57219652447337, 4.947015323994435, 11.671238596337957],
+                 [0.2708633506532454, 2.0000871977301555, 0.9855026140691594],
+                 [-0.0467514595407762, 0.4673562948659251], 1.4673919330108232, "joint3", False),
+    # ``--gravity --preset scaled --seed 53``, case 3: on the planar3 preset scaled to its duration the DP's motion
+    # changes IK branch at t = 1.47 s (on the widened range too), and the held seed breaks the limits; a local
+    # optimiser's best (a quintic wrist move of +0.5 rad, polished): P1 26385.1.
+    "fold_crossing": ([0.7202181725365501, 0.948939698639554, 0.5710348564327726],
+                      [10.53951165537185, 6.871052241533666, 9.982102578189442],
+                      [2.761566408078953, 1.5835960416244994, 0.5628591465996922],
+                      [-0.48678953411090087, -0.48272257333970015], 1.7119203885842165, "joint3", True),
+}
 
-    ``scripts/bench_local.py --independent 1 --seed 43``, case 3: at t = 0.54 s the knots the inverse kinematics
-    reaches have a hole; beyond it the sweeps continue the elbow to -5.15 rad, where a motion round the other side
-    holds it at +1.14 rad (the same configuration, within its limits ±π). Unwound, the DP reported every
-    configuration past the stop; a local optimiser's best (a quintic shoulder move of -1 rad, polished): P1
-    63883.3, P2 69295.7.
-    """
-    lengths = [0.9369349956952779, 0.7812331130532477, 0.7796547337948507]
-    masses = [6.863435379221745, 10.817298989466321, 8.415268388187773]
-    q0 = [2.044956531431583, -1.3656377792431371, 0.5566202753963221]
-    end, duration = [-0.1330080801480012, 0.5043446733836505], 0.8370105245286044
-    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint1",))
 
-
-def drifting_arm(folder: Path, criterion: str):
-    """A 3R arm, wrist independent, whose reachable wrist angles drift past +π/2 while the wrist's limit is π.
-
-    ``scripts/bench_local.py --preset scaled --seed 53``, case 4: on the shipped planar3 range ±π/2 (scaled to
-    the duration) no configuration reaches the path after t = 0.85 s, and the DP reported the problem
-    infeasible; on its ``auto`` grid (the limits) P1 21.06.
-    """
-    lengths = [0.5481229422197169, 0.9032243171254576, 0.761236431032742]
-    masses = [4.57219652447337, 4.947015323994435, 11.671238596337957]
-    q0 = [0.2708633506532454, 2.0000871977301555, 0.9855026140691594]
-    end, duration = [-0.0467514595407762, 0.4673562948659251], 1.4673919330108232
-    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",))
-
-
-def fold_crossing_arm(folder: Path, criterion: str):
-    """A 3R arm in a vertical plane, wrist independent, whose DP motion crosses a fold of the inverse kinematics.
-
-    ``scripts/bench_local.py --gravity --preset scaled --seed 53``, case 3: on the planar3 preset scaled to its
-    duration the DP's motion changes IK branch at t = 1.47 s, the widened range's too, and the held seed breaks
-    the limits; a local optimiser's best (a quintic wrist move of +0.5 rad, polished): P1 26385.1.
-    """
-    lengths = [0.7202181725365501, 0.948939698639554, 0.5710348564327726]
-    masses = [10.53951165537185, 6.871052241533666, 9.982102578189442]
-    q0 = [2.761566408078953, 1.5835960416244994, 0.5628591465996922]
-    end, duration = [-0.48678953411090087, -0.48272257333970015], 1.7119203885842165
-    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=("joint3",),
-                              gravity=True)
+def drawn_arm(folder: Path, name: str, criterion: str):
+    """The arm ``name`` of :data:`DRAWN_ARMS` as a problem with ``criterion``."""
+    lengths, masses, q0, end, duration, independent, gravity = DRAWN_ARMS[name]
+    return planar_arm_problem(folder, lengths, masses, q0, end, duration, criterion, independent=(independent,),
+                              gravity=gravity)
 
 
 def curved_values_arm(folder: Path, criterion: str):

@@ -55,7 +55,8 @@ def test_exit_0_done_and_1_infeasible(tmp_path):
     code, _, err = _jdt("solve", bad, "--preset", "tiny", "-o", tmp_path / "x.npz", "--quiet")
     assert code == EXIT_INFEASIBLE
     assert "infeasible: no motion within the bounds: every stage has feasible nodes" in err and "Traceback" not in err
-    assert "no seed (held) gave a valid motion" in err  # the solve's fallback seed, as in the API (fallback_seeds)
+    # the solve's fallback seeds, as in the API (fallback_seeds)
+    assert "no seed (held, local_disturbance, min_velocity) gave a valid motion" in err
 
 
 @pytest.mark.parametrize("gravity", ["[0.0, 0.0]", '"down"', "[0.0, 0.0, 1e400]"])

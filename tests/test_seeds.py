@@ -247,7 +247,7 @@ def test_for_r1_the_minimum_velocity_seed_wins_where_the_lattice_misses_its_basi
 
 def test_where_the_dps_motion_crosses_a_fold_the_schemes_motions_are_polished_from_where_they_stand(tmp_path):
     """No DP motion is valid (it changes IK branch), and the held wrist breaks the limits: the schemes' seeds run."""
-    from conftest import fold_crossing_arm
+    from conftest import drawn_arm
 
     from jdt_pin.analysis.local import start_motion
     from jdt_pin.dp.discretisation import discretise
@@ -255,7 +255,7 @@ def test_where_the_dps_motion_crosses_a_fold_the_schemes_motions_are_polished_fr
     from jdt_pin.dp.polish import polish
     from jdt_pin.results.evaluate import evaluate_motion, problem_meta
 
-    problem = fold_crossing_arm(tmp_path, "disturbance")
+    problem = drawn_arm(tmp_path, "fold_crossing", "disturbance")
     grid = scaled_preset(problem)
     result = solve(problem, grid)
     info = result.meta.candidates

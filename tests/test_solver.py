@@ -471,9 +471,10 @@ def test_infeasible_problem_is_a_status():
     assert result.status == Status.INFEASIBLE == "infeasible"
     assert "no motion joins the start to rest" in result.reason and "control [-0.05, 0.05]" in result.reason
     assert len(result.t) == 0
-    # the held joint, the start left where the lattice holds no motion, was polished and found nothing either
-    assert result.reason.endswith("and no seed (held) gave a valid motion")
-    assert [row["seed"] for row in result.meta.candidates["seeds"]] == ["held"]
+    # the held joint and the local schemes' motions, the starts left where the lattice holds no motion, were
+    # polished and found nothing either
+    assert result.reason.endswith("and no seed (held, local_disturbance, min_velocity) gave a valid motion")
+    assert [row["seed"] for row in result.meta.candidates["seeds"]] == ["held", "local_disturbance", "min_velocity"]
 
 
 def test_fixed_terminal_position(coarse_problem, coarse_result):

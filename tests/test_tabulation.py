@@ -271,7 +271,7 @@ def test_a_sweep_round_an_infeasible_island_keeps_the_elbow_within_its_stops(tmp
     differ by less than half a turn, and the DP reaches the local optimiser's corridor (before: "position limit
     of joint2 ... every configuration that reaches the path violates it").
     """
-    from conftest import wound_elbow_arm
+    from conftest import drawn_arm
 
     from jdt_pin import solve
     from jdt_pin.analysis.local import start_motion
@@ -279,7 +279,7 @@ def test_a_sweep_round_an_infeasible_island_keeps_the_elbow_within_its_stops(tmp
     from jdt_pin.dp.polish import polish
     from jdt_pin.results.evaluate import evaluate_motion, problem_meta
 
-    problem = wound_elbow_arm(tmp_path, "torque")
+    problem = drawn_arm(tmp_path, "wound_elbow", "torque")
     grid = problem.grid("auto")
     rmap = problem.redundancy
     table = DynamicsTable(rmap, problem.q0, table_bounds(problem, grid), problem.task.duration,

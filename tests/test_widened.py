@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from conftest import drifting_arm
+from conftest import drawn_arm
 
 from jdt_pin import load_problem, solve
 from jdt_pin.dp.discretisation import discretise
@@ -24,7 +24,7 @@ def narrow(grid, name, lower, upper):
 
 def test_a_range_that_the_reachable_positions_leave_is_widened_to_the_joints_reach(tmp_path):
     """On planar3's range ±π/2 no configuration reaches the path after t = 0.85 s; the wrist's reach goes on."""
-    problem = drifting_arm(tmp_path, "disturbance")
+    problem = drawn_arm(tmp_path, "drifting", "disturbance")
     auto = problem.grid("auto")
     grid = narrow(auto, "joint3", -math.pi / 2, math.pi / 2)
     result = solve(problem, grid)
@@ -52,7 +52,7 @@ def test_a_range_that_holds_the_motion_is_kept():
 
 def test_a_range_that_reaches_the_joints_limits_is_kept(tmp_path):
     """A range already at the joint's reach has no room: nothing is solved again, whatever the DP met."""
-    problem = drifting_arm(tmp_path, "disturbance")
+    problem = drawn_arm(tmp_path, "drifting", "disturbance")
     result = solve(problem, "auto", polish=False, seeds=())
     assert result.meta.widened is None
 

@@ -591,6 +591,34 @@ class DynamicsTable:
             inside &= (x[:, d] >= a.lower - 1e-12) & (x[:, d] <= a.upper + 1e-12)
         return space, w, good & inside
 
+    def _in_line(self, x: np.ndarray, ok: np.ndarray):
+        """:meth:`_in_space` for r = 1 on a time slice's feasibility ``ok`` (knots,): the same stencils, at once.
+
+        The centred stencil and the two shifted ones (:meth:`_Axis.candidates`) are weighed for every point
+        together, and each point takes the first one of them whose knots are all feasible: the choice of
+        :meth:`_in_space` (whose per-call overhead, on the few points of a bisection step, was most of
+        :meth:`nodes`' time).
+        """
+        axis = self.axes[0]
+        n = x.shape[0]
+        # the centred stencil, as _Axis.locate (its weights to the bit), and the shifted ones, as candidates
+        u = (x[:, 0] - axis.start) / axis.h
+        cell = np.clip(np.floor(u), 0, axis.count - 1).astype(int)
+        position = (x[:, 0] - axis.knots[0]) / axis.h
+        firsts = np.stack([cell, cell - 1, cell + 1])
+        usable = (firsts >= 0) & (firsts <= len(axis.knots) - 4)
+        usable &= (position >= firsts - 1e-9) & (position <= firsts + 3 + 1e-9)
+        usable[0] = True  # the centred stencil is always tried
+        firsts = np.clip(firsts, 0, len(axis.knots) - 4)
+        weights = np.concatenate([_lagrange4(u - cell + 1.0)[None], _lagrange4(position[None, :] - firsts[1:])])
+        feasible = usable & np.all(ok[firsts[:, None, :] + np.arange(4)[None, :, None]], axis=1)  # (3, n)
+        choice = np.where(feasible[0], 0, np.where(feasible[1], 1, np.where(feasible[2], 2, 0)))
+        columns = np.arange(n)
+        first, w = firsts[choice, columns], weights[choice, columns]  # (n,), (n, 4)
+        good = feasible[choice, columns]
+        good &= (x[:, 0] >= axis.lower - 1e-12) & (x[:, 0] <= axis.upper + 1e-12)
+        return (first[None, :] + np.arange(4)[:, None],), w.T, good
+
     @property
     def rough(self) -> np.ndarray:
         """Knots (time, spatial...) next to which nodes are interpolated linearly (:meth:`mark_rough`)."""
@@ -641,6 +669,12 @@ class DynamicsTable:
 
     def _multilinear(self, x: np.ndarray, data: np.ndarray) -> np.ndarray:
         """The (multi)linear interpolation (n, F) of a time slice's ``data`` at ``x`` (n, r), inside its cells."""
+        if self.r == 1:  # the same sums, without the corner loop
+            a = self.axes[0]
+            u = (x[:, 0] - a.start) / a.h
+            cell = np.clip(np.floor(u), 0, a.count - 1).astype(int)
+            f = (u - cell)[:, None]
+            return (1.0 - f) * data[cell + 1] + f * data[cell + 2]
         corners = np.array(list(np.ndindex(*([2] * self.r))))  # (2^r, r)
         index, frac = [], []
         for d, a in enumerate(self.axes):
@@ -665,7 +699,8 @@ class DynamicsTable:
         """
         data, ok, rough = at_time if at_time is not None else self.at_time(t)
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        space, w, good = self._in_space(x, lambda index, rows: ok[index])
+        space, w, good = (self._in_line(x, ok) if self.r == 1 else
+                          self._in_space(x, lambda index, rows: ok[index]))
         out = np.einsum("sn,snf->nf", w, data[space])
         if rough.any():  # next to a rough knot: the (multi)linear interpolation, which cannot overshoot
             coarse = np.flatnonzero(good & np.any(rough[space], axis=0))
