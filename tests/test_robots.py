@@ -36,9 +36,10 @@ def test_arm_with_gravity_tracks_the_pose_task_on_one_branch(name):
         M = robot.frame_placement(q)
         assert np.linalg.norm(M.translation - ref.position) < 1e-6
         assert np.linalg.norm(pin.log3(M.rotation @ ref.rotation.T)) < 1e-6
-    # one continuous IK branch: bounded joint steps per stage
+    # one continuous IK branch: no joint steps further in a stage than its speed limit allows (a jump to another
+    # branch moves joints by a large part of a turn)
     steps = np.abs(np.diff(robot.coordinates(result.q), axis=0))
-    assert steps.max() < 0.25, steps.max()
+    assert np.all(steps <= robot.velocity_limits() * np.diff(result.t)[:, None] * (1 + 1e-6)), steps.max(axis=0)
     np.testing.assert_allclose(result.qd[-1], 0.0, atol=1e-9)
     # gravity acts: it is most of the disturbance torque of these slow motions
     assert result.meta.gravity_share > 0.5

@@ -67,3 +67,18 @@ def test_a_motion_that_rides_an_end_of_the_range_is_solved_again_on_a_wider_one(
     assert widened["widened"][1] == problem.grid("auto").joints["joint3"].position.upper
     assert result.ok and result.objective < widened["first"]["objective"]
     assert result.objective <= solve(problem).objective * (1 + 1e-6)  # as low as on the shipped range
+
+
+def test_the_widened_report_stays_through_the_checks_after_it_and_in_the_results_file(tmp_path):
+    """xarm7's ``coarse`` range ±0.6 rad holds its motion; on the wider one the polish gains, and it is retried."""
+    from conftest import ROBOTS
+
+    from jdt_pin.results.result import load_result
+
+    result = solve(load_problem(ROBOTS / "xarm7.toml"), "coarse")
+    widened = result.meta.widened
+    assert widened["cause"] == "motion" and widened["chosen"] == "second"
+    assert result.meta.retry is not None  # the finer retry ran on the widened grid, and kept the report
+    assert result.meta.grid["joints"]["joint3"]["position"][1] == widened["widened"][1]
+    assert result.ok and result.objective <= widened["second"]["objective"] < widened["first"]["objective"]
+    assert load_result(result.save(tmp_path / "widened.npz")).meta.widened == widened

@@ -306,7 +306,7 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     timings = dict(returned.meta.timings)
     timings["retry"] = float(sum(sum(r.meta.timings.values()) for r in [result, retry, *(r for _, r in earlier)]
                                  if r is not returned))
-    return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset)
+    return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset, widened=result.meta.widened)
 
 
 def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, result: Result,
@@ -349,7 +349,7 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     timings = {**returned.meta.timings, "other_end": check + float(sum(other_solve.meta.timings.values()))}
     if chosen:
         return second.with_meta(other_end=report, timings=timings, preset=result.meta.preset,
-                                retry=result.meta.retry)
+                                retry=result.meta.retry, widened=result.meta.widened)
     return result.with_meta(other_end=report, timings=timings)
 
 
@@ -444,7 +444,8 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
     timings = {**result.meta.timings, "seeds": result.meta.timings.get("seeds", 0.0) + elapsed}
     # the returned seed keeps the reports of the DP's checks (what the solve did before the seeds)
     return _finish(seed_results[best].with_meta(candidates=info, retry=result.meta.retry,
-                                                 other_end=result.meta.other_end), timings)
+                                                 other_end=result.meta.other_end, widened=result.meta.widened),
+                   timings)
 
 
 #: r = 1: where the DP's motion costs more than RETRY times the DP's prediction, the solve is repeated with the

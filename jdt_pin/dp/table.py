@@ -724,8 +724,7 @@ class DynamicsTable:
                     if self.clearance is not None:
                         out[rows, out.shape[1] - self.pairs:] = self.clearance.slack(qs)
                 good[rows] = True
-        node_data = self._unpack(out, good)
-        return node_data if dynamics else node_data._replace(poly=None)
+        return self._unpack(out, good, dynamics)
 
     def _band(self, t: float, x: np.ndarray, out: np.ndarray, good: np.ndarray, data: np.ndarray,
               ok: np.ndarray) -> list:
@@ -828,7 +827,9 @@ class DynamicsTable:
                 t[rows], index, values=False, shift=shift)[0], shift)[2])
         return np.concatenate(parts or [np.zeros(0, dtype=bool)])
 
-    def _unpack(self, flat: np.ndarray, ok: np.ndarray) -> NodeData:
+    def _unpack(self, flat: np.ndarray, ok: np.ndarray, dynamics: bool = True) -> NodeData:
+        """Knot data rows (n, F) as :class:`NodeData`; without ``dynamics`` its ``poly`` is None (not unpacked)."""
         end = flat.shape[1] - self.pairs
         slack = flat[:, end:] if self.clearance is not None else None
-        return NodeData(ok, flat[:, : self.nv], NodePolynomial.unpack(flat[:, self.nv : end], self.nv, self.r), slack)
+        poly = NodePolynomial.unpack(flat[:, self.nv : end], self.nv, self.r) if dynamics else None
+        return NodeData(ok, flat[:, : self.nv], poly, slack)
