@@ -253,7 +253,7 @@ class DynamicsTable:
         self._fill(np.asarray(q0, dtype=float), progress)
         #: knots next to a stop of a joint whose angles were wound into its limits (:meth:`_wind_into_limits`)
         self.stops = np.zeros(shape, dtype=bool)
-        self.wound = self._wind_into_limits()
+        self.wound = self._wind_into_limits(q0)
         self.rough = np.zeros(shape, dtype=bool)  # knots next to which nodes are linear (mark_rough)
 
     @property
@@ -317,19 +317,20 @@ class DynamicsTable:
             if progress is not None:
                 progress(done, total)
 
-    def _wind_into_limits(self) -> int:
+    def _wind_into_limits(self, q0: np.ndarray) -> int:
         """Knot angles of limited revolute joints taken by whole turns onto the motions that stay within the limits.
 
         The sweeps continue each joint angle from knot to knot, so where the feasible (t, x) region has a hole
         (an island the inverse kinematics cannot reach), the angle beyond it depends on the way round: one
         sweep may carry an elbow past its stop at -pi to -5.15 rad where a motion round the other side holds it
         at +1.14 rad, the same configuration (a revolute joint's repeats every turn, 2 pi; its dynamics too).
-        Here the knots are walked again from the start's knot, neighbour to neighbour (in time and in every
-        independent coordinate), each one's angles taken by whole turns to those nearest its neighbour's — the
-        continuous motion — and only where they lie within the joints' limits [lower, upper] (spans below a
-        turn): the knots a motion reaches from the start without crossing a stop, each with the angles it has
-        there. A knot such a walk reaches with its angles outside the limits, or never, keeps the sweep's (past a
-        stop, it stays infeasible for the DP, as before). Where two knots reached from the start side by side
+        Here the knots are walked again from the start's knot (``q0``'s; the nearest one within the limits at
+        t = 0), neighbour to neighbour (in time and in every independent coordinate), each one's angles taken
+        by whole turns to those nearest its neighbour's — the continuous motion — and only where they lie
+        within the joints' limits [lower, upper] (spans below a turn): the knots a motion reaches from the
+        start without crossing a stop, each with the angles it has there. A knot such a walk reaches with its
+        angles outside the limits, or never, keeps the sweep's (past a stop, it stays infeasible for the DP,
+        as before). Where two knots reached from the start side by side
         differ by more than half a turn (each reached round its own side of the hole, up to a stop), a stop lies
         between them: both are made infeasible and marked (:attr:`stops`), so that no stencil interpolates
         across it, and the edge band leaves every cell next to them alone (:meth:`nodes`). The independent
@@ -352,10 +353,11 @@ class DynamicsTable:
         starts = np.argwhere(self.ok[0] & inside[0])
         if not len(starts):
             return 0
-        x0 = self.rmap.independent_coordinates(self.rmap.robot.configuration(self.data[(0, *starts[0])][:self.nv]))
-        seed = tuple(a.nearest(x) for a, x in zip(self.axes, x0))
-        if not (self.ok[(0, *seed)] and inside[(0, *seed)]):
-            seed = tuple(starts[0])
+        # the walk starts at the knot of t = 0 nearest the start (within the limits), in knot steps
+        x0 = self.rmap.independent_coordinates(np.asarray(q0, dtype=float))
+        h = np.array([a.h for a in self.axes])
+        knot_x = np.column_stack([a.knots[starts[:, d]] for d, a in enumerate(self.axes)])
+        seed = tuple(starts[int(np.argmin(np.max(np.abs(knot_x - x0) / h, axis=1)))])
         angles = raw.copy()
         reached = np.zeros(self.ok.shape, dtype=bool)
         first = (0, *seed)
