@@ -302,3 +302,32 @@ def test_a_sweep_round_an_infeasible_island_keeps_the_elbow_within_its_stops(tmp
                             problem_meta(problem, "local-start"))
     local = polish(problem, start, grid, table)
     assert local.ok and result.objective <= local.objective * (1 + 1e-6)
+
+
+def test_the_line_stencils_of_one_independent_joint_are_those_of_the_general_search(tmp_path):
+    """``_in_line`` (r = 1, every point's stencil at once) chooses the stencils and weights of ``_in_space``.
+
+    On a table with holes, folds and stops, where the shifted stencils are needed.
+    """
+    from conftest import drawn_arm
+
+    from jdt_pin.dp.discretisation import table_bounds
+
+    problem = drawn_arm(tmp_path, "wound_elbow", "torque")
+    grid = problem.grid("auto")
+    table = DynamicsTable(problem.redundancy, problem.q0, table_bounds(problem, grid), problem.task.duration,
+                          grid.knot_position_step, grid.knot_dt)
+    rng = np.random.default_rng(3)
+    axis = table.axes[0]
+    shifted = 0
+    for t in rng.uniform(0.0, table.time_axis.knots[-1], 12):
+        _, ok, _ = table.at_time(t)
+        x = rng.uniform(axis.knots[0] - 0.1, axis.knots[-1] + 0.1, (40, 1))
+        space, w, good = table._in_space(x, lambda index, rows, ok=ok: ok[index])
+        line_space, line_w, line_good = table._in_line(x, ok)
+        np.testing.assert_array_equal(line_good, good)
+        np.testing.assert_array_equal(line_space[0][:, good], space[0][:, good])
+        np.testing.assert_array_equal(line_w[:, good], w[:, good])
+        centred = axis.locate(x[:, 0])[0]
+        shifted += int(np.sum(good & (space[0][0] != centred)))
+    assert shifted > 0  # the shifted stencils were compared too

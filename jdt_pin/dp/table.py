@@ -330,11 +330,11 @@ class DynamicsTable:
         within the joints' limits [lower, upper] (spans below a turn): the knots a motion reaches from the
         start without crossing a stop, each with the angles it has there. A knot such a walk reaches with its
         angles outside the limits, or never, keeps the sweep's (past a stop, it stays infeasible for the DP,
-        as before). Where two knots reached from the start side by side
-        differ by more than half a turn (each reached round its own side of the hole, up to a stop), a stop lies
-        between them: both are made infeasible and marked (:attr:`stops`), so that no stencil interpolates
-        across it, and the edge band leaves every cell next to them alone (:meth:`nodes`). The independent
-        joints' coordinates are the table's axes and stay as they are. Returns the knots moved.
+        as before). Where two knots reached from the start side by side differ by more than half a turn (each
+        reached round its own side of the hole, up to a stop), a stop lies between them: both are made
+        infeasible and marked (:attr:`stops`), so that no stencil interpolates across it, and the edge band
+        leaves every cell next to them alone (:meth:`nodes`). The independent joints' coordinates are the
+        table's axes and stay as they are. Returns the knots moved.
         """
         robot = self.rmap.robot
         lower, upper = robot.position_limits()
