@@ -191,8 +191,8 @@ def get_argument_parser() -> argparse.ArgumentParser:
                             "[default: held,min_velocity,local_disturbance for two or more independent joints, "
                             "local_disturbance,min_velocity for one where the DP's checks flag its lattice (none with "
                             "--polish-objective continuous); where no DP "
-                            "motion is valid though every stage has feasible nodes, held for one, polished even "
-                            "from a motion that breaks a constraint]")
+                            "motion is valid though every stage has feasible nodes, held,local_disturbance,"
+                            "min_velocity for one, polished even from a motion that breaks a constraint]")
     solve.add_argument("--refine", action="store_true",
                        help="also refine the DP solution into a smooth motion (saved as OUT_refined.npz)")
     solve.add_argument("--refine-ends", choices=("free", "rest"), default="free",

@@ -194,6 +194,15 @@ def solve(problem: Problem, preset: str | Grid = "default", progress: bool = Fal
     return _seeded(problem, preset, progress, polish, seeds, result, tables)
 
 
+#: The reports of the r = 1 checks of :func:`solve`'s chain, carried to whichever result a later check returns.
+CHECK_REPORTS = ("widened", "retry", "other_end")
+
+
+def _carried(result: Result, *leave: str) -> dict:
+    """The :data:`CHECK_REPORTS` of ``result``'s meta but ``leave`` (those the caller sets), for ``with_meta``."""
+    return {name: getattr(result.meta, name) for name in CHECK_REPORTS if name not in leave}
+
+
 def _row(result: Result) -> dict:
     """A solve's figures in the reports of :func:`_retried` and :func:`_widened`."""
     return {"status": result.status.value, "objective": float(result.objective),
@@ -222,7 +231,8 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
     room = (position.lower > reach.lower + step, position.upper < reach.upper - step)
     if not any(room):
         return result, preset
-    if len(result.t) and result.ok:
+    valid = bool(len(result.t)) and result.ok
+    if valid:
         x = problem.robot.coordinates(result.q)[:, index]
         met = (x.min() < position.lower + step, x.max() > position.upper - step)
     else:
@@ -237,7 +247,7 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
     wider_range = replace(position, lower=reach.lower if sides[0] else position.lower,
                           upper=reach.upper if sides[1] else position.upper)
     wider = replace(grid, joints={**grid.joints, name: replace(joint, position=wider_range)})
-    report = {"cause": "motion" if len(result.t) and result.ok else "no_motion",
+    report = {"cause": "motion" if valid else "no_motion",
               "range": [float(position.lower), float(position.upper)],
               "widened": [float(wider_range.lower), float(wider_range.upper)], "first": _row(result)}
     try:
@@ -306,7 +316,7 @@ def _retried(problem: Problem, preset, progress: bool, polish, max_memory, candi
     timings = dict(returned.meta.timings)
     timings["retry"] = float(sum(sum(r.meta.timings.values()) for r in [result, retry, *(r for _, r in earlier)]
                                  if r is not returned))
-    return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset, widened=result.meta.widened)
+    return returned.with_meta(retry=report, timings=timings, preset=result.meta.preset, **_carried(result, "retry"))
 
 
 def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, result: Result,
@@ -349,7 +359,7 @@ def _other_end(problem: Problem, preset, progress: bool, polish, max_memory, res
     timings = {**returned.meta.timings, "other_end": check + float(sum(other_solve.meta.timings.values()))}
     if chosen:
         return second.with_meta(other_end=report, timings=timings, preset=result.meta.preset,
-                                retry=result.meta.retry, widened=result.meta.widened)
+                                **_carried(result, "other_end"))
     return result.with_meta(other_end=report, timings=timings)
 
 
@@ -443,9 +453,7 @@ def _seeded(problem: Problem, preset, progress: bool, polish, seeds, result: Res
     # the solve's phases, and the seeds' time (their evaluations and polishes)
     timings = {**result.meta.timings, "seeds": result.meta.timings.get("seeds", 0.0) + elapsed}
     # the returned seed keeps the reports of the DP's checks (what the solve did before the seeds)
-    return _finish(seed_results[best].with_meta(candidates=info, retry=result.meta.retry,
-                                                 other_end=result.meta.other_end, widened=result.meta.widened),
-                   timings)
+    return _finish(seed_results[best].with_meta(candidates=info, **_carried(result)), timings)
 
 
 #: r = 1: where the DP's motion costs more than RETRY times the DP's prediction, the solve is repeated with the
