@@ -541,9 +541,11 @@ def _solve_once(problem: Problem, preset, progress: bool, polish, max_memory, ca
     kept = _kept_nodes(tables, table, lattice)  # the stages' node data for the end's check, where it is small
 
     def stage_nodes(k):  # stage k's kernel arrays, and its position edges (for the landings from stage k - 1)
-        data = table.nodes(times[k], positions)
-        if kept is not None and _size(data) * N <= KEEP_NODES:
-            kept[k] = _read_only(data)
+        data = kept.get(k) if kept is not None else None  # kept by an earlier solve on this lattice
+        if data is None:
+            data = table.nodes(times[k], positions)
+            if kept is not None and _size(data) * N <= KEEP_NODES:
+                kept[k] = _read_only(data)
         if backend.uses_edges:
             edges[k] = position_edges(problem, table, times[k], positions, position_ok(problem, data),
                                       close_folds).astype(np.float16)
@@ -755,7 +757,8 @@ def _knot_table(problem: Problem, grid: Grid, lattice: StateGrid, progress: bool
 
 
 #: The backward pass keeps its stages' node data (r = 1) for the check of the end (:func:`_other_end`, whose
-#: cost-to-come pass asks the same positions at the same times) while they take at most this many bytes.
+#: cost-to-come pass asks the same positions at the same times) and for the later solves on the same lattice
+#: (a retry that closes folds, the DP to another end) while they take at most this many bytes.
 KEEP_NODES = 32 * 2**20
 
 

@@ -62,6 +62,9 @@ EDGE_KNOTS = 2
 EDGE_STEP = 0.5
 #: Edge nodes :meth:`DynamicsTable.nodes` remembers (solved or not) before it forgets them all.
 EDGE_MEMO = 50_000
+#: Bytes of time slices :meth:`DynamicsTable.at_time` keeps (each stage's time is asked by the backward pass,
+#: the forward pass and every later solve on the same lattice; the oldest slice goes first beyond this).
+SLICE_MEMO = 16 * 2**20
 #: :meth:`DynamicsTable.mark_rough`: a knot is rough where the estimated interpolation error of the values
 #: checked exceeds ROUGH_TOLERANCE times their typical size and ROUGH_RELATIVE times their size at the knot.
 ROUGH_TOLERANCE, ROUGH_RELATIVE = 1e-2, 0.1
@@ -249,7 +252,7 @@ class DynamicsTable:
         self._edges: dict = {}  # edge nodes solved before: (t, x bytes) -> configuration, or None (no solution)
         self._edge_data: dict = {}  # and their knot data rows, where asked for: (t, x bytes) -> row
         self._knots_at = None  # the feasible knots at the last time asked (_feasible_knots)
-        self._slice_at = None  # (t, TimeSlice) of the last time asked (at_time; read-only arrays)
+        self._slices: dict = {}  # t -> TimeSlice of the times asked (at_time; read-only arrays), oldest first
         self._fill(np.asarray(q0, dtype=float), progress)
         #: knots next to a stop of a joint whose angles were wound into its limits (:meth:`_wind_into_limits`)
         self.stops = np.zeros(shape, dtype=bool)
@@ -629,19 +632,25 @@ class DynamicsTable:
     @rough.setter
     def rough(self, rough: np.ndarray) -> None:
         self._rough = rough
-        self._slice_at = None  # the kept time slice's roughness is out of date
+        self._slices = {}  # the kept time slices' roughness is out of date
 
     def at_time(self, t: float) -> TimeSlice:
         """Knot data, feasibility and roughness interpolated to time ``t`` [s]: a :class:`TimeSlice`.
 
-        Kept for the last time asked, read-only (a stage's nodes and its position edges ask at one time in turn).
+        Kept, read-only, for the times asked last (up to :data:`SLICE_MEMO` bytes): a stage's nodes, its
+        position edges, the forward pass and later solves on the same lattice ask at the same times.
         """
-        if self._slice_at is None or self._slice_at[0] != float(t):
-            arrays = self._at_time(float(t))
+        t = float(t)
+        arrays = self._slices.get(t)
+        if arrays is None:
+            arrays = self._at_time(t)
             for a in arrays:
                 a.setflags(write=False)
-            self._slice_at = (float(t), arrays)
-        return self._slice_at[1]
+            size = sum(a.nbytes for a in arrays)
+            while self._slices and size * (len(self._slices) + 1) > SLICE_MEMO:
+                del self._slices[next(iter(self._slices))]
+            self._slices[t] = arrays
+        return arrays
 
     def _at_time(self, t: float) -> TimeSlice:
         """:meth:`at_time`, computed."""
