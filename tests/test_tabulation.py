@@ -223,18 +223,26 @@ def test_nodes_next_to_rough_knots_are_interpolated_linearly(paper):
     assert changed > 0
 
 
-def test_the_last_time_slice_is_kept_read_only_and_follows_the_roughness(paper):
-    """at_time keeps the slice of the last time asked (read-only); a new roughness or another time recomputes it."""
+def test_time_slices_are_kept_read_only_within_their_memory_and_follow_the_roughness(paper, monkeypatch):
+    """at_time keeps the slices of the times asked, read-only, and recomputes them for a new roughness.
+
+    Beyond SLICE_MEMO bytes the oldest slice is dropped.
+    """
+    from jdt_pin.dp import table as tables
+
     task, rmap, q0 = paper
     table = DynamicsTable(rmap, q0, [[-1.5, 1.5]], task.duration, 0.1, 0.1)
     first = table.at_time(0.37)
-    assert table.at_time(0.37) is first
+    second = table.at_time(0.41)
+    assert second is not first and table.at_time(0.37) is first and table.at_time(0.41) is second
     assert all(not a.flags.writeable for a in first)
-    fresh = table._at_time(0.37)
-    for kept, computed in zip(first, fresh):
+    for kept, computed in zip(first, table._at_time(0.37)):
         np.testing.assert_array_equal(kept, computed)
-    assert table.at_time(0.41) is not first
-    table.at_time(0.37)
+    size = sum(a.nbytes for a in first)
+    monkeypatch.setattr(tables, "SLICE_MEMO", 2 * size)  # room for two slices: a third drops the oldest
+    table.at_time(0.45)
+    assert table.at_time(0.41) is second and table.at_time(0.37) is not first
+    assert len(table._slices) == 2
     table.rough = table.ok.copy()
     assert table.at_time(0.37).rough.sum() > first.rough.sum()
 
