@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import pytest
@@ -268,29 +267,6 @@ def test_the_curvature_correction_never_dips_below_a_cells_nodes(rng):
             assert min(V[row, j], V[row, j + 1]) - 1e-9 <= value <= max(V[row, j], V[row, j + 1]) + 1e-9
     floor = K._landing_value(valley, K.binary_margins(valley), K.curvatures(valley), E, 3, 0.0, 5, 0.5, 0.5)
     assert floor >= valley[3, 5:7].min()
-
-
-def test_the_curvature_of_a_cell_is_the_mean_of_its_nodes_second_differences(rng):
-    """A cost-to-go whose curvature grows across the cells (towards a fold or a stop, here exp(3 w)).
-
-    The cell's correction takes the mean of the second differences at its two nodes (within the no-dip bound),
-    not the smaller one: at a cell's midpoint the value is then nearer the function than with the smaller, and
-    still between the cell's nodes.
-    """
-    x, w = np.linspace(-1.0, 1.0, 5), np.linspace(-1.0, 1.0, 9)
-    E = np.tile([0.0, 1.0], (len(x), 1))
-    V = np.exp(3.0 * w)[None, :] + 0 * x[:, None]
-    C = K.curvatures(V)
-    dw = w[1] - w[0]
-    second = V[0, :-2] - 2.0 * V[0, 1:-1] + V[0, 2:]  # at nodes 1 .. n - 2
-    for j in range(1, len(w) - 2):  # the cells with a second difference at both nodes
-        mean, least = 0.5 * (second[j - 1] + second[j]), min(second[j - 1], second[j])
-        assert float(C[2, j, 1]) == pytest.approx(min(mean, 2.0 * abs(V[0, j + 1] - V[0, j])), rel=1e-6)
-        value = K._landing_value(V, K.binary_margins(V), C, E, 2, 0.0, j, 0.5, 0.5)
-        exact = math.exp(3.0 * (w[j] + 0.5 * dw))
-        with_least = 0.5 * (V[0, j] + V[0, j + 1]) - least / 8.0
-        assert abs(value - exact) < abs(with_least - exact)
-        assert V[0, j] <= value <= V[0, j + 1]
 
 
 def _plain_landing(V, i, fx, j, fw, min_weight=0.5):

@@ -81,7 +81,7 @@ class Nodes(NamedTuple):
 def _limited(v0, v1, v2, v3):
     """The curvature of the cell between v1 and v2 of four values in a row, limited (0 where v1 or v2 is inf).
 
-    The mean of the second differences at v1 and v2 (0 where their signs
+    The minmod of the second differences at v1 and v2 (0 where their signs
     differ), and at most 2 |v2 - v1| in size: the quadratic through v1 and v2
     then has no extremum inside the cell, so the interpolated value stays
     between them (a minimiser cannot exploit a dip that a non-smooth cost-to-go
@@ -91,10 +91,7 @@ def _limited(v0, v1, v2, v3):
     next to a joint stop or the inverse kinematics' fold, where optima ride and
     the cost-to-go is most curved, the cell is not left to bilinear
     interpolation (on a random 3R arm whose start lies 0.017 rad from the fold,
-    the DP's prediction went from 87.4 to 71.6, its motion from 47.7 to 45.5). The mean, not the smaller of
-    the two (minmod): where the curvature grows across the cell (towards a fold or a stop) the smaller one
-    leaves most of the bilinear overestimate in place (planar3_stop P1: prediction 1197.48 against its motion's
-    1165.00 with the smaller, 1161.84 against 1160.81 with the mean; docs/benchmarks.md).
+    the DP's prediction went from 87.4 to 71.6, its motion from 47.7 to 45.5).
     """
     if not (v1 < np.inf and v2 < np.inf):
         return 0.0
@@ -103,9 +100,9 @@ def _limited(v0, v1, v2, v3):
         d1 = v2 - 2.0 * v1 + v0
         d2 = v3 - 2.0 * v2 + v1
         if d1 > 0.0 and d2 > 0.0:
-            return min(0.5 * (d1 + d2), bound)
+            return min(min(d1, d2), bound)
         if d1 < 0.0 and d2 < 0.0:
-            return max(0.5 * (d1 + d2), -bound)
+            return max(max(d1, d2), -bound)
         return 0.0
     if v0 < np.inf or v3 < np.inf:  # at the end of a line or next to an infeasible node: the one difference there
         d = v2 - 2.0 * v1 + v0 if v0 < np.inf else v3 - 2.0 * v2 + v1
