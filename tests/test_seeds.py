@@ -270,3 +270,41 @@ def test_where_the_dps_motion_crosses_a_fold_the_schemes_motions_are_polished_fr
                             problem_meta(problem, "local-start"))
     local = polish(problem, start, grid, table)
     assert local.ok and result.objective <= local.objective * (1 + 1e-6)
+
+
+def test_a_fallback_seed_whose_table_phase_breaks_down_is_not_refined_on_exact_data(tmp_path):
+    """``bench_local.py --gravity --preset scaled --seed 73``, case 4, P1: no method finds a valid motion.
+
+    The local-disturbance seed leaves the grid's torque range (a start that is not valid); its polish on the
+    knot table breaks down (a round diverges). The exact phase that used to follow took about 9 s and ended
+    with the torque range broken all the same: from a start that is not valid, a table phase whose SQP broke
+    down ends the polish.
+    """
+    from jdt_pin.dp.discretisation import discretise
+    from jdt_pin.dp.polish import polish
+    from jdt_pin.results.evaluate import problem_meta
+    from jdt_pin.results.meta import Status
+
+    lengths = [1.0485730286672172, 1.026706779670222, 0.9948351593194268]
+    masses = [5.336767550647103, 6.300873237780682, 5.4853530829729795]
+    q0 = [-0.6838261497216518, -1.6427435430340434, -0.338702733797537]
+    end, duration = [0.20263916173686836, -1.6513039985510134], 0.8752326362217673
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "disturbance",
+                                 independent=("joint3",), gravity=True)
+    grid = scaled_preset(problem)
+    lattice = discretise(problem, grid)
+    table = driver._knot_table(problem, grid, lattice, False, None)
+    times = lattice.times
+    start = driver._evaluated(problem, table, grid, times, seed_motion(problem, times, "local_disturbance"),
+                              problem_meta(problem, "seed"), False, {}, (), ())
+    assert start.status == Status.CONSTRAINT_VIOLATION and "torque" in start.reason
+    polished = polish(problem, start, grid, table)
+    report = polished.meta.polish.optimizer
+    assert not polished.meta.polish.accepted and polished.status == Status.CONSTRAINT_VIOLATION
+    assert report["message"].startswith("diverged") and "exact_left_out" in report
+    assert report["exact_rounds"] is None and report["model_error"] is None  # no exact node data built
+    # the same start taken as valid: the exact phase runs, and ends with the torque range broken all the same
+    full = polish(problem, start.with_meta(status=Status.OK, reason=""), grid, table)
+    full_report = full.meta.polish.optimizer
+    assert full_report["exact_rounds"] and "exact_left_out" not in full_report
+    assert not full.meta.polish.accepted and "breaks a bound" in full.meta.polish.reason

@@ -35,7 +35,10 @@ a stationary point of its own), the polish goes on from there on exact node data
 (:class:`~jdt_pin.dp.exact.ExactNodes`: inverse kinematics and node
 polynomials solved at the points themselves); so it does from the start
 where the DP's motion lies outside the region the table's centred stencils
-cover (the table phase's model is not defined there). The motion is kept
+cover (the table phase's model is not defined there). From a start the
+evaluator rejects (a fallback seed, a motion past a bound), a table phase
+whose SQP broke down (SLSQP failed, or a round diverged) ends the polish
+(``exact_left_out`` in the report). The motion is kept
 where the table is feasible by per-axis corridors (:func:`_corridor`; on
 exact node data widened as far as exact inverse kinematics solves); for
 r >= 2 the box they span can hold infeasible corners, so a run that ends
@@ -109,6 +112,8 @@ STALLED = 1e-9
 #: linearisation failed there: on planar3_pillar P1's exact node data the objective went from 1278 to 1.6e5,
 #: then to 5e19 over 8 more rounds, 85 s): the run ends at that round's start.
 DIVERGED = 10.0
+#: SLSQP's exit statuses of a round that ended normally: converged (0), or out of its iterations (9).
+SLSQP_FINISHED = (0, 9)
 #: Re-centrings of the corridors at most, while one of their bounds holds the polished motion back.
 CORRIDOR_ROUNDS = 4
 #: On exact node data a corridor is widened by up to this many of its steps (a quarter knot step each: two
@@ -354,6 +359,7 @@ class _Run(NamedTuple):
     working_rows: int
     kkt: float
     joined: int | None = None
+    broke_down: bool = False
 
 
 def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int, basins=(), radius: float = 0.0
@@ -427,7 +433,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
                 joined[0] = i
                 raise StopIteration
     v = a0.ravel().copy()
-    rounds, iterations, message, success, kkt = 0, 0, "", False, None
+    rounds, iterations, message, success, kkt, broke_down = 0, 0, "", False, None, False
     J_round = J0  # the objective at the start of the round
     while rounds < MAX_ROUNDS:
         rounds += 1
@@ -442,6 +448,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
                        callback=reached_basin if len(basins) else None)
         iterations += int(res.nit)
         message, success = str(res.message), bool(res.success)
+        broke_down = res.status not in SLSQP_FINISHED
         if joined[0] is not None:
             message, success = f"reached the basin of optimum {joined[0]} found before", False
         moved = bool(np.any(res.x != 0.0))
@@ -453,6 +460,7 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
             a = v.reshape(N, r)
             J, G, dJ, dG, _, ok = model.evaluate(a)
             message, success = f"diverged: a round ended outside the rows at {DIVERGED:g}x its start's objective", False
+            broke_down = True
             kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
             break
         kkt = None
@@ -469,7 +477,8 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
         J_round = J
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
-    return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0])
+    return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0],
+                broke_down and joined[0] is None and not success)
 
 
 @serial_blas
@@ -599,14 +608,19 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             evaluated[key] = evaluate_motion(problem, times, x, w, np.vstack([a, np.zeros((1, r))]), meta)
         return evaluated[key]
 
-    exact_rounds, model_error, exact_kkt, restores, skipped = None, None, None, [0], False
+    exact_rounds, model_error, exact_kkt, restores, skipped, left_out = None, None, None, [0], False, ""
     if table.feasible(times, model.states(a0)[0], shift=False).all():
         if partial:
             model.corridor = _corridor(table, times, model.states(a0)[0], x_range, step, False)
         run = restored(model, a0, in_corridors(model, a0, False), False)
         J0 = run.J_start
         broken = False  # a constraint the table's model meets that the evaluator finds broken
-        if run.joined is None:  # a run that joined an optimum found before stops there
+        # from a start the evaluator rejects (a fallback seed, a DP motion past a bound), a table phase whose SQP
+        # broke down is not refined on exact node data: measured on 7 infeasible-looking rows, none of 13 such
+        # exact phases found a valid motion (0.9-13 s each; docs/benchmarks.md)
+        if not result.ok and run.broke_down:
+            left_out = "the start is not valid and the knot table's SQP broke down"
+        elif run.joined is None:  # a run that joined an optimum found before stops there
             # the exact model's objective does not depend on its corridor; its first-order residual within the
             # grid's range alone is at least the one within the (narrower) widened corridor, which is built (exact
             # inverse kinematics at many points) only where the range's residual fails or the exact phase runs
@@ -621,8 +635,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
             if partial and not skipped and (exact_kkt > EXACT_KKT or model_error > EXACT_MODEL_ERROR or broken):
                 exact.corridor = corridor(exact, model.states(run.a)[0], True)
                 exact_kkt = _first_order_residual(exact, run.a, terminal, tol)
-        if run.joined is None and run.ok.all() and not skipped and (model_error > EXACT_MODEL_ERROR
-                                                                    or exact_kkt > EXACT_KKT or broken):
+        if run.joined is None and run.ok.all() and not skipped and not left_out and (
+                model_error > EXACT_MODEL_ERROR or exact_kkt > EXACT_KKT or broken):
             # the knot table's interpolation error moves the optimum (or puts it past a bound): finish on
             # exact node data
             finish = in_corridors(exact, run.a, True)
@@ -644,6 +658,8 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
                  "restored": restores[0], "joined": run.joined}
     if skipped:
         optimizer["exact_skipped"] = True
+    if left_out:
+        optimizer["exact_left_out"] = left_out
     reason = ""
     # the evaluator, which traces inverse kinematics along the motion itself, decides: the run's last
     # evaluation can flag points the node data do not solve that are not the motion's own (the exact
