@@ -387,7 +387,7 @@ def test_a_round_that_does_not_move_is_not_repeated(coarse_problem, monkeypatch)
 
     def stuck(fun, x0, **kwargs):
         rounds.append(1)
-        return OptimizeResult(x=np.zeros_like(x0), nit=0, success=False,
+        return OptimizeResult(x=np.zeros_like(x0), nit=0, success=False, status=8,
                               message="Positive directional derivative for linesearch")
 
     def counted(*args, **kwargs):

@@ -308,3 +308,48 @@ def test_a_fallback_seed_whose_table_phase_breaks_down_is_not_refined_on_exact_d
     full_report = full.meta.polish.optimizer
     assert full_report["exact_rounds"] and "exact_left_out" not in full_report
     assert not full.meta.polish.accepted and "breaks a bound" in full.meta.polish.reason
+
+
+def test_a_polish_that_makes_no_progress_outside_the_rows_stops(tmp_path, monkeypatch):
+    """``bench_local.py --family stops --preset scaled --seed 53``, case 5, P2: the local-disturbance seed.
+
+    Its start breaks the elbow's stop, and SLSQP's rounds (each from a fresh frame) end where they began:
+    the same objective, the same largest violation, every violated row in the working set. The run used to
+    repeat such rounds until its round limit (6 rounds, 5.7 s); the second ends it, with the same outcome.
+    """
+    from jdt_pin.dp import polish as polish_module
+    from jdt_pin.dp.discretisation import discretise
+    from jdt_pin.results.evaluate import problem_meta
+
+    lengths = [0.8061760364527264, 0.5110288662913709, 1.0508626543534523]
+    masses = [4.38136454735986, 6.025713930254088, 7.830051956374249]
+    q0 = [0.4097035591382454, 1.6376817313663432, 0.9957231394985797]
+    end, duration = [0.6666111446835247, 0.35701293957086866], 1.0258111416425848
+    problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque",
+                                 [None, (-3.141592653589793, 1.7009330091276267), None], independent=("joint3",))
+    grid = scaled_preset(problem)
+    lattice = discretise(problem, grid)
+    table = driver._knot_table(problem, grid, lattice, False, None)
+    times = lattice.times
+    start = driver._evaluated(problem, table, grid, times, seed_motion(problem, times, "local_disturbance"),
+                              problem_meta(problem, "seed"), False, {}, (), ())
+    assert not start.ok
+    rounds = []
+    real_minimize = polish_module.minimize
+
+    def counted(*args, **kwargs):
+        rounds.append(1)
+        return real_minimize(*args, **kwargs)
+
+    monkeypatch.setattr(polish_module, "minimize", counted)
+    polished = polish_module.polish(problem, start, grid, table)
+    report = polished.meta.polish.optimizer
+    assert report["message"].startswith("stalled outside the rows") and report["rounds"] == 2
+    stopped = len(rounds)
+    # without the rule (no round counts as stalled) the rounds go on, and end no better
+    rounds.clear()
+    monkeypatch.setattr(polish_module, "STALLED", -np.inf)
+    unstopped = polish_module.polish(problem, start, grid, table)
+    assert len(rounds) > stopped and unstopped.meta.polish.optimizer["rounds"] > 2
+    assert unstopped.status == polished.status and not unstopped.meta.polish.accepted
+    assert unstopped.meta.polish.optimizer["objective_model"] >= report["objective_model"] * (1 - 1e-9)

@@ -434,7 +434,8 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
                 raise StopIteration
     v = a0.ravel().copy()
     rounds, iterations, message, success, kkt, broke_down = 0, 0, "", False, None, False
-    J_round = J0  # the objective at the start of the round
+    J_round = J0  # the objective at the start of the round, and its rows' largest violation
+    violation_round = float(np.max(-G0, initial=0.0))
     while rounds < MAX_ROUNDS:
         rounds += 1
         _, G, _, _, dY, _ = model.evaluate(v.reshape(N, r))
@@ -471,10 +472,17 @@ def _sqp(model: _Model, a0: np.ndarray, terminal, tol: np.ndarray, maxiter: int,
             success, message = True, f"first-order conditions met (residual {kkt:.2g} < {CONVERGED:g})"
         if success or iterations >= maxiter or not moved or joined[0] is not None:
             break  # a round that did not move would be repeated exactly: same point, frame and working set
-        if np.all(G > -MARGIN) and J_round - J < STALLED * max(abs(J_round), 1e-300):
+        lowered = J_round - J >= STALLED * max(abs(J_round), 1e-300)
+        if np.all(G > -MARGIN) and not lowered:
             message = f"stalled: a round lowered the objective by less than {STALLED:g} (relative)"
             break
-        J_round = J
+        violation = float(np.max(-G, initial=0.0))
+        if violation_round > 0.0 and not lowered and violation >= violation_round * (1.0 - STALLED):
+            # from outside the rows, no progress in either: every violated row is in the working set, so the next
+            # round would start from about the same point, frame and working set
+            message = "stalled outside the rows: a round lowered neither the objective nor the largest violation"
+            break
+        J_round, violation_round = J, violation
     if kkt is None:  # the last round ended outside its working set: measure the point it reached
         kkt = _kkt_residual(dJ.ravel(), dG, G, E, model, Jx, terminal, tol, a)
     return _Run(a, J, J0, ok, success, message, iterations, rounds, int(working.sum()), kkt, joined[0],
