@@ -105,10 +105,11 @@ ACTIVE = 1e-4
 #: A round that ends at a feasible point with a first-order residual below this ends the polish.
 CONVERGED = 1e-6
 #: A round that lowers the objective by less than this (relative) at a point that meets every row ends the
-#: run: the next round would start from the same point with a fresh frame only. So does one that started outside
-#: the rows and lowered neither the objective nor the largest violation by this much (every violated row is then
-#: in the working set; from a fallback seed's start such rounds repeated to the round limit, 2-9 s). (A safeguard: on the shipped
+#: run: the next round would start from the same point with a fresh frame only. (A safeguard: on the shipped
 #: problems and 108 random-arm rows it changed no objective; planar3_pillar P1's 85 s were ended by DIVERGED.)
+#: So does a round that started outside the rows and lowered neither the objective nor the largest violation
+#: by this much: every violated row is then in the working set (from fallback seeds' starts such rounds
+#: repeated to the round limit, 2-9 s).
 STALLED = 1e-9
 #: A round that ends outside the rows with an objective above this many times its start's has diverged (SLSQP's
 #: linearisation failed there: on planar3_pillar P1's exact node data the objective went from 1278 to 1.6e5,
