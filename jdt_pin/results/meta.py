@@ -314,7 +314,8 @@ class Polish(_Section):
     SQP's report (iterations, working-set rounds, first-order residual
     ``kkt_residual``, the model's objective before/after, the knot table's
     ``model_error`` and the exact model's ``exact_kkt_residual`` at the
-    table's optimum, ``exact_rounds`` on exact node data, and ``joined``: the
+    table's optimum, ``exact_rounds`` on exact node data, ``exact_skipped`` /
+    ``exact_left_out`` where the exact phase was not run and why, and ``joined``: the
     index of an earlier end's optimum whose basin it reached, or None);
     ``time`` [s].
     """
