@@ -627,7 +627,7 @@ def polish(problem: Problem, result: Result, preset: str | Grid = "default", tab
         J0 = run.J_start
         broken = False  # a constraint the table's model meets that the evaluator finds broken
         # from a start the evaluator rejects (a fallback seed, a DP motion past a bound), a table phase whose SQP
-        # broke down is not refined on exact node data: measured on 7 infeasible-looking rows, none of 13 such
+        # broke down is not refined on exact node data: on 7 slow rows of random arms, none of 12 such
         # exact phases found a valid motion (0.9-13 s each; docs/benchmarks.md)
         if not result.ok and run.broke_down:
             left_out = "the start is not valid and the knot table's SQP broke down"
