@@ -272,6 +272,19 @@ def test_where_the_dps_motion_crosses_a_fold_the_schemes_motions_are_polished_fr
     assert local.ok and result.objective <= local.objective * (1 + 1e-6)
 
 
+def _seed_start(problem):
+    """``problem``'s scaled preset, its knot table and the local-disturbance seed evaluated as a solve does."""
+    from jdt_pin.dp.discretisation import discretise
+    from jdt_pin.results.evaluate import problem_meta
+
+    grid = scaled_preset(problem)
+    lattice = discretise(problem, grid)
+    table = driver._knot_table(problem, grid, lattice, False, None)
+    times = lattice.times
+    start = driver._evaluated(problem, table, grid, times, seed_motion(problem, times, "local_disturbance"),
+                              problem_meta(problem, "seed"), False, {}, (), ())
+    return grid, table, start
+
 def test_a_fallback_seed_whose_table_phase_breaks_down_is_not_refined_on_exact_data(tmp_path):
     """``bench_local.py --gravity --preset scaled --seed 73``, case 4, P1: no method finds a valid motion.
 
@@ -280,9 +293,7 @@ def test_a_fallback_seed_whose_table_phase_breaks_down_is_not_refined_on_exact_d
     with the torque range broken all the same: from a start that is not valid, a table phase whose SQP broke
     down ends the polish.
     """
-    from jdt_pin.dp.discretisation import discretise
     from jdt_pin.dp.polish import polish
-    from jdt_pin.results.evaluate import problem_meta
     from jdt_pin.results.meta import Status
 
     lengths = [1.0485730286672172, 1.026706779670222, 0.9948351593194268]
@@ -291,12 +302,7 @@ def test_a_fallback_seed_whose_table_phase_breaks_down_is_not_refined_on_exact_d
     end, duration = [0.20263916173686836, -1.6513039985510134], 0.8752326362217673
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "disturbance",
                                  independent=("joint3",), gravity=True)
-    grid = scaled_preset(problem)
-    lattice = discretise(problem, grid)
-    table = driver._knot_table(problem, grid, lattice, False, None)
-    times = lattice.times
-    start = driver._evaluated(problem, table, grid, times, seed_motion(problem, times, "local_disturbance"),
-                              problem_meta(problem, "seed"), False, {}, (), ())
+    grid, table, start = _seed_start(problem)
     assert start.status == Status.CONSTRAINT_VIOLATION and "torque" in start.reason
     polished = polish(problem, start, grid, table)
     report = polished.meta.polish.optimizer
@@ -318,8 +324,6 @@ def test_a_polish_that_makes_no_progress_outside_the_rows_stops(tmp_path, monkey
     repeat such rounds until its round limit (6 rounds, 5.7 s); the second ends it, with the same outcome.
     """
     from jdt_pin.dp import polish as polish_module
-    from jdt_pin.dp.discretisation import discretise
-    from jdt_pin.results.evaluate import problem_meta
 
     lengths = [0.8061760364527264, 0.5110288662913709, 1.0508626543534523]
     masses = [4.38136454735986, 6.025713930254088, 7.830051956374249]
@@ -327,12 +331,7 @@ def test_a_polish_that_makes_no_progress_outside_the_rows_stops(tmp_path, monkey
     end, duration = [0.6666111446835247, 0.35701293957086866], 1.0258111416425848
     problem = planar_arm_problem(tmp_path, lengths, masses, q0, end, duration, "torque",
                                  [None, (-3.141592653589793, 1.7009330091276267), None], independent=("joint3",))
-    grid = scaled_preset(problem)
-    lattice = discretise(problem, grid)
-    table = driver._knot_table(problem, grid, lattice, False, None)
-    times = lattice.times
-    start = driver._evaluated(problem, table, grid, times, seed_motion(problem, times, "local_disturbance"),
-                              problem_meta(problem, "seed"), False, {}, (), ())
+    grid, table, start = _seed_start(problem)
     assert not start.ok
     rounds = []
     real_minimize = polish_module.minimize
