@@ -106,6 +106,24 @@ def test_terms_add_up_and_batch_equals_single(rng):
         )
 
 
+def test_small_batches_run_serially_with_the_same_torques_as_large_ones(rng):
+    """Below ``SERIAL_BATCH`` states a batch is a loop of ``pin.rnea``, above it ``rneaInParallel``: the same values."""
+    from jdt_pin.model.dynamics import SERIAL_BATCH
+
+    robot = jdt_pin.load_robot("panda", "panda_hand", locked_joints=["panda_finger_joint1", "panda_finger_joint2"])
+    n, small = SERIAL_BATCH + 10, SERIAL_BATCH // 2
+    q = np.array([robot.configuration(rng.uniform(-1.5, 1.5, robot.nv)) for _ in range(n)])
+    v = rng.uniform(-2, 2, (n, robot.nv))
+    a = rng.uniform(-5, 5, (n, robot.nv))
+    split = robot.disturbance_model
+    large, part = split.terms(q, v, a), split.terms(q[:small], v[:small], a[:small])
+    for name in large._fields:
+        np.testing.assert_allclose(getattr(part, name), getattr(large, name)[:small], rtol=0, atol=1e-12,
+                                   err_msg=name)
+    np.testing.assert_allclose(split.torque(q[:small], v[:small], a[:small]), split.torque(q, v, a)[:small],
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(split.gravity_torque(q[:small]), split.gravity_torque(q)[:small], rtol=0, atol=1e-12)
+
 def test_constant_inertia_with_prismatic_and_continuous_joints(tmp_path):
     """D_ii's constant part: 3-angle mean for the continuous joint, limit-range mean for the prismatic."""
     urdf = write_urdf(

@@ -154,6 +154,11 @@ def default_threads() -> int:
 #: on exact node data spent 2.8 ms per batch of 500 RNEA calls with BLAS threaded and 0.3 ms without.
 serial_blas = threadpool_limits.wrap(limits=1, user_api="blas")
 
+#: Batches of fewer states go through a loop of ``pin.rnea`` rather than ``rneaInParallel`` (measured on a
+#: 2-core machine: 24 states 0.03 ms in parallel, 0.07 ms in a loop, when the cores are free; a stage's few
+#: exact edge nodes, built while the DP's kernel threads run, took 1.3 ms in parallel; docs/benchmarks.md).
+SERIAL_BATCH = 64
+
 
 class DisturbanceModel:
     """Evaluates :class:`DisturbanceTerms` for single states and batches.
@@ -206,10 +211,9 @@ class DisturbanceModel:
                 else np.zeros_like(zeros)
             )
         else:
-            pool, pool_no_gravity = self._get_pools()
-            inertial = self._parallel_rnea(pool_no_gravity, q2, zeros, a2)
-            coriolis = self._parallel_rnea(pool_no_gravity, q2, v2, zeros)
-            gravity = self._parallel_rnea(pool, q2, zeros, zeros) if self.has_gravity else zeros.copy()
+            inertial = self._batch_rnea(False, q2, zeros, a2)
+            coriolis = self._batch_rnea(False, q2, v2, zeros)
+            gravity = self._batch_rnea(True, q2, zeros, zeros) if self.has_gravity else zeros.copy()
         constant = a2 * self.constant_inertia
         variation = inertial - constant
         torque = inertial + coriolis + gravity
@@ -225,14 +229,14 @@ class DisturbanceModel:
         zeros = np.zeros((q.shape[0], self.model.nv))
         if not self.has_gravity:
             return zeros
-        return self._parallel_rnea(self._get_pools()[0], q, zeros, zeros).reshape(zeros.shape)
+        return self._batch_rnea(True, q, zeros, zeros).reshape(zeros.shape)
 
     def torque(self, q, v, a) -> np.ndarray:
         """Joint torque from RNEA (with the model's gravity) for one state or a batch (N, ...)."""
         q = np.asarray(q, dtype=float)
         if q.ndim == 1:
             return pin.rnea(self.model, self._data, q, np.asarray(v, dtype=float), np.asarray(a, dtype=float)).copy()
-        return self._parallel_rnea(self._get_pools()[0], q, np.asarray(v, dtype=float), np.asarray(a, dtype=float))
+        return self._batch_rnea(True, q, np.asarray(v, dtype=float), np.asarray(a, dtype=float))
 
     def _get_pools(self) -> tuple[pin.ModelPool, pin.ModelPool]:
         if self._pools is None:
@@ -242,10 +246,21 @@ class DisturbanceModel:
             )
         return self._pools
 
-    def _parallel_rnea(self, pool, q, v, a) -> np.ndarray:
+    def _batch_rnea(self, gravity: bool, q, v, a) -> np.ndarray:
+        """RNEA (N, nv) of N states, with the model's gravity or without: in parallel, or serially when small.
+
+        Below :data:`SERIAL_BATCH` states a Python loop: OpenMP's parallel region waits for a core for
+        each of its threads, which the DP's kernel threads hold while a stage's node data are built.
+        """
+        if q.shape[0] < SERIAL_BATCH:
+            model, data = (self.model, self._data) if gravity else (self.model_no_gravity, self._data_no_gravity)
+            out = np.empty((q.shape[0], self.model.nv))
+            for i in range(q.shape[0]):
+                out[i] = pin.rnea(model, data, q[i], v[i], a[i])
+            return out
         tau = pin.rneaInParallel(
             self.num_threads,
-            pool,
+            self._get_pools()[0 if gravity else 1],
             np.asfortranarray(q.T),
             np.asfortranarray(v.T),
             np.asfortranarray(a.T),
