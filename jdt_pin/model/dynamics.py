@@ -163,8 +163,9 @@ SERIAL_BATCH = 64
 class DisturbanceModel:
     """Evaluates :class:`DisturbanceTerms` for single states and batches.
 
-    Batches go through Pinocchio's ``rneaInParallel`` (OpenMP, one model/data
-    per thread) rather than a Python loop per state.
+    Batches of :data:`SERIAL_BATCH` states or more go through Pinocchio's
+    ``rneaInParallel`` (OpenMP, one model/data per thread), smaller ones a loop
+    of ``pin.rnea``.
 
     Args:
         model: Pinocchio model with the gravity to use.
