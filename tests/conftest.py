@@ -133,6 +133,13 @@ DRAWN_ARMS = {
     # ``--gravity --preset scaled --seed 53``, case 3: on the planar3 preset scaled to its duration the DP's motion
     # changes IK branch at t = 1.47 s (on the widened range too), and the held seed breaks the limits; a local
     # optimiser's best (a quintic wrist move of +0.5 rad, polished): P1 26385.1.
+    # ``--independent 1 --preset scaled --seed 79``, case 0: the shoulder starts at 2.79 rad, outside planar3's
+    # range ±π/2; on that range the DP reported the problem infeasible at t = 0, where a local start finds
+    # P2 103.44 (the range widened to the shoulder's reach: 103.21).
+    "shoulder_outside_range": ([0.5289215254938444, 1.1674526049680953, 0.5398990939941973],
+                               [10.762336292039844, 10.376663346296802, 4.746881696104503],
+                               [2.7882083475422705, -1.751261155385789, -1.2730438284477958],
+                               [0.4015643987281165, 1.5227500406832897], 1.247144254730092, "joint1", False),
     "fold_crossing": ([0.7202181725365501, 0.948939698639554, 0.5710348564327726],
                       [10.53951165537185, 6.871052241533666, 9.982102578189442],
                       [2.761566408078953, 1.5835960416244994, 0.5628591465996922],

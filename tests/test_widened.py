@@ -45,6 +45,17 @@ def test_a_range_that_the_reachable_positions_leave_is_widened_to_the_joints_rea
     assert local.ok and result.objective <= local.objective * 1.005
 
 
+
+def test_a_range_that_leaves_out_the_start_is_widened_to_the_joints_reach(tmp_path):
+    """The shoulder starts at 2.79 rad, outside a range of ±π/2: no knot of that range is on the start's branch."""
+    problem = drawn_arm(tmp_path, "shoulder_outside_range", "torque")
+    grid = narrow(problem.grid("auto"), "joint1", -math.pi / 2, math.pi / 2)
+    result = solve(problem, grid)
+    report = result.meta.widened
+    assert result.ok and report["cause"] == "no_motion" and report["chosen"] == "second"
+    assert report["first"]["status"] == "infeasible" and report["widened"][1] > problem.q0[0] > math.pi / 2
+    assert result.objective < 103.437 * (1 + 1e-3)  # the best local start of the bench (the same discretisation)
+
 def test_a_range_that_holds_the_motion_is_kept():
     result = solve(load_problem("planar3"), polish=False)
     assert result.meta.widened is None

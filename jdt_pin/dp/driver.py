@@ -217,7 +217,8 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
     lies more than a position step inside the independent joint's reach (the ``auto`` grid's range: its limits,
     within a turn around the start, :mod:`jdt_pin.problem.auto`) and the DP met that end — its motion comes
     within a position step of it, or the solve has no valid motion while the knot table has feasible knots
-    within a step of it (a path whose reachable positions drift out of the range) — that end is moved to the
+    within a step of it (a path whose reachable positions drift out of the range), or the start lies past it or
+    within a step of it (a range that leaves out the start) — that end is moved to the
     reach, the steps kept, and the DP solved again. The lower valid objective is returned with the grid it came
     from (the later checks run on it); ``meta.widened`` reports the ranges and both solves (``skipped``: the
     wider grid does not fit in memory), ``meta.timings["widen"]`` the time of the solve not returned.
@@ -241,6 +242,9 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
         knots = table.axes[0].knots[np.any(table.ok.reshape(table.ok.shape[0], -1), axis=0)]
         met = (bool(len(knots)) and knots.min() < position.lower + step,
                bool(len(knots)) and knots.max() > position.upper - step)
+    # a range that leaves out the start holds every motion back (its table has no knot on the start's branch)
+    x0 = float(problem.redundancy.independent_coordinates(problem.q0)[0])
+    met = (met[0] or x0 < position.lower + step, met[1] or x0 > position.upper - step)
     sides = [bool(m and r) for m, r in zip(met, room)]
     if not any(sides):
         return result, preset
