@@ -227,8 +227,8 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
     (name,), (index,) = problem.redundancy.independent_joints, problem.redundancy.independent_index
     joint = grid.joints[name]
     position, step = joint.position, joint.position.step
-    reach = auto_grid(problem.robot, (name,), problem.redundancy.independent_coordinates(problem.q0),
-                      problem.task.duration, problem.control_type).joints[name].position
+    start = problem.redundancy.independent_coordinates(problem.q0)
+    reach = auto_grid(problem.robot, (name,), start, problem.task.duration, problem.control_type).joints[name].position
     room = (position.lower > reach.lower + step, position.upper < reach.upper - step)
     if not any(room):
         return result, preset
@@ -243,8 +243,7 @@ def _widened(problem: Problem, preset, progress: bool, polish, max_memory, candi
         met = (bool(len(knots)) and knots.min() < position.lower + step,
                bool(len(knots)) and knots.max() > position.upper - step)
     # a range that leaves out the start holds every motion back (its table has no knot on the start's branch)
-    x0 = float(problem.redundancy.independent_coordinates(problem.q0)[0])
-    met = (met[0] or x0 < position.lower + step, met[1] or x0 > position.upper - step)
+    met = (met[0] or start[0] < position.lower + step, met[1] or start[0] > position.upper - step)
     sides = [bool(m and r) for m, r in zip(met, room)]
     if not any(sides):
         return result, preset
